@@ -1,0 +1,148 @@
+"""The rig's interface contract: topic names, message types, QoS and units (std_msgs only).
+
+This module is the one source of truth for what travels between the plant, the controller,
+the recorder and the player. It has no ROS imports, so offline tools can use it too; the QoS
+profiles are described as plain values and turned into rclpy objects by ``ros_qos()``.
+
+Feedback and command are each one labelled ``std_msgs/Float64MultiArray`` so a control step
+sees one consistent snapshot (per-signal topics can arrive out of step with each other).
+The plant also publishes each signal as its own ``std_msgs/Float64`` / ``std_msgs/Bool`` for
+PlotJuggler, Foxglove and ``ros2 topic echo``, and it accepts per-signal torque commands for
+open-loop work from ``ros2 topic pub``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+NAMESPACE = "/clutch_rig"
+
+# --- the plant's feedback snapshot: Float64MultiArray, layout.dim[0].label = ",".join(labels)
+STATE_TOPIC = f"{NAMESPACE}/state"
+STATE_FIELDS: tuple[tuple[str, str, str], ...] = (
+    # (label, unit, meaning)
+    ("seq", "1", "sample counter of the plant, starts at 0"),
+    ("time", "s", "plant (simulation) time of the sample"),
+    ("engine_speed", "rad/s", "engine speed omega_e"),
+    ("clutch_speed", "rad/s", "clutch disc speed omega_c"),
+    ("gearbox_speed", "rad/s", "gearbox input shaft speed omega_g"),
+    ("wheel_speed", "rad/s", "wheel speed omega_w"),
+    ("slip_speed", "rad/s", "omega_e - omega_c"),
+    ("clutch_torque", "N*m", "torque transmitted by the clutch T_cl"),
+    ("wheel_torque", "N*m", "driveshaft torque at the wheels T_w"),
+    ("engine_torque", "N*m", "engine torque applied after limits T_e"),
+    ("clutch_capacity", "N*m", "clutch capacity applied after limits T_cap"),
+    ("clutch_stuck", "bool", "1.0 while the clutch is stuck (Karnopp stick state)"),
+    ("engine_stalled", "bool", "1.0 once the engine has stalled (latched)"),
+    ("commands_stale", "bool", "1.0 while the plant's command watchdog holds safe torques"),
+)
+STATE_LABELS: tuple[str, ...] = tuple(f[0] for f in STATE_FIELDS)
+STATE_INDEX: dict[str, int] = {name: i for i, name in enumerate(STATE_LABELS)}
+
+# --- the controller's command: Float64MultiArray with labels COMMAND_LABELS
+COMMAND_TOPIC = f"{NAMESPACE}/command"
+COMMAND_FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("seq", "1", "seq of the state sample this command answers (lockstep handshake)"),
+    ("engine_torque", "N*m", "engine torque demand T_e"),
+    ("clutch_torque", "N*m", "clutch torque capacity demand T_cap >= 0"),
+)
+COMMAND_LABELS: tuple[str, ...] = tuple(f[0] for f in COMMAND_FIELDS)
+
+# --- per-signal topics (Float64 unless noted), published by the plant with every sample
+SIGNAL_TOPICS: dict[str, str] = {
+    "engine_speed": f"{NAMESPACE}/engine_speed",
+    "clutch_speed": f"{NAMESPACE}/clutch_speed",
+    "gearbox_speed": f"{NAMESPACE}/gearbox_speed",
+    "wheel_speed": f"{NAMESPACE}/wheel_speed",
+    "clutch_torque": f"{NAMESPACE}/clutch_torque",
+    "wheel_torque": f"{NAMESPACE}/wheel_torque",
+}
+FLAG_TOPICS: dict[str, str] = {  # std_msgs/Bool
+    "clutch_stuck": f"{NAMESPACE}/clutch_stuck",
+    "engine_stalled": f"{NAMESPACE}/engine_stalled",
+}
+# open-loop per-signal commands accepted by the plant (std_msgs/Float64, N*m)
+ENGINE_TORQUE_CMD_TOPIC = f"{NAMESPACE}/engine_torque_cmd"
+CLUTCH_TORQUE_CMD_TOPIC = f"{NAMESPACE}/clutch_torque_cmd"
+
+# --- controller outputs beside the command, for analysis (Float64MultiArray, labelled)
+CONTROLLER_STATUS_TOPIC = f"{NAMESPACE}/controller_status"
+CONTROLLER_STATUS_LABELS: tuple[str, ...] = (
+    "seq",
+    "time",
+    "slip_speed_ref",
+    "engine_speed_ref",
+    "v1",
+    "v2",
+    "locked",
+    "feedback_stale",
+)
+
+CLOCK_TOPIC = "/clock"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+PARAMETER_EVENTS_TOPIC = "/parameter_events"
+
+FLOAT64 = "std_msgs/msg/Float64"
+FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+BOOL = "std_msgs/msg/Bool"
+CLOCK = "rosgraph_msgs/msg/Clock"
+
+# Default node names (a launch file may remap them).
+PLANT_NODE = "clutch_plant"
+CONTROLLER_NODE = "clutch_controller"
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile as plain values (``reliability`` is 'reliable' or 'best_effort')."""
+
+    depth: int
+    reliability: str = "reliable"
+    durability: str = "volatile"
+
+
+# Depth >= 2 removes the ~1 % drops a depth-1 queue shows at 1 kHz (SPEC §6); 10 leaves room
+# for a late executor without letting stale samples pile up.
+CONTROL_QOS = QosSpec(depth=10)
+SIGNAL_QOS = QosSpec(depth=10)
+CLOCK_QOS = QosSpec(depth=10, reliability="best_effort")
+
+TOPIC_TYPES: dict[str, str] = {
+    STATE_TOPIC: FLOAT64_MULTI_ARRAY,
+    COMMAND_TOPIC: FLOAT64_MULTI_ARRAY,
+    CONTROLLER_STATUS_TOPIC: FLOAT64_MULTI_ARRAY,
+    ENGINE_TORQUE_CMD_TOPIC: FLOAT64,
+    CLUTCH_TORQUE_CMD_TOPIC: FLOAT64,
+    **{topic: FLOAT64 for topic in SIGNAL_TOPICS.values()},
+    **{topic: BOOL for topic in FLAG_TOPICS.values()},
+}
+
+
+def rig_topics() -> list[str]:
+    """Every topic of the rig itself (without /clock, /diagnostics, /parameter_events)."""
+    return list(TOPIC_TYPES)
+
+
+def labels_of(layout_label: str) -> tuple[str, ...]:
+    """Split the comma-joined label of a Float64MultiArray's first dimension."""
+    return tuple(part.strip() for part in layout_label.split(",") if part.strip())
+
+
+def ros_qos(spec: QosSpec):  # pragma: no cover - thin rclpy adapter
+    """Turn a QosSpec into an ``rclpy.qos.QoSProfile`` (imports rclpy lazily)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=spec.depth,
+        reliability=(
+            ReliabilityPolicy.RELIABLE
+            if spec.reliability == "reliable"
+            else ReliabilityPolicy.BEST_EFFORT
+        ),
+        durability=(
+            DurabilityPolicy.TRANSIENT_LOCAL
+            if spec.durability == "transient_local"
+            else DurabilityPolicy.VOLATILE
+        ),
+    )

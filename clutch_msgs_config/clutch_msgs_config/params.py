@@ -1,0 +1,260 @@
+"""Parameter schema shared by the nodes and the offline tools (no ROS imports).
+
+Each parameter is a ``ParamSpec``: name, default, unit, range, description and whether it may
+change while a node runs. The nodes turn these into ROS parameter descriptors and validate
+every set request with ``check_value`` / ``check_consistency``; the offline simulator and the
+sweep validate their overrides with the very same functions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+ParamValue = bool | int | float | str | list[float]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: its type is the type of ``default``."""
+
+    name: str
+    default: ParamValue
+    description: str
+    unit: str = ""
+    min: float | None = None
+    max: float | None = None
+    read_only: bool = False
+    choices: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    def describe(self) -> str:
+        text = self.description
+        if self.unit:
+            text += f" [{self.unit}]"
+        if self.choices:
+            text += f" (one of: {', '.join(self.choices)})"
+        return text
+
+
+class ParameterError(ValueError):
+    """A parameter value or name that is not accepted; the message says which and why."""
+
+
+def check_value(spec: ParamSpec, value: Any) -> str | None:
+    """Return why ``value`` is not acceptable for ``spec``, or None when it is."""
+    kind = spec.kind
+    if kind is bool:
+        if not isinstance(value, bool):
+            return f"{spec.name} must be a bool, got {type(value).__name__}"
+        return None
+    if kind is str:
+        if not isinstance(value, str):
+            return f"{spec.name} must be a string, got {type(value).__name__}"
+        if spec.choices and value not in spec.choices:
+            return f"{spec.name} must be one of {', '.join(spec.choices)}, got {value!r}"
+        return None
+    if kind is list:
+        if not isinstance(value, list | tuple) or not value:
+            return f"{spec.name} must be a non-empty list of numbers"
+        for item in value:
+            reason = _check_number(spec, item, float)
+            if reason:
+                return reason
+        return None
+    return _check_number(spec, value, kind)
+
+
+def _check_number(spec: ParamSpec, value: Any, kind: type) -> str | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return f"{spec.name} must be a number, got {type(value).__name__}"
+    if kind is int and not isinstance(value, int):
+        return f"{spec.name} must be an integer, got {value!r}"
+    if not math.isfinite(value):
+        return f"{spec.name} must be finite, got {value!r}"
+    if spec.min is not None and value < spec.min:
+        return f"{spec.name} = {value} is below its minimum {spec.min} {spec.unit}".rstrip()
+    if spec.max is not None and value > spec.max:
+        return f"{spec.name} = {value} is above its maximum {spec.max} {spec.unit}".rstrip()
+    return None
+
+
+def _spec(name: str, default: ParamValue, description: str, unit: str = "", **kw) -> ParamSpec:
+    return ParamSpec(name=name, default=default, description=description, unit=unit, **kw)
+
+
+# --------------------------------------------------------------------------- vehicle model
+# Defaults: SPEC §2 (Glielmo-Vasca / Bemporad benchmark, SAE 2000-01-0837; typical car).
+# Read-only everywhere: changing an inertia or a ratio under a running integrator is unsafe.
+VEHICLE: tuple[ParamSpec, ...] = tuple(
+    _spec(f"vehicle.{n}", d, desc, u, min=lo, max=hi, read_only=True)
+    for n, d, desc, u, lo, hi in (
+        ("engine_inertia", 0.2, "engine and flywheel inertia J_e", "kg*m^2", 1e-4, 100.0),
+        ("clutch_inertia", 0.01, "clutch disc inertia J_c", "kg*m^2", 1e-5, 100.0),
+        ("gearbox_inertia", 0.01, "gearbox input inertia J_g", "kg*m^2", 1e-5, 100.0),
+        ("engine_damping", 0.03, "engine viscous friction b_e", "N*m*s/rad", 0.0, 100.0),
+        ("damper_stiffness", 1000.0, "clutch damper spring k_1", "N*m/rad", 1.0, 1e7),
+        ("damper_damping", 1.0, "clutch damper damping c_1", "N*m*s/rad", 0.0, 1e4),
+        ("gear_ratios", [3.5, 2.1, 1.4, 1.0, 0.8], "gearbox ratios of gears 1..n", "1", 0.1, 20.0),
+        ("final_drive", 3.9, "final drive ratio", "1", 0.1, 20.0),
+        ("gear", 1, "engaged gear (1-based index into gear_ratios)", "1", 1, 10),
+        ("driveshaft_stiffness", 8000.0, "driveshaft spring k_2", "N*m/rad", 1.0, 1e8),
+        ("driveshaft_damping", 50.0, "driveshaft damping c_2", "N*m*s/rad", 0.0, 1e5),
+        ("mass", 1200.0, "vehicle mass m", "kg", 1.0, 1e5),
+        ("wheel_radius", 0.3, "rolling radius r_w", "m", 0.05, 2.0),
+        ("wheel_inertia", 4.0, "inertia of all wheels together (4 x 1)", "kg*m^2", 0.0, 1e3),
+        ("rolling_resistance", 0.013, "rolling resistance coefficient c_rr", "1", 0.0, 0.5),
+        ("drag_area", 0.7, "aerodynamic drag area C_d*A", "m^2", 0.0, 20.0),
+        ("air_density", 1.2, "air density rho", "kg/m^3", 0.0, 5.0),
+        ("road_grade", 0.0, "road grade angle theta (uphill > 0)", "rad", -0.5, 0.5),
+        ("rolling_speed_band", 0.01, "vehicle speed over which rolling resistance builds up "
+         "(smooth sign, keeps a car at rest at rest)", "m/s", 1e-5, 1.0),
+        ("friction_ratio", 1.2, "static over kinetic friction mu_s/mu_k", "1", 1.0, 3.0),
+        ("stick_band", 0.1, "Karnopp band DV: |slip| below which the clutch may stick",
+         "rad/s", 1e-6, 10.0),
+        ("clutch_torque_max", 400.0, "clutch actuator capacity limit", "N*m", 0.0, 1e4),
+        ("engine_torque_max", 150.0, "engine full-load torque (flat curve)", "N*m", 0.0, 1e4),
+        ("engine_torque_min", 0.0, "engine minimum torque (flat curve)", "N*m", -1e4, 1e4),
+        ("engine_stall_speed", 50.0, "engine stalls below this speed", "rad/s", 0.0, 1000.0),
+    )
+)
+
+# --------------------------------------------------------------------------- plant node
+PLANT: tuple[ParamSpec, ...] = (
+    _spec("time_mode", "realtime", "realtime: step on the wall clock; lockstep: publish /clock "
+          "and advance only when the controller has answered", read_only=True,
+          choices=("realtime", "lockstep")),
+    _spec("control_rate", 1000.0, "rate of state samples (one control period each)", "Hz",
+          min=10.0, max=10000.0, read_only=True),
+    _spec("integration_step", 2.5e-4, "fixed internal integration step (RK4); must divide the "
+          "control period", "s", min=1e-6, max=0.01, read_only=True),
+    _spec("initial_engine_speed", 100.0, "engine speed at start", "rad/s", min=0.0, max=1000.0,
+          read_only=True),
+    _spec("initial_vehicle_speed", 0.0, "vehicle speed at start (clutch side follows it)",
+          "m/s", min=0.0, max=100.0, read_only=True),
+    _spec("stop_time", 0.0, "simulation time at which the plant stops (0: never)", "s",
+          min=0.0, max=1e6),
+    _spec("lockstep_timeout", 0.5, "lockstep: re-send an unanswered state after this wall time",
+          "s", min=0.01, max=60.0),
+    _spec("command_timeout", 0.1, "realtime: commands older than this make the plant open the "
+          "clutch and hold idle (0: off)", "s", min=0.0, max=10.0),
+    _spec("safe_clutch_ramp", 2000.0, "rate at which the capacity falls to 0 when commands are "
+          "stale", "N*m/s", min=1.0, max=1e6),
+    _spec("idle_speed", 80.0, "engine speed the idle governor holds when commands are stale",
+          "rad/s", min=0.0, max=500.0),
+    _spec("idle_gain", 2.0, "idle governor gain", "N*m*s/rad", min=0.0, max=1000.0),
+    _spec("publish_signals", True, "also publish every signal as its own Float64/Bool topic",
+          read_only=True),
+)
+
+# --------------------------------------------------------------------------- controller node
+ANTIWINDUP = ("none", "back_calculation", "conditional_integration")
+
+
+def _pid_specs(prefix: str, p: float, i: float, d: float, u_max: float,
+               i_max: float, what: str) -> tuple[ParamSpec, ...]:
+    return (
+        _spec(f"{prefix}.p", p, f"{what} proportional gain", "1/s", min=0.0, max=1e4),
+        _spec(f"{prefix}.i", i, f"{what} integral gain", "1/s^2", min=0.0, max=1e4),
+        _spec(f"{prefix}.d", d, f"{what} derivative gain", "1", min=0.0, max=1e4),
+        _spec(f"{prefix}.i_clamp_min", -i_max, f"{what} integral term lower clamp", "rad/s^2",
+              min=-1e6, max=1e6),
+        _spec(f"{prefix}.i_clamp_max", i_max, f"{what} integral term upper clamp", "rad/s^2",
+              min=-1e6, max=1e6),
+        _spec(f"{prefix}.u_clamp_min", -u_max, f"{what} output lower clamp", "rad/s^2",
+              min=-1e6, max=1e6),
+        _spec(f"{prefix}.u_clamp_max", u_max, f"{what} output upper clamp", "rad/s^2",
+              min=-1e6, max=1e6),
+        _spec(f"{prefix}.antiwindup_strategy", "conditional_integration",
+              f"{what} anti-windup", choices=ANTIWINDUP),
+        _spec(f"{prefix}.tracking_time_constant", 0.05, f"{what} back-calculation tracking "
+              "time constant", "s", min=1e-4, max=100.0),
+        _spec(f"{prefix}.d_filter_time_constant", 0.005, f"{what} derivative low-pass time "
+              "constant (0: unfiltered)", "s", min=0.0, max=10.0),
+    )
+
+
+# Gains: paper section V (engine 0.875/0.012/0.017, slip 1.52/0.0085/0.018).
+CONTROLLER: tuple[ParamSpec, ...] = (
+    *_pid_specs("engine_pid", 0.875, 0.012, 0.017, 1000.0, 200.0, "engine-speed loop v1"),
+    *_pid_specs("slip_pid", 1.52, 0.0085, 0.018, 2000.0, 500.0, "slip-speed loop v2"),
+    _spec("slip_reference.gamma", 5.0, "decay rate of the slip reference "
+          "slip0*exp(-gamma*t)", "1/s", min=0.01, max=100.0),
+    _spec("slip_reference.feedforward", True, "add the reference slope to v2"),
+    _spec("engine_speed_reference", 100.0, "engine speed to hold during the engagement",
+          "rad/s", min=0.0, max=1000.0),
+    _spec("engine_speed_min", 90.0, "lower limit of the engine-speed command (no-kill)",
+          "rad/s", min=0.0, max=1000.0),
+    _spec("engine_drag_compensation", True, "add the model's engine friction b_e*omega_e "
+          "to T_e"),
+    _spec("lock_slip_threshold", 0.3, "|slip| below which the controller treats the clutch as "
+          "locked and clamps it", "rad/s", min=1e-4, max=50.0),
+    _spec("clutch_rate_max", 250.0, "rise rate limit of the capacity while slipping (actuator "
+          "rate; a faster rise kicks the 7-8 Hz driveline mode)", "N*m/s", min=1.0, max=1e6),
+    _spec("clamp_rate", 500.0, "capacity ramp after lock-up, towards clutch_torque_max",
+          "N*m/s", min=1.0, max=1e6),
+    _spec("feedback_timeout", 0.1, "feedback older than this makes the controller command "
+          "safe torques (0: off)", "s", min=0.0, max=10.0),
+    _spec("enabled", True, "false: command the clutch open and the engine to hold"),
+)
+
+SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {
+    "clutch_plant": VEHICLE + PLANT,
+    "clutch_controller": VEHICLE + CONTROLLER,
+}
+
+
+def specs_by_name(specs: Iterable[ParamSpec]) -> dict[str, ParamSpec]:
+    return {s.name: s for s in specs}
+
+
+def defaults(specs: Iterable[ParamSpec]) -> dict[str, ParamValue]:
+    return {s.name: (list(s.default) if isinstance(s.default, list) else s.default)
+            for s in specs}
+
+
+def check_consistency(values: Mapping[str, Any]) -> str | None:
+    """Cross-parameter rules on a complete set of values; None when consistent."""
+    for prefix in ("engine_pid", "slip_pid"):
+        for lo, hi in (("i_clamp_min", "i_clamp_max"), ("u_clamp_min", "u_clamp_max")):
+            a, b = values.get(f"{prefix}.{lo}"), values.get(f"{prefix}.{hi}")
+            if a is not None and b is not None and not a < b:
+                return f"{prefix}.{lo} ({a}) must be below {prefix}.{hi} ({b})"
+    lo, hi = values.get("vehicle.engine_torque_min"), values.get("vehicle.engine_torque_max")
+    if lo is not None and hi is not None and not lo < hi:
+        return f"vehicle.engine_torque_min ({lo}) must be below vehicle.engine_torque_max ({hi})"
+    ratios, gear = values.get("vehicle.gear_ratios"), values.get("vehicle.gear")
+    if ratios is not None and gear is not None and not 1 <= gear <= len(ratios):
+        return f"vehicle.gear {gear} does not exist (gear_ratios has {len(ratios)} gears)"
+    rate, step = values.get("control_rate"), values.get("integration_step")
+    if rate is not None and step is not None:
+        substeps = (1.0 / rate) / step
+        if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
+            return (f"integration_step {step} s must divide the control period "
+                    f"{1.0 / rate} s into a whole number of steps")
+    return None
+
+
+def validate_overrides(schema: str, overrides: Mapping[str, Any]) -> dict[str, ParamValue]:
+    """Defaults of ``schema`` with ``overrides`` applied; ParameterError names what is wrong."""
+    specs = specs_by_name(SCHEMAS[schema])
+    values = defaults(specs.values())
+    for name, value in overrides.items():
+        spec = specs.get(name)
+        if spec is None:
+            raise ParameterError(f"unknown parameter {name!r} for {schema}")
+        if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        reason = check_value(spec, value)
+        if reason:
+            raise ParameterError(reason)
+        values[name] = list(value) if isinstance(value, tuple) else value
+    reason = check_consistency(values)
+    if reason:
+        raise ParameterError(reason)
+    return values

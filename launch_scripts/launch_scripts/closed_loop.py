@@ -1,0 +1,151 @@
+"""Offline closed-loop simulation: the plant and controller classes the nodes use, no ROS.
+
+The loop is the one the rig runs in lockstep: at every control period the plant's sample k
+goes to the controller, whose command is held by the plant over [k, k+1]. A batch of rigs
+runs at once (the sweep); a single run is a batch of one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from clutch_bag.metrics import LaunchMetrics, launch_metrics
+from clutch_controller.decoupling import DecouplingController, Settings
+from clutch_controller.pid import Gains
+from clutch_msgs_config.config import Scenario, load_scenario
+from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+from clutch_msgs_config.vehicle import VehicleParams
+from clutch_plant.driveline import Driveline
+
+TRACE_SIGNALS: tuple[str, ...] = (
+    "time", "engine_speed", "clutch_speed", "gearbox_speed", "wheel_speed", "slip_speed",
+    "clutch_torque", "wheel_torque", "engine_torque", "clutch_capacity", "clutch_stuck",
+    "engine_stalled", "slip_speed_ref", "engine_speed_ref", "engine_torque_cmd",
+    "clutch_torque_cmd", "locked",
+)
+
+
+def _batched(objects: Sequence[Any], cls: type) -> Any:
+    """One dataclass whose fields are (N,) arrays where the batch differs, else scalars."""
+    kwargs = {}
+    for f in fields(cls):
+        column = [getattr(o, f.name) for o in objects]
+        if all(c == column[0] for c in column):
+            kwargs[f.name] = column[0]
+        elif isinstance(column[0], str):
+            raise ValueError(f"{f.name} must be the same for every run of a batch")
+        else:
+            kwargs[f.name] = np.array(column)
+    return cls(**kwargs)
+
+
+def _uniform(values: Sequence[Mapping[str, Any]], key: str) -> Any:
+    column = [v[key] for v in values]
+    if any(c != column[0] for c in column):
+        raise ValueError(f"{key} must be the same for every run of a batch")
+    return column[0]
+
+
+def simulate_batch(
+    plant_values: Sequence[Mapping[str, Any]],
+    controller_values: Sequence[Mapping[str, Any]] | None,
+    duration: float,
+    *,
+    open_loop: Mapping[str, Any] | None = None,
+    signals: Sequence[str] = TRACE_SIGNALS,
+) -> dict[str, np.ndarray]:
+    """Run N rigs for ``duration`` s; returns {signal: (N, samples)} (time is (samples,)).
+
+    ``plant_values`` / ``controller_values`` are validated parameter dicts of the two nodes
+    (see ``clutch_msgs_config.config.node_params``); ``open_loop`` replaces the controller by
+    fixed ``engine_torque`` and ``clutch_torque`` (N*m, scalars or (N,) arrays).
+    """
+    n = len(plant_values)
+    vehicles = [VehicleParams.from_values(v) for v in plant_values]
+    rate = float(_uniform(plant_values, "control_rate"))
+    plant = Driveline(
+        vehicles,
+        control_period=1.0 / rate,
+        integration_step=float(_uniform(plant_values, "integration_step")),
+        initial_engine_speed=np.array([v["initial_engine_speed"] for v in plant_values]),
+        initial_vehicle_speed=np.array([v["initial_vehicle_speed"] for v in plant_values]),
+    )
+    controller = None
+    if open_loop is None:
+        if controller_values is None or len(controller_values) != n:
+            raise ValueError("closed loop needs one controller parameter set per plant")
+        controller = DecouplingController(
+            [VehicleParams.from_values(v) for v in controller_values],
+            _batched([Settings.from_values(v) for v in controller_values], Settings),
+            _batched([Gains.from_values(v, "engine_pid") for v in controller_values], Gains),
+            _batched([Gains.from_values(v, "slip_pid") for v in controller_values], Gains),
+        )
+    samples = int(round(duration * rate)) + 1
+    out = {name: np.zeros((n, samples)) for name in signals if name != "time"}
+    out["time"] = np.arange(samples) / rate
+    for k in range(samples):
+        time = k / rate
+        row = {
+            "engine_speed": plant.engine_speed, "clutch_speed": plant.clutch_speed,
+            "gearbox_speed": plant.gearbox_speed, "wheel_speed": plant.wheel_speed,
+            "slip_speed": plant.slip_speed, "clutch_torque": plant.clutch_torque,
+            "wheel_torque": plant.wheel_torque, "engine_torque": plant.out[:, 2],
+            "clutch_capacity": plant.out[:, 3], "clutch_stuck": plant.stuck,
+            "engine_stalled": plant.stalled,
+        }
+        if controller is not None:
+            cmd = controller.step(time, plant.engine_speed, plant.clutch_speed,
+                                  plant.wheel_speed)
+            engine_cmd, clutch_cmd = cmd.engine_torque, cmd.clutch_torque
+            row.update(slip_speed_ref=cmd.slip_speed_ref, engine_speed_ref=cmd.engine_speed_ref,
+                       locked=cmd.locked)
+        else:
+            engine_cmd = np.broadcast_to(open_loop["engine_torque"], (n,))
+            clutch_cmd = np.broadcast_to(open_loop["clutch_torque"], (n,))
+            row.update(slip_speed_ref=np.nan, engine_speed_ref=np.nan, locked=False)
+        row.update(engine_torque_cmd=engine_cmd, clutch_torque_cmd=clutch_cmd)
+        for name, column in out.items():
+            if name != "time":
+                column[:, k] = row[name]
+        plant.step(engine_cmd, clutch_cmd)
+    return out
+
+
+@dataclass
+class Run:
+    """One simulated scenario: its parameters, its trace and its metrics."""
+
+    scenario: Scenario
+    plant_values: dict[str, Any]
+    controller_values: dict[str, Any]
+    trace: dict[str, np.ndarray]
+    metrics: LaunchMetrics
+
+
+def simulate(
+    scenario: Scenario | str = "standard_launch",
+    *,
+    files: Sequence[str] | None = None,
+    plant_overrides: Mapping[str, Any] | None = None,
+    controller_overrides: Mapping[str, Any] | None = None,
+    duration: float | None = None,
+) -> Run:
+    """Simulate one scenario offline and judge it."""
+    if isinstance(scenario, str):
+        scenario = load_scenario(scenario)
+    plant_values = scenario.params(PLANT_NODE, files, plant_overrides)
+    controller_values = scenario.params(CONTROLLER_NODE, files, {
+        **{k: v for k, v in (plant_overrides or {}).items() if k.startswith("vehicle.")},
+        **(controller_overrides or {}),
+    })
+    batch = simulate_batch([plant_values], [controller_values],
+                           duration if duration is not None else scenario.duration,
+                           open_loop=scenario.open_loop)
+    trace = {k: (v if v.ndim == 1 else v[0]) for k, v in batch.items()}
+    metrics = launch_metrics(trace, VehicleParams.from_values(plant_values),
+                             engine_speed_min=float(controller_values["engine_speed_min"]))
+    return Run(scenario, plant_values, controller_values, trace, metrics)
