@@ -11,7 +11,6 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
 import numpy as np
-
 from clutch_msgs_config.vehicle import VehicleParams
 
 LURCH_WINDOW = 0.02        # s of slip before lock-up fitted for the slip rate
@@ -39,7 +38,7 @@ class LaunchMetrics:
     peak_jerk: float                 # m/s^3, vehicle, after a 20 ms moving average
     accel_peak_to_peak: float | None  # m/s^2 in the second after lock-up
     judder_frequency: float | None   # Hz, spectral peak of wheel speed in 5-15 Hz during slip
-    judder_amplitude: float | None   # rad/s, amplitude of that peak
+    judder_amplitude: float | None   # rad/s, its amplitude (or the band's largest, if no peak)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -111,11 +110,12 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
     freq = amp = None
     start = int(round(JUDDER_SKIP / dt))
     stop = k_lock if k_lock is not None else len(time)
-    segment = wheel[start:stop]
-    if len(segment) >= int(round(0.7 / dt)):  # 0.3 s left after the filter's edges
-        # high-pass: remove a 0.2 s moving average (its first zero is at 5 Hz), drop its edges
-        width = int(round(1.0 / JUDDER_BAND[0] / dt))
-        residual = (segment - _moving_average(segment, width))[width:-width]
+    if stop - start >= int(round(0.3 / dt)):  # at least 0.3 s of slip: ~3 Hz resolution
+        # spectrum of the wheel *acceleration*: differentiating weights the oscillation by
+        # 2 pi f against the launch's slow trend, which a quadratic fit then removes
+        t_seg = time[start:stop] - time[start]
+        accel_seg = np.gradient(wheel[start:stop], t_seg)
+        residual = accel_seg - np.polyval(np.polyfit(t_seg, accel_seg, 2), t_seg)
         window = np.hanning(len(residual))
         n_fft = max(8192, 1 << int(np.ceil(np.log2(len(residual)))))
         spectrum = np.abs(np.fft.rfft(residual * window, n_fft)) * 2.0 / np.sum(window)
@@ -123,7 +123,11 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
         band = (freqs >= JUDDER_BAND[0]) & (freqs <= JUDDER_BAND[1])
         if np.any(band):
             i = int(np.argmax(np.where(band, spectrum, -1.0)))
-            freq, amp = float(freqs[i]), float(spectrum[i])
+            amp = float(spectrum[i] / (2.0 * np.pi * freqs[i]))  # back to wheel speed, rad/s
+            # a maximum on the band's edge is leakage of the trend, not a judder mode: the
+            # amplitude is then only an upper bound and no frequency is reported
+            if 0 < i < len(spectrum) - 1 and spectrum[i - 1] < spectrum[i] > spectrum[i + 1]:
+                freq = float(freqs[i])
 
     return LaunchMetrics(
         duration=float(time[-1] - time[0]), samples=len(time), t_lock=t_lock,

@@ -29,10 +29,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from clutch_controller.pid import Gains, Pid
 from clutch_msgs_config.vehicle import ROAD_FIELDS, VehicleParams, road_load, stacked
 
+from clutch_controller.pid import Gains, Pid
 
 # lock-up is declared only once the slip reference is below this many lock thresholds
 LOCK_REFERENCE_FACTOR = 10.0

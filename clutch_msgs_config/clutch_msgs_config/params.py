@@ -148,6 +148,9 @@ PLANT: tuple[ParamSpec, ...] = (
     _spec("idle_speed", 80.0, "engine speed the idle governor holds when commands are stale",
           "rad/s", min=0.0, max=500.0),
     _spec("idle_gain", 2.0, "idle governor gain", "N*m*s/rad", min=0.0, max=1000.0),
+    _spec("wait_for_subscribers", 0, "hold simulated time at 0 until the state topic has this "
+          "many subscribers (the launcher waits for the controller and the recorder)", "1",
+          min=0, max=100, read_only=True),
     _spec("publish_signals", True, "also publish every signal as its own Float64/Bool topic",
           read_only=True),
 )

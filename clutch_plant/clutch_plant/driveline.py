@@ -30,9 +30,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
-
 from clutch_msgs_config.vehicle import GRAVITY, KERNEL_FIELDS, VehicleParams
+from numba import njit
 
 N_STATES = 6
 ENGINE, CLUTCH, DAMPER, GEARBOX, SHAFT, WHEEL = range(N_STATES)
@@ -150,8 +149,7 @@ def advance(x, status, engine_cmd, capacity_cmd, params, dt, substeps, out):
                 xr[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             if stuck:
                 xr[CLUTCH] = xr[ENGINE]  # exact in theory; remove round-off drift
-            if xr[ENGINE] < 0.0:
-                xr[ENGINE] = 0.0  # the engine cannot turn backwards
+            xr[ENGINE] = max(xr[ENGINE], 0.0)  # the engine cannot turn backwards
             if xr[ENGINE] < p[P_STALL]:
                 status[r, STALLED] = 1.0
         engine_torque = 0.0 if status[r, STALLED] > 0.5 else demand

@@ -12,7 +12,6 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-
 from clutch_bag.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains

@@ -1,0 +1,225 @@
+"""Controller node: turns the plant's state into engine- and clutch-torque commands.
+
+Subscribes to ``/clutch_rig/state``; for every new sample (its ``seq``) it runs the
+decoupling controller once and publishes ``/clutch_rig/command`` (answering that ``seq``, the
+lockstep handshake) and ``/clutch_rig/controller_status``. A repeated ``seq`` (a lockstep
+re-send) gets the same command again without stepping the loops. Time is the plant's sample
+time, so runs are deterministic in lockstep and need no clock of the controller's own.
+
+Every gain, limit and reference is a parameter; changes through the parameter services
+(``ros2 param set``) act at the next sample. Safe reactions:
+- feedback stale for ``feedback_timeout`` (steady clock) or missing: the clutch is commanded
+  open and the engine torque to what holds its reference speed without load; the loops are
+  not stepped meanwhile (no wind-up) and the engagement restarts from the measured slip when
+  feedback returns (also when the plant restarts, or reports its own safe state);
+- a sample with non-finite speeds is refused (counted) and the last command is repeated.
+"""
+
+from __future__ import annotations
+
+import math
+import time as wall
+from array import array
+from dataclasses import replace
+
+from clutch_msgs_config.config import ConfigError
+from clutch_msgs_config.params import SCHEMAS, check_consistency
+from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
+from clutch_msgs_config.vehicle import VehicleParams
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from clutch_controller.decoupling import DecouplingController, Settings
+from clutch_controller.pid import Gains
+from clutch_msgs_config import interface as itf
+
+LOG_EVERY = 2.0
+SAFE_COMMAND_PERIOD = 0.01  # s between safe commands while feedback is stale
+
+
+def _layout(labels: tuple[str, ...]) -> list[MultiArrayDimension]:
+    return [MultiArrayDimension(label=",".join(labels), size=len(labels), stride=len(labels))]
+
+
+class ControllerNode(Node):
+    """The decoupling controller of SPEC §3 as a ROS 2 node."""
+
+    def __init__(self) -> None:
+        super().__init__(itf.CONTROLLER_NODE)
+        specs = SCHEMAS[itf.CONTROLLER_NODE]
+        values = declare_schema(self, specs)
+        reason = check_consistency(values)
+        if reason:
+            raise ConfigError(reason)
+        self.gate = ParameterGate(self, specs, values, self._on_params)
+        self.vehicle = VehicleParams.from_values(values)
+        self.controller = DecouplingController(
+            self.vehicle, Settings.from_values(values), Gains.from_values(values, "engine_pid"),
+            Gains.from_values(values, "slip_pid"))
+        self.counters = {"samples": 0, "refused_samples": 0, "resent": 0, "stale_events": 0,
+                         "restarts": 0}
+        self._last_log: dict[str, float] = {}
+        self._index: dict[str, int] | None = None
+        self._index_label = ""
+        self.last_seq: float | None = None
+        self.last_time: float | None = None
+        self.last_feedback = None  # monotonic time of the last good sample
+        self.feedback_stale = False
+        self.restart_pending = False
+        self.command_msg = Float64MultiArray()
+        self.command_msg.layout.dim = _layout(itf.COMMAND_LABELS)
+        self.status_msg = Float64MultiArray()
+        self.status_msg.layout.dim = _layout(itf.CONTROLLER_STATUS_LABELS)
+
+        qos = itf.ros_qos(itf.CONTROL_QOS)
+        self.command_pub = self.create_publisher(Float64MultiArray, itf.COMMAND_TOPIC, qos)
+        self.status_pub = self.create_publisher(Float64MultiArray,
+                                                itf.CONTROLLER_STATUS_TOPIC, qos)
+        self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
+        self.create_subscription(Float64MultiArray, itf.STATE_TOPIC, self._on_state, qos)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(SAFE_COMMAND_PERIOD, self._watchdog, clock=steady)
+        self.create_timer(1.0, self._diagnose, clock=steady)
+        self._diag_last = (wall.monotonic(), 0)
+        self.get_logger().info(
+            f"controller up: J_1 = {self.vehicle.reflected_inertia:.3f} kg m^2 (gear "
+            f"{self.vehicle.gear}), slip gamma = {values['slip_reference.gamma']} 1/s")
+
+    def _warn(self, kind: str, text: str) -> None:
+        now = wall.monotonic()
+        if now - self._last_log.get(kind, -math.inf) >= LOG_EVERY:
+            self._last_log[kind] = now
+            self.get_logger().warning(f"{text} ({self.counters.get(kind, 0)} so far)")
+
+    # ------------------------------------------------------------------ parameters
+    def _on_params(self, changed: dict) -> None:
+        values = self.gate.values
+        engine = Gains.from_values(values, "engine_pid")
+        slip = Gains.from_values(values, "slip_pid")
+        self.controller.set_gains(engine, slip)
+        was_enabled = bool(self.controller.settings.enabled)
+        self.controller.settings = replace(Settings.from_values(values))
+        if bool(values["enabled"]) and not was_enabled:
+            self.restart_pending = True  # a new engagement from the measured slip
+        self.get_logger().info(f"parameters in force: {changed}")
+
+    # ------------------------------------------------------------------ feedback
+    def _indices(self, msg: Float64MultiArray) -> dict[str, int] | None:
+        label = msg.layout.dim[0].label if msg.layout.dim else ""
+        if label != self._index_label:
+            labels = itf.labels_of(label)
+            missing = [n for n in ("seq", "time", "engine_speed", "clutch_speed", "wheel_speed")
+                       if n not in labels]
+            if missing:
+                return None
+            self._index = {name: i for i, name in enumerate(labels)}
+            self._index_label = label
+        return self._index
+
+    def _on_state(self, msg: Float64MultiArray) -> None:
+        index = self._indices(msg)
+        data = msg.data
+        if index is None or len(data) < len(index):
+            self.counters["refused_samples"] += 1
+            self._warn("refused_samples", "refused a state message without the rig's labels")
+            return
+        seq, time = data[index["seq"]], data[index["time"]]
+        speeds = (data[index["engine_speed"]], data[index["clutch_speed"]],
+                  data[index["wheel_speed"]])
+        if not all(math.isfinite(v) for v in (seq, time, *speeds)):
+            self.counters["refused_samples"] += 1
+            self._warn("refused_samples", "refused a state sample with non-finite values")
+            if self.controller.last is not None:
+                self._publish(self.last_seq if self.last_seq is not None else -1.0)
+            return
+        now = wall.monotonic()
+        if seq == self.last_seq and self.controller.last is not None:
+            self.counters["resent"] += 1
+            self._publish(seq)
+            return
+        plant_safe = "commands_stale" in index and data[index["commands_stale"]] > 0.5
+        restarted = self.last_time is not None and (time < self.last_time or seq < self.last_seq)
+        # the plant ran on without us (realtime) if its time moved by more than the timeout;
+        # a lockstep plant waits, so a wall-clock gap alone is no reason to restart
+        gap = (self.last_time is not None and self.gate.values["feedback_timeout"] > 0
+               and time - self.last_time > self.gate.values["feedback_timeout"])
+        if restarted or self.restart_pending or gap or plant_safe:
+            if self.last_time is not None:
+                self.counters["restarts"] += 1
+                reason = ("plant restarted" if restarted else "feedback back after a gap"
+                          if gap else "plant in its safe state" if plant_safe
+                          else "re-enabled")
+                self.get_logger().info(f"new engagement from the measured slip ({reason})")
+            self.controller.reset()
+            self.restart_pending = False
+        if self.feedback_stale:
+            self.feedback_stale = False
+        self.last_feedback = now
+        self.last_seq, self.last_time = seq, time
+        self.counters["samples"] += 1
+        self.controller.step(time, *speeds)
+        self._publish(seq)
+
+    def _publish(self, seq: float) -> None:
+        cmd = self.controller.last
+        self.command_msg.data = array("d", (seq, float(cmd.engine_torque[0]),
+                                            float(cmd.clutch_torque[0])))
+        self.command_pub.publish(self.command_msg)
+        self.status_msg.data = array("d", (
+            seq, self.last_time if self.last_time is not None else 0.0,
+            float(cmd.slip_speed_ref[0]), float(cmd.engine_speed_ref[0]), float(cmd.v1[0]),
+            float(cmd.v2[0]), float(cmd.locked[0]), float(self.feedback_stale)))
+        self.status_pub.publish(self.status_msg)
+
+    # ------------------------------------------------------------------ safety
+    def _watchdog(self) -> None:
+        timeout = self.gate.values["feedback_timeout"]
+        if timeout <= 0 or self.last_feedback is None:
+            return  # never had feedback: nothing to command yet (the plant holds safe)
+        if wall.monotonic() - self.last_feedback <= timeout:
+            return
+        if not self.feedback_stale:
+            self.feedback_stale = True
+            self.counters["stale_events"] += 1
+            self.get_logger().warning(f"feedback stale for more than {timeout} s: commanding "
+                                      "the clutch open")
+        hold = self.vehicle.engine_damping * float(self.gate.values["engine_speed_reference"])
+        self.command_msg.data = array("d", (-1.0, hold, 0.0))
+        self.command_pub.publish(self.command_msg)
+
+    def _diagnose(self) -> None:
+        now = wall.monotonic()
+        last_time, last_count = self._diag_last
+        rate = (self.counters["samples"] - last_count) / max(now - last_time, 1e-9)
+        self._diag_last = (now, self.counters["samples"])
+        status = DiagnosticStatus(name=f"{self.get_name()}: decoupling", hardware_id="sim")
+        if self.feedback_stale:
+            status.level, status.message = DiagnosticStatus.WARN, "feedback stale: clutch open"
+        elif self.last_feedback is None:
+            status.level, status.message = DiagnosticStatus.WARN, "no feedback yet"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "running"
+        locked = bool(self.controller.locked[0])
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ("loop_rate_hz", f"{rate:.1f}"), ("locked", locked),
+            ("feedback_stale", self.feedback_stale),
+            ("refused_parameter_sets", self.gate.refused),
+            ("pid_rejected_inputs",
+             self.controller.engine_pid.rejected + self.controller.slip_pid.rejected),
+            *self.counters.items())]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    code = run_node(ControllerNode, itf.CONTROLLER_NODE, args)
+    if args is None:
+        raise SystemExit(code)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

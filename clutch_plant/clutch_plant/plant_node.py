@@ -1,0 +1,309 @@
+"""Plant node: simulates the driveline and publishes it like a rig's sensors.
+
+Publishes ``/clutch_rig/state`` (labelled Float64MultiArray, every control period), the
+per-signal Float64/Bool topics, ``/clock`` in lockstep and ``/diagnostics`` at 1 Hz; takes
+``/clutch_rig/command`` (labelled Float64MultiArray) and the open-loop per-signal commands.
+
+Time modes (parameter ``time_mode``, read-only):
+- ``realtime``: a steady-clock timer steps the plant once per control period; late periods
+  are caught up (counted) so simulated time keeps pace with the wall clock.
+- ``lockstep``: the plant publishes ``/clock`` and state k, waits for the command answering
+  k (its ``seq``), then steps; an unanswered state is sent again after ``lockstep_timeout``.
+
+Bad commands never reach the integrator: non-finite values are refused (the last good command
+stays), values beyond the actuator limits are clamped; both are counted and logged at most
+once every 2 s. In realtime, commands older than ``command_timeout`` make the plant open the
+clutch (capacity ramps to 0 at ``safe_clutch_ramp``) and hold the engine at ``idle_speed``.
+"""
+
+from __future__ import annotations
+
+import math
+import time as wall
+from array import array
+
+from clutch_msgs_config.config import ConfigError
+from clutch_msgs_config.params import SCHEMAS, check_consistency
+from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
+from clutch_msgs_config.vehicle import VehicleParams
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
+
+from clutch_msgs_config import interface as itf
+from clutch_plant.driveline import Driveline
+
+LOG_EVERY = 2.0        # s between repeated warnings of one kind
+MAX_CATCH_UP = 50      # periods stepped in one tick before the plant gives up catching up
+
+
+class PlantNode(Node):
+    """The driveline of SPEC §2 as a ROS 2 node."""
+
+    def __init__(self) -> None:
+        super().__init__(itf.PLANT_NODE)
+        specs = SCHEMAS[itf.PLANT_NODE]
+        values = declare_schema(self, specs)
+        reason = check_consistency(values)
+        if reason:
+            raise ConfigError(reason)
+        self.gate = ParameterGate(self, specs, values, self._on_params)
+        self.values = self.gate.values
+        self.vehicle = VehicleParams.from_values(values)
+        self.period = 1.0 / values["control_rate"]
+        self.driveline = Driveline(
+            self.vehicle, control_period=self.period,
+            integration_step=values["integration_step"],
+            initial_engine_speed=values["initial_engine_speed"],
+            initial_vehicle_speed=values["initial_vehicle_speed"])
+        self.lockstep = values["time_mode"] == "lockstep"
+        self.done = Future()
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+
+        # commands held between updates (N*m) and the bookkeeping of their quality
+        self.engine_cmd = 0.0
+        self.clutch_cmd = 0.0
+        self.applied_clutch = 0.0
+        self.commanded = False
+        self.last_command_time = self._now()
+        self.stale = False
+        self.counters = {"rejected": 0, "clamped": 0, "out_of_step": 0, "late_periods": 0,
+                         "stale_events": 0, "resent": 0}
+        self._last_log: dict[str, float] = {}
+
+        control_qos = itf.ros_qos(itf.CONTROL_QOS)
+        self.state_pub = self.create_publisher(Float64MultiArray, itf.STATE_TOPIC, control_qos)
+        self.state_msg = Float64MultiArray()
+        self.state_msg.layout.dim = [MultiArrayDimension(
+            label=",".join(itf.STATE_LABELS), size=len(itf.STATE_LABELS),
+            stride=len(itf.STATE_LABELS))]
+        self.signal_pubs = {}
+        self.flag_pubs = {}
+        if values["publish_signals"]:
+            signal_qos = itf.ros_qos(itf.SIGNAL_QOS)
+            self.signal_pubs = {name: self.create_publisher(Float64, topic, signal_qos)
+                                for name, topic in itf.SIGNAL_TOPICS.items()}
+            self.flag_pubs = {name: self.create_publisher(Bool, topic, signal_qos)
+                              for name, topic in itf.FLAG_TOPICS.items()}
+        self.clock_pub = (self.create_publisher(ClockMsg, itf.CLOCK_TOPIC,
+                                                itf.ros_qos(itf.CLOCK_QOS))
+                          if self.lockstep else None)
+        self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
+
+        self.create_subscription(Float64MultiArray, itf.COMMAND_TOPIC, self._on_command,
+                                 control_qos)
+        self.create_subscription(Float64, itf.ENGINE_TORQUE_CMD_TOPIC,
+                                 lambda m: self._on_single(engine=m.data), control_qos)
+        self.create_subscription(Float64, itf.CLUTCH_TORQUE_CMD_TOPIC,
+                                 lambda m: self._on_single(clutch=m.data), control_qos)
+
+        self.seq = 0
+        self.ticks_done = 0
+        self.running = False
+        self.last_sent = self._now()
+        self._start_timer = self.create_timer(0.05, self._maybe_start, clock=self.steady)
+        self._maybe_start()
+        self.create_timer(1.0, self._diagnose, clock=self.steady)
+        self._diag_last = (self._now(), 0)
+        self.get_logger().info(
+            f"plant up: {values['time_mode']}, {values['control_rate']:.0f} Hz, gear "
+            f"{self.vehicle.gear} (i = {self.vehicle.ratio:.2f}), J_1 = "
+            f"{self.vehicle.reflected_inertia:.3f} kg m^2")
+
+    def _maybe_start(self) -> None:
+        """Start the simulation once enough subscribers listen to the state topic."""
+        if self.running:
+            return
+        wanted = self.values["wait_for_subscribers"]
+        if self.state_pub.get_subscription_count() < wanted:
+            return
+        self.running = True
+        self.destroy_timer(self._start_timer)
+        self.started = self._now()
+        if self.lockstep:
+            self.create_timer(self.values["lockstep_timeout"] / 4, self._resend,
+                              clock=self.steady)
+        else:
+            self.create_timer(self.period, self._tick, clock=self.steady)
+        self._publish()
+
+    # ------------------------------------------------------------------ helpers
+    def _now(self) -> float:
+        return wall.monotonic()
+
+    def _warn(self, kind: str, text: str) -> None:
+        now = self._now()
+        if now - self._last_log.get(kind, -math.inf) >= LOG_EVERY:
+            self._last_log[kind] = now
+            self.get_logger().warning(f"{text} ({self.counters.get(kind, 0)} so far)")
+
+    def _on_params(self, changed: dict) -> None:
+        self.values = self.gate.values
+        self.get_logger().info(f"parameters changed: {changed}")
+
+    # ------------------------------------------------------------------ commands
+    def _accept(self, engine: float | None, clutch: float | None) -> bool:
+        """Validate and hold new commands; False when refused."""
+        for value in (engine, clutch):
+            if value is not None and not math.isfinite(value):
+                self.counters["rejected"] += 1
+                self._warn("rejected", f"refused a non-finite torque command {value!r}")
+                return False
+        v = self.vehicle
+        if engine is not None:
+            held = min(max(engine, v.engine_torque_min), v.engine_torque_max)
+            if held != engine:
+                self.counters["clamped"] += 1
+                self._warn("clamped", f"engine torque {engine:.6g} N*m clamped to "
+                           f"[{v.engine_torque_min}, {v.engine_torque_max}]")
+            self.engine_cmd = held
+        if clutch is not None:
+            held = min(max(clutch, 0.0), v.clutch_torque_max)
+            if held != clutch:
+                self.counters["clamped"] += 1
+                self._warn("clamped", f"clutch torque {clutch:.6g} N*m clamped to "
+                           f"[0, {v.clutch_torque_max}]")
+            self.clutch_cmd = held
+        self.commanded = True
+        self.last_command_time = self._now()
+        if self.stale:
+            self.stale = False
+            self.get_logger().info("fresh commands: leaving the safe state")
+        return True
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        if self.done.done() or not self.running:
+            return
+        data = msg.data
+        if len(data) < len(itf.COMMAND_LABELS):
+            self.counters["rejected"] += 1
+            self._warn("rejected", f"refused a command with {len(data)} values "
+                       f"(expected {', '.join(itf.COMMAND_LABELS)})")
+            return
+        seq, engine, clutch = data[0], data[1], data[2]
+        if self.lockstep and seq != self.seq:
+            self.counters["out_of_step"] += 1
+            return
+        accepted = self._accept(engine, clutch)
+        if self.lockstep:  # a refused command still answers the handshake: the last good
+            self._advance(1)  # command is held for this period
+        elif not accepted:
+            return
+
+    def _on_single(self, engine: float | None = None, clutch: float | None = None) -> None:
+        self._accept(engine, clutch)
+
+    def _effective(self) -> tuple[float, float]:
+        """Commands the integrator gets this period (safe values when stale)."""
+        v = self.vehicle
+        timeout = self.values["command_timeout"]
+        stale = (not self.lockstep and timeout > 0
+                 and self._now() - self.last_command_time > timeout)
+        if stale and not self.stale and self.commanded:
+            self.counters["stale_events"] += 1
+            self.get_logger().warning(
+                f"commands stale for more than {timeout} s: opening the clutch, engine to idle")
+        self.stale = stale and self.commanded
+        if not self.commanded or self.stale:
+            target = (self.values["initial_engine_speed"] if not self.commanded
+                      else self.values["idle_speed"])
+            speed = float(self.driveline.engine_speed[0])
+            engine = (v.engine_damping * speed + self.values["idle_gain"] * (target - speed))
+            engine = min(max(engine, v.engine_torque_min), v.engine_torque_max)
+            clutch = max(0.0, self.applied_clutch - self.values["safe_clutch_ramp"]
+                         * self.period)
+            return engine, clutch
+        return self.engine_cmd, self.clutch_cmd
+
+    # ------------------------------------------------------------------ stepping
+    def _advance(self, periods: int) -> None:
+        for _ in range(periods):
+            engine, clutch = self._effective()
+            self.applied_clutch = clutch
+            self.driveline.step(engine, clutch)
+            self.seq += 1
+            self._publish()
+            stop = self.values["stop_time"]
+            if stop > 0 and self.driveline.time >= stop - 1e-9:
+                if not self.done.done():
+                    self.get_logger().info(f"stop_time {stop} s reached")
+                    self.done.set_result(True)
+                return
+
+    def _tick(self) -> None:
+        if self.done.done():
+            return
+        due = int((self._now() - self.started) / self.period)
+        behind = due - self.ticks_done
+        if behind <= 0:
+            return
+        if behind > 1:
+            self.counters["late_periods"] += behind - 1
+        if behind > MAX_CATCH_UP:  # a long stall of the machine: resynchronise
+            self._warn("late_periods", f"{behind} periods late; resynchronising")
+            self.ticks_done = due - 1
+            behind = 1
+        self.ticks_done += behind
+        self._advance(behind)
+
+    def _resend(self) -> None:
+        if self.done.done():
+            return
+        if self._now() - self.last_sent >= self.values["lockstep_timeout"]:
+            self.counters["resent"] += 1
+            self._publish()
+
+    def _publish(self) -> None:
+        s = self.driveline.sample()
+        if self.clock_pub is not None:
+            clock = ClockMsg()
+            nanoseconds = int(round(s.time * 1e9))
+            clock.clock.sec, clock.clock.nanosec = divmod(nanoseconds, 1_000_000_000)
+            self.clock_pub.publish(clock)
+        self.state_msg.data = array("d", (
+            float(self.seq), s.time, s.engine_speed, s.clutch_speed, s.gearbox_speed,
+            s.wheel_speed, s.slip_speed, s.clutch_torque, s.wheel_torque, s.engine_torque,
+            s.clutch_capacity, float(s.clutch_stuck), float(s.engine_stalled),
+            float(self.stale)))
+        self.state_pub.publish(self.state_msg)
+        for name, pub in self.signal_pubs.items():
+            pub.publish(Float64(data=getattr(s, name)))
+        for name, pub in self.flag_pubs.items():
+            pub.publish(Bool(data=getattr(s, name)))
+        if self.lockstep:
+            self.last_sent = self._now()
+
+    def _diagnose(self) -> None:
+        now = self._now()
+        last_time, last_seq = self._diag_last
+        rate = (self.seq - last_seq) / max(now - last_time, 1e-9)
+        self._diag_last = (now, self.seq)
+        s = self.driveline.sample()
+        status = DiagnosticStatus(name=f"{self.get_name()}: driveline", hardware_id="sim")
+        if s.engine_stalled:
+            status.level, status.message = DiagnosticStatus.ERROR, "engine stalled"
+        elif self.stale:
+            status.level, status.message = DiagnosticStatus.WARN, "commands stale: safe state"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "running"
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ("loop_rate_hz", f"{rate:.1f}"), ("sim_time_s", f"{s.time:.3f}"),
+            ("clutch_stuck", s.clutch_stuck), ("engine_stalled", s.engine_stalled),
+            ("commands_stale", self.stale), *self.counters.items())]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    code = run_node(PlantNode, itf.PLANT_NODE, args)
+    if args is None:
+        raise SystemExit(code)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,233 @@
+"""Rig launcher: plant, controller and recorder as separate processes, then the report.
+
+What ``ros2 launch launch_scripts rig.launch.py`` does on a ROS 2 install, for machines
+without the ROS CLI: ``clutch-rig --scenario standard_launch [--mode lockstep|realtime]``
+resolves the scenario's parameters (checked before anything starts), writes them to the run
+folder as a ROS 2 parameter file, starts each node the way ``ros2 run`` finds it
+(``<prefix>/lib/<package>/<executable>``), waits for the plant to reach the scenario's
+duration, stops the others with SIGINT, and prints the report of the recorded bag beside the
+offline simulator's figures for the same scenario. Ctrl-C stops everything cleanly.
+
+Discovery stays on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
+environment says otherwise; ``--domain-id`` isolates parallel rigs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time as wall
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+from clutch_msgs_config.config import ConfigError, load_scenario
+from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+
+EXIT_CONFIG = 2
+EXIT_RUN_FAILED = 1
+
+
+def find_executable(package: str, executable: str) -> list[str]:
+    """The command ``ros2 run package executable`` would start."""
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    for prefix in prefixes:
+        candidate = Path(prefix) / "lib" / package / executable
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            return [str(candidate)]
+    module = {"plant_node": "clutch_plant.plant_node",
+              "controller_node": "clutch_controller.controller_node",
+              "recorder": "clutch_bag.recorder", "player": "clutch_bag.player"}[executable]
+    return [sys.executable, "-m", module]
+
+
+def rig_environment(domain_id: int | None = None) -> dict[str, str]:
+    """Environment for the rig's processes: this host only, own domain if given."""
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def write_params_file(path: Path, nodes: Mapping[str, Mapping[str, Any]]) -> Path:
+    """A ROS 2 parameter file with every node's resolved values (nested by dots)."""
+    doc = {}
+    for node, values in nodes.items():
+        tree: dict[str, Any] = {}
+        for name, value in values.items():
+            parts = name.split(".")
+            branch = tree
+            for part in parts[:-1]:
+                branch = branch.setdefault(part, {})
+            branch[parts[-1]] = value
+        doc[node] = {"ros__parameters": tree}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+class Rig:
+    """The processes of one run; ``stop()`` ends them in order, SIGINT first."""
+
+    def __init__(self, env: dict[str, str], log_dir: Path) -> None:
+        self.env = env
+        self.log_dir = log_dir
+        self.processes: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, command: Sequence[str]) -> subprocess.Popen:
+        log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - lives with the process
+        process = subprocess.Popen(list(command), env=self.env, stdout=log,
+                                   stderr=subprocess.STDOUT, start_new_session=True)
+        self.processes[name] = process
+        return process
+
+    def stop(self, *names: str, timeout: float = 10.0) -> None:
+        for name in names or list(self.processes):
+            process = self.processes.get(name)
+            if process is None or process.poll() is not None:
+                continue
+            process.send_signal(signal.SIGINT)
+            try:
+                process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                process.terminate()
+                try:
+                    process.wait(3)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+
+    def tail(self, name: str, lines: int = 5) -> str:
+        path = self.log_dir / f"{name}.log"
+        text = path.read_text(errors="replace").strip().splitlines() if path.exists() else []
+        return "\n".join(text[-lines:])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="clutch-rig", description=__doc__.split("\n")[0])
+    parser.add_argument("--scenario", default="standard_launch",
+                        help="scenario name or YAML path (default standard_launch)")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                        help="lockstep: deterministic, faster than real time (default); "
+                        "realtime: the plant steps on the wall clock")
+    parser.add_argument("--duration", type=float, help="seconds of simulated time")
+    parser.add_argument("--params-file", action="append", default=[],
+                        help="extra ROS 2 parameter file(s), applied over the defaults")
+    parser.add_argument("--set", action="append", default=[], metavar="NODE:NAME=VALUE",
+                        help="one parameter, e.g. clutch_controller:slip_pid.p=2.0")
+    parser.add_argument("--runs-dir", default="runs", help="where run folders go")
+    parser.add_argument("--no-record", action="store_true", help="do not keep a bag")
+    parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for this rig")
+    parser.add_argument("--timeout", type=float, default=120.0,
+                        help="wall seconds to wait for the plant before giving up")
+    return parser
+
+
+def _parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
+    sets: dict[str, dict[str, Any]] = {PLANT_NODE: {}, CONTROLLER_NODE: {}}
+    for item in items:
+        node, sep, rest = item.partition(":")
+        name, eq, raw = rest.partition("=")
+        if not sep or not eq or node not in sets:
+            raise ConfigError(f"--set {item!r}: expected {PLANT_NODE}|{CONTROLLER_NODE}:"
+                              "NAME=VALUE")
+        sets[node][name] = yaml.safe_load(raw)
+    return sets
+
+
+def main(args: list[str] | None = None) -> int:
+    options = build_parser().parse_args(args)
+    files = None
+    try:
+        from clutch_msgs_config.config import default_param_files
+
+        files = [*default_param_files(), *map(Path, options.params_file)]
+        scenario = load_scenario(options.scenario)
+        sets = _parse_sets(options.set)
+        duration = options.duration or scenario.duration
+        plant = scenario.params(PLANT_NODE, files, {
+            **sets[PLANT_NODE], "time_mode": options.mode, "stop_time": duration,
+            "wait_for_subscribers": 1 if options.no_record else 2})
+        vehicle_sets = {k: v for k, v in sets[PLANT_NODE].items() if k.startswith("vehicle.")}
+        controller = scenario.params(CONTROLLER_NODE, files,
+                                     {**vehicle_sets, **sets[CONTROLLER_NODE]})
+    except ConfigError as exc:
+        print(f"clutch-rig: configuration error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    if scenario.open_loop is not None:
+        print("clutch-rig: open-loop scenarios run offline only (clutch-sim); over ROS 2 "
+              "publish the torques on /clutch_rig/*_torque_cmd", file=sys.stderr)
+        return EXIT_CONFIG
+
+    stamp = wall.strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(options.runs_dir) / f"{stamp}_{scenario.name}_{options.mode}"
+    if options.no_record:
+        run_dir = Path(tempfile.mkdtemp(prefix="clutch-rig-"))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    params_file = write_params_file(run_dir / "params.yaml",
+                                    {PLANT_NODE: plant, CONTROLLER_NODE: controller})
+    bag_dir = run_dir / "bag"
+    env = rig_environment(options.domain_id)
+    rig = Rig(env, run_dir)
+    sim = ["-p", "use_sim_time:=true"] if options.mode == "lockstep" else []
+    ros_args = ["--ros-args", "--params-file", str(params_file)]
+    print(f"clutch-rig: {scenario.name}, {options.mode}, {duration} s -> {run_dir}",
+          flush=True)
+    interrupted = False
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    started = wall.monotonic()
+    try:
+        recorder = [*find_executable("clutch_bag", "recorder"), "-o", str(bag_dir)]
+        rig.start("recorder", [*recorder, "--ros-args", *sim] if sim else recorder)
+        rig.start("controller", [*find_executable("clutch_controller", "controller_node"),
+                                 *ros_args, *sim])
+        plant_process = rig.start("plant", [*find_executable("clutch_plant", "plant_node"),
+                                            *ros_args])
+        try:
+            plant_process.wait(options.timeout + duration)
+        except subprocess.TimeoutExpired:
+            print(f"clutch-rig: the plant did not finish within {options.timeout + duration} s"
+                  f"; stopping\n{rig.tail('plant')}", file=sys.stderr)
+            rig.stop()
+            return EXIT_RUN_FAILED
+    except KeyboardInterrupt:
+        interrupted = True
+        print("clutch-rig: interrupted, stopping the rig", file=sys.stderr)
+    finally:
+        rig.stop("plant", "controller")
+        wall.sleep(0.3)  # the last messages reach the recorder
+        rig.stop("recorder")
+        signal.signal(signal.SIGINT, previous)
+    elapsed = wall.monotonic() - started
+    for name, process in rig.processes.items():
+        if process.returncode not in (0, -signal.SIGINT) and not interrupted:
+            print(f"clutch-rig: {name} exited with {process.returncode}:\n{rig.tail(name)}",
+                  file=sys.stderr)
+            return EXIT_RUN_FAILED
+    print(f"clutch-rig: run finished in {elapsed:.1f} s wall", flush=True)
+    from clutch_bag import report
+
+    code = report.main([str(bag_dir), "-o", str(run_dir)])
+    if code == 0:
+        from clutch_bag.metrics import format_metrics
+
+        from launch_scripts.closed_loop import simulate
+
+        offline = simulate(scenario, files=files, plant_overrides=sets[PLANT_NODE],
+                           controller_overrides=sets[CONTROLLER_NODE], duration=duration)
+        print(format_metrics(offline.metrics, "\noffline simulator, same scenario (no ROS)"))
+    if options.no_record:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
