@@ -13,17 +13,18 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/clutch_msgs_config']),
         ('share/clutch_msgs_config', ['package.xml']),
         ('share/' + package_name + '/config', glob(package_name + '/config/*.yaml')),
-        ('share/' + package_name + '/config/scenarios', glob(package_name + '/config/scenarios/*.yaml')),
+        ("share/" + package_name + "/config/scenarios",
+         glob(package_name + "/config/scenarios/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="clutch rig maintainers",
     maintainer_email="maintainers@clutch-rig.invalid",
-    description="Interface contract of the clutch rig: topics, QoS, units, parameter schema, YAML configs.",
+    description="Clutch rig interface contract: topics, QoS, units, parameter schema, YAML.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            
+
         ],
     },
 )

@@ -17,7 +17,7 @@ setup(
     zip_safe=False,
     maintainer="clutch rig maintainers",
     maintainer_email="maintainers@clutch-rig.invalid",
-    description="Launch files and the rig launcher for the clutch rig (ros2 launch and plain processes).",
+    description="Launch files and the rig launcher of the clutch rig.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
 from clutch_msgs_config.vehicle import VehicleParams
 
 LURCH_WINDOW = 0.02        # s of slip before lock-up fitted for the slip rate

@@ -21,7 +21,6 @@ import re
 import sys
 from pathlib import Path
 
-from clutch_msgs_config.ros_params import run_node
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -30,6 +29,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from clutch_bag.bag import BagError, BagWriter, qos_dict
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.ros_params import run_node
 
 RECORDER_NODE = "clutch_recorder"
 DEFAULT_TOPICS = (*itf.rig_topics(), itf.CLOCK_TOPIC, itf.DIAGNOSTICS_TOPIC,
@@ -79,9 +79,7 @@ class RecorderNode(Node):
     def _wanted(self, topic: str) -> bool:
         if self.topics is not None and topic not in self.topics:
             return False
-        if self.regex is not None and not self.regex.search(topic):
-            return False
-        return True
+        return self.regex is None or bool(self.regex.search(topic))
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
@@ -148,7 +146,8 @@ class RecorderNode(Node):
             result = future.result()
             if result is None:
                 return
-            values = {n: parameter_value_to_python(v) for n, v in zip(names, result.values)}
+            values = {n: parameter_value_to_python(v)
+                      for n, v in zip(names, result.values, strict=False)}
             values = {n: (list(v) if not isinstance(v, str | bytes) and hasattr(v, "__len__")
                           else v) for n, v in values.items()}
             self.writer.add_parameters(node, values)

@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from clutch_msgs_config.vehicle import VehicleParams
 
 from clutch_bag.bag import Bag, BagError, read_bag
 from clutch_bag.metrics import LaunchMetrics, format_metrics, launch_metrics
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.vehicle import VehicleParams
 
 REPORT_TOPICS = (itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC,
                  itf.PARAMETER_EVENTS_TOPIC)
@@ -97,7 +97,7 @@ def parameter_changes(bag: Bag) -> list[dict[str, Any]]:
         for param in list(event.new_parameters) + list(event.changed_parameters):
             v = param.value
             value = {1: v.bool_value, 2: v.integer_value, 3: v.double_value,
-                     4: v.string_value}.get(v.type, None)
+                     4: v.string_value}.get(v.type)
             if v.type == 8:
                 value = list(v.double_array_value)
             changes.append({"log_time": message.log_time_ns * 1e-9, "node": event.node,
@@ -197,7 +197,7 @@ def plot(reports: Sequence[RunReport], out_dir: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(8, 4.5))
         for k, report in enumerate(reports):
             tr = report.trace
-            for (key, label), color in zip(series, ("C0", "C1", "C2")):
+            for (key, label), color in zip(series, ("C0", "C1", "C2"), strict=False):
                 if key in tr and np.any(np.isfinite(tr[key])):
                     tag = f"{label} ({report.bag.name})" if len(reports) > 1 else label
                     ax.plot(tr["time"], tr[key], styles[k % 4], color=color, label=tag, lw=1.2)

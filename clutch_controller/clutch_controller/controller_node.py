@@ -22,10 +22,6 @@ import time as wall
 from array import array
 from dataclasses import replace
 
-from clutch_msgs_config.config import ConfigError
-from clutch_msgs_config.params import SCHEMAS, check_consistency
-from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
-from clutch_msgs_config.vehicle import VehicleParams
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -34,6 +30,10 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.config import ConfigError
+from clutch_msgs_config.params import SCHEMAS, check_consistency
+from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
+from clutch_msgs_config.vehicle import VehicleParams
 
 LOG_EVERY = 2.0
 SAFE_COMMAND_PERIOD = 0.01  # s between safe commands while feedback is stale

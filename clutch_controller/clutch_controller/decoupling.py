@@ -29,9 +29,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from clutch_msgs_config.vehicle import ROAD_FIELDS, VehicleParams, road_load, stacked
 
 from clutch_controller.pid import Gains, Pid
+from clutch_msgs_config.vehicle import ROAD_FIELDS, VehicleParams, road_load, stacked
 
 # lock-up is declared only once the slip reference is below this many lock thresholds
 LOCK_REFERENCE_FACTOR = 10.0
@@ -48,7 +48,7 @@ class Settings:
     engine_drag_compensation: Any = True
     lock_slip_threshold: Any = 0.3        # rad/s
     clamp_rate: Any = 500.0               # N*m/s
-    clutch_rate_max: Any = 250.0          # N*m/s, rise rate of the capacity while slipping
+    clutch_rate_max: Any = 120.0          # N*m/s, rise rate of the capacity while slipping
     enabled: Any = True
 
     @classmethod
@@ -112,6 +112,7 @@ class DecouplingController:
         self.prev_time: float | None = None
         self.initial_slip = np.zeros(self.shape)
         self.slip_ref = np.zeros(self.shape)
+        self.reference_rate = np.ones(self.shape)
         self.locked = np.zeros(self.shape, dtype=bool)
         self.capacity = np.zeros(self.shape)
         self.last: Command | None = None
@@ -143,7 +144,8 @@ class DecouplingController:
         self.prev_time = time
         enabled = np.broadcast_to(np.asarray(s.enabled, bool), self.shape)
 
-        slip_ref = self.slip_ref * np.exp(-np.asarray(s.gamma) * max(dt, 0.0))
+        slip_ref = self.slip_ref * np.exp(-np.asarray(s.gamma) * self.reference_rate
+                                          * max(dt, 0.0))
         slip_ref_slope = np.where(s.feedforward, -np.asarray(s.gamma) * slip_ref, 0.0)
         engine_ref = np.broadcast_to(
             np.maximum(s.engine_speed_reference, s.engine_speed_min), self.shape)
@@ -183,10 +185,14 @@ class DecouplingController:
         v2_applied = v1_applied - (clutch_torque - load) / j1
         self.engine_pid.track(v1_applied)
         self.slip_pid.track(np.where(slipping, v2_applied, self.slip_pid.output))
-        # reference governor: where the clutch could not deliver the demanded slip rate, the
-        # reference restarts its decay from the measured slip instead of running away from it
-        limited = slipping & (np.abs(v2_applied - v2) > 1e-9) & (np.abs(slip) > np.abs(slip_ref))
-        self.slip_ref = np.where(limited, slip, slip_ref)
+        # reference governor: where the limits deliver only part of the demanded slip rate,
+        # the reference's clock runs at that fraction, so it waits for the clutch instead of
+        # running away from it (a ratio of commands, not of noisy measurements)
+        demanded = np.abs(v2) > 1e-9
+        fraction = np.clip(np.divide(v2_applied, v2, out=np.ones(self.shape), where=demanded),
+                           0.0, 1.0)
+        self.reference_rate = np.where(slipping & demanded, fraction, 1.0)
+        self.slip_ref = slip_ref
 
         self.last = Command(engine_torque=engine_sat, clutch_torque=clutch_torque,
                             slip_speed_ref=slip_ref, engine_speed_ref=engine_ref,

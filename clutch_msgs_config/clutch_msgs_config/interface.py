@@ -101,10 +101,11 @@ class QosSpec:
     durability: str = "volatile"
 
 
-# Depth >= 2 removes the ~1 % drops a depth-1 queue shows at 1 kHz (SPEC §6); 10 leaves room
-# for a late executor without letting stale samples pile up.
-CONTROL_QOS = QosSpec(depth=10)
-SIGNAL_QOS = QosSpec(depth=10)
+# Depth >= 2 removes the ~1 % drops a depth-1 queue shows at 1 kHz (SPEC §6). A reliable
+# writer keeps its last `depth` samples for readers that have not acknowledged them yet: 100
+# (0.1 s at 1 kHz) lets a busy recorder catch up without a loss.
+CONTROL_QOS = QosSpec(depth=100)
+SIGNAL_QOS = QosSpec(depth=100)
 CLOCK_QOS = QosSpec(depth=10, reliability="best_effort")
 
 TOPIC_TYPES: dict[str, str] = {

@@ -197,7 +197,7 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "to T_e"),
     _spec("lock_slip_threshold", 0.3, "|slip| below which the controller treats the clutch as "
           "locked and clamps it", "rad/s", min=1e-4, max=50.0),
-    _spec("clutch_rate_max", 250.0, "rise rate limit of the capacity while slipping (actuator "
+    _spec("clutch_rate_max", 120.0, "rise rate limit of the capacity while slipping (actuator "
           "rate; a faster rise kicks the 7-8 Hz driveline mode)", "N*m/s", min=1.0, max=1e6),
     _spec("clamp_rate", 500.0, "capacity ramp after lock-up, towards clutch_torque_max",
           "N*m/s", min=1.0, max=1e6),

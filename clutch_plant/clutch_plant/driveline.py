@@ -30,8 +30,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from clutch_msgs_config.vehicle import GRAVITY, KERNEL_FIELDS, VehicleParams
 from numba import njit
+
+from clutch_msgs_config.vehicle import GRAVITY, KERNEL_FIELDS, VehicleParams
 
 N_STATES = 6
 ENGINE, CLUTCH, DAMPER, GEARBOX, SHAFT, WHEEL = range(N_STATES)

@@ -22,10 +22,6 @@ import math
 import time as wall
 from array import array
 
-from clutch_msgs_config.config import ConfigError
-from clutch_msgs_config.params import SCHEMAS, check_consistency
-from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
-from clutch_msgs_config.vehicle import VehicleParams
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -34,6 +30,10 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
 
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.config import ConfigError
+from clutch_msgs_config.params import SCHEMAS, check_consistency
+from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
+from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
 
 LOG_EVERY = 2.0        # s between repeated warnings of one kind
@@ -59,6 +59,7 @@ class PlantNode(Node):
             integration_step=values["integration_step"],
             initial_engine_speed=values["initial_engine_speed"],
             initial_vehicle_speed=values["initial_vehicle_speed"])
+        Driveline(self.vehicle).step(0.0, 0.0)  # compile (or load) the kernel before time runs
         self.lockstep = values["time_mode"] == "lockstep"
         self.done = Future()
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)

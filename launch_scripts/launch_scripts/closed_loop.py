@@ -12,6 +12,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+
 from clutch_bag.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
@@ -85,9 +86,10 @@ def simulate_batch(
         )
     samples = int(round(duration * rate)) + 1
     out = {name: np.zeros((n, samples)) for name in signals if name != "time"}
-    out["time"] = np.arange(samples) / rate
+    out["time"] = np.zeros(samples)
     for k in range(samples):
-        time = k / rate
+        time = plant.time  # the plant's clock, exactly as the plant node stamps its samples
+        out["time"][k] = time
         row = {
             "engine_speed": plant.engine_speed, "clutch_speed": plant.clutch_speed,
             "gearbox_speed": plant.gearbox_speed, "wheel_speed": plant.wheel_speed,

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
 from clutch_msgs_config.config import ConfigError, load_scenario
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 
@@ -218,7 +219,6 @@ def main(args: list[str] | None = None) -> int:
     code = report.main([str(bag_dir), "-o", str(run_dir)])
     if code == 0:
         from clutch_bag.metrics import format_metrics
-
         from launch_scripts.closed_loop import simulate
 
         offline = simulate(scenario, files=files, plant_overrides=sets[PLANT_NODE],

@@ -14,7 +14,7 @@ clutch_controller:
     engine_speed_min: 90.0         # rad/s
     engine_drag_compensation: true
     lock_slip_threshold: 0.3       # rad/s
-    clutch_rate_max: 250.0         # N*m/s
+    clutch_rate_max: 120.0         # N*m/s, capacity rise rate (not in the paper: see docs)
     clamp_rate: 500.0              # N*m/s
     feedback_timeout: 0.1          # s
     enabled: true

@@ -1,0 +1,33 @@
+# Two commands on a fresh machine: `make run` (a recorded closed-loop engagement and its
+# report) and `make test` (the whole suite). Both create the environment when it is missing.
+PYTHON ?= python3
+VENV ?= .venv
+PACKAGES := clutch_msgs_config clutch_plant clutch_controller clutch_bag launch_scripts
+BIN := $(VENV)/lib/launch_scripts
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+.PHONY: env run test lint bench clean
+
+$(VENV)/.installed: requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py)
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q -r requirements.txt
+	for p in $(PACKAGES); do $(VENV)/bin/pip install -q --no-deps --no-build-isolation -e $$p || exit 1; done
+	touch $@
+
+env: $(VENV)/.installed
+
+run: env
+	$(BIN)/clutch-rig --scenario standard_launch
+
+test: env
+	$(VENV)/bin/python -m pytest -q
+
+lint: env
+	$(VENV)/bin/ruff check .
+
+bench: env
+	$(VENV)/bin/python benchmarks/bench_bag.py
+	$(VENV)/bin/python benchmarks/bench_sweep.py
+
+clean:
+	rm -rf $(VENV) build install log runs

@@ -1,0 +1,143 @@
+"""``clutch-param``: ``ros2 param`` for machines without the ROS CLI.
+
+``clutch-param set /clutch_controller slip_pid.p 2.0`` calls the node's ``set_parameters``
+service exactly as ``ros2 param set`` does (the value is read as YAML, so ``2`` is an integer
+and ``2.0`` a double, and a node refuses the wrong type); ``get``, ``list``, ``describe`` and
+``dump`` call the other parameter services. Exit code 1 when the node refuses, with its
+reason; 2 when the node is not there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import yaml
+
+SERVICE_TIMEOUT = 5.0  # s
+
+
+def _value_msg(value):
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+
+    msg = ParameterValue()
+    if isinstance(value, bool):
+        msg.type, msg.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        msg.type, msg.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        msg.type, msg.double_value = ParameterType.PARAMETER_DOUBLE, value
+    elif isinstance(value, list) and value and all(isinstance(v, float) for v in value):
+        msg.type, msg.double_array_value = ParameterType.PARAMETER_DOUBLE_ARRAY, value
+    elif isinstance(value, list) and value and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value):
+        msg.type, msg.integer_array_value = ParameterType.PARAMETER_INTEGER_ARRAY, value
+    else:
+        msg.type, msg.string_value = ParameterType.PARAMETER_STRING, str(value)
+    return msg
+
+
+class ParamClient:
+    """Calls one node's parameter services from a short-lived rclpy node."""
+
+    def __init__(self, node_name: str) -> None:
+        import rclpy
+
+        self.rclpy = rclpy
+        self.target = node_name if node_name.startswith("/") else f"/{node_name}"
+        self.node = rclpy.create_node("clutch_param_client")
+
+    def call(self, srv_type, name: str, request):
+        client = self.node.create_client(srv_type, f"{self.target}/{name}")
+        if not client.wait_for_service(timeout_sec=SERVICE_TIMEOUT):
+            raise LookupError(f"node {self.target} not found (no {name} service)")
+        future = client.call_async(request)
+        self.rclpy.spin_until_future_complete(self.node, future, timeout_sec=SERVICE_TIMEOUT)
+        if not future.done() or future.result() is None:
+            raise LookupError(f"{self.target}/{name} did not answer")
+        return future.result()
+
+    def set(self, name: str, value) -> tuple[bool, str]:
+        from rcl_interfaces.msg import Parameter
+        from rcl_interfaces.srv import SetParameters
+
+        request = SetParameters.Request(parameters=[Parameter(name=name,
+                                                              value=_value_msg(value))])
+        result = self.call(SetParameters, "set_parameters", request).results[0]
+        return result.successful, result.reason
+
+    def get(self, names: list[str]) -> list:
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        response = self.call(GetParameters, "get_parameters", GetParameters.Request(names=names))
+        return [parameter_value_to_python(v) for v in response.values]
+
+    def list(self) -> list[str]:
+        from rcl_interfaces.srv import ListParameters
+
+        return sorted(self.call(ListParameters, "list_parameters",
+                                ListParameters.Request()).result.names)
+
+    def describe(self, names: list[str]) -> list:
+        from rcl_interfaces.srv import DescribeParameters
+
+        return list(self.call(DescribeParameters, "describe_parameters",
+                              DescribeParameters.Request(names=names)).descriptors)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="clutch-param", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="verb", required=True)
+    p_set = sub.add_parser("set")
+    p_set.add_argument("node")
+    p_set.add_argument("name")
+    p_set.add_argument("value")
+    for verb in ("get", "describe"):
+        p = sub.add_parser(verb)
+        p.add_argument("node")
+        p.add_argument("name")
+    for verb in ("list", "dump"):
+        sub.add_parser(verb).add_argument("node")
+    options = parser.parse_args(args)
+
+    import rclpy
+
+    rclpy.init()
+    client = ParamClient(options.node)
+    try:
+        if options.verb == "set":
+            ok, reason = client.set(options.name, yaml.safe_load(options.value))
+            print("Set parameter successful" if ok else f"Setting parameter failed: {reason}")
+            return 0 if ok else 1
+        if options.verb == "get":
+            print(client.get([options.name])[0])
+        elif options.verb == "list":
+            print("\n".join(f"  {n}" for n in client.list()))
+        elif options.verb == "describe":
+            d = client.describe([options.name])[0]
+            ranges = [f"[{r.from_value}, {r.to_value}]" for r in
+                      (*d.floating_point_range, *d.integer_range)]
+            print(f"Parameter name: {d.name}\n  Description: {d.description}\n"
+                  f"  Read only: {d.read_only}\n  Range: {' '.join(ranges) or 'none'}\n"
+                  f"  Constraints: {d.additional_constraints or 'none'}")
+        else:
+            names = client.list()
+            values = dict(zip(names, client.get(names), strict=True))
+            print(yaml.safe_dump({client.target: {"ros__parameters": {
+                k: list(v) if hasattr(v, "tolist") else v for k, v in values.items()}}},
+                sort_keys=False))
+        return 0
+    except LookupError as exc:
+        print(f"clutch-param: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        client.close()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

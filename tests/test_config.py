@@ -1,0 +1,87 @@
+"""Parameter schema and YAML configuration: clear errors naming file and key."""
+
+from __future__ import annotations
+
+import pytest
+
+from clutch_msgs_config.config import ConfigError, load_scenario, node_params, scenario_names
+from clutch_msgs_config.params import SCHEMAS, ParameterError, validate_overrides
+
+
+def test_defaults_are_the_papers_gains():
+    values = node_params("clutch_controller")
+    assert (values["engine_pid.p"], values["engine_pid.i"], values["engine_pid.d"]) == (
+        0.875, 0.012, 0.017)
+    assert (values["slip_pid.p"], values["slip_pid.i"], values["slip_pid.d"]) == (
+        1.52, 0.0085, 0.018)
+    assert values["slip_reference.gamma"] == 5.0
+
+
+def test_every_spec_has_description_and_valid_default():
+    for schema, specs in SCHEMAS.items():
+        validate_overrides(schema, {})
+        for spec in specs:
+            assert spec.description, f"{schema}: {spec.name} has no description"
+
+
+@pytest.mark.parametrize("overrides, words", [
+    ({"slip_pid.p": -1.0}, "below its minimum"),
+    ({"slip_pid.p": float("nan")}, "finite"),
+    ({"slip_pid.p": "fast"}, "must be a number"),
+    ({"slip_pid.antiwindup_strategy": "magic"}, "must be one of"),
+    ({"engine_pid.u_clamp_min": 10.0, "engine_pid.u_clamp_max": 5.0}, "must be below"),
+    ({"no_such": 1.0}, "unknown parameter"),
+])
+def test_bad_values_are_refused_with_a_reason(overrides, words):
+    with pytest.raises(ParameterError, match=words):
+        validate_overrides("clutch_controller", overrides)
+
+
+def test_integration_step_must_divide_the_period():
+    with pytest.raises(ParameterError, match="divide the control period"):
+        validate_overrides("clutch_plant", {"integration_step": 3e-4})
+
+
+def test_malformed_yaml_names_file_and_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("clutch_controller:\n  ros__parameters:\n    slip_pid: {p: [1,\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml.*line"):
+        node_params("clutch_controller", [bad])
+
+
+def test_unknown_key_names_file_and_key(tmp_path):
+    bad = tmp_path / "gains.yaml"
+    bad.write_text("clutch_controller:\n  ros__parameters:\n    slip_pid: {q: 1.0}\n")
+    with pytest.raises(ConfigError, match=r"gains\.yaml.*slip_pid\.q"):
+        node_params("clutch_controller", [bad])
+
+
+def test_out_of_range_value_names_file_and_key(tmp_path):
+    bad = tmp_path / "vehicle.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    vehicle: {mass: -5.0}\n")
+    with pytest.raises(ConfigError, match=r"vehicle\.yaml.*vehicle\.mass"):
+        node_params("clutch_plant", [bad])
+
+
+def test_missing_file_is_named(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        node_params("clutch_plant", [tmp_path / "nope.yaml"])
+
+
+def test_shipped_scenarios_load():
+    names = scenario_names()
+    assert {"standard_launch", "gamma_2", "gamma_5", "gamma_8", "open_loop_engage",
+            "open_loop_stall"} <= set(names)
+    for name in names:
+        load_scenario(name)
+
+
+def test_bad_scenario_names_key(tmp_path):
+    bad = tmp_path / "s.yaml"
+    bad.write_text("name: s\nduration: 2\ncontroller: {slip_reference: {gamma: -1}}\n")
+    with pytest.raises(ConfigError, match=r"s\.yaml.*gamma"):
+        load_scenario(bad)
+    typo = tmp_path / "t.yaml"
+    typo.write_text("name: t\ndurration: 2\n")
+    with pytest.raises(ConfigError, match="unknown key 'durration'"):
+        load_scenario(typo)
