@@ -88,7 +88,7 @@ def procs(tmp_path):
     p.stop_all()
 
 
-class TestNode:
+class ProbeNode:
     """An rclpy node in the test process, on the test's domain, spun on demand."""
 
     def __init__(self, domain: int, name: str = "test_probe") -> None:
@@ -128,7 +128,7 @@ class TestNode:
 
 @pytest.fixture
 def probe(procs):
-    node = TestNode(procs.domain)
+    node = ProbeNode(procs.domain)
     yield node
     node.close()
 

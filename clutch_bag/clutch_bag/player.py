@@ -1,0 +1,151 @@
+"""Player: republishes a bag on its topics with its original timing (``ros2 bag play``-like).
+
+``clutch-play BAG [--rate 2] [--loop] [--start-offset 0.5] [--topics /clutch_rig/state]
+[--remap /clutch_rig/state:=/replay/state] [--clock [HZ]]``
+
+Messages go out as recorded (serialized CDR, not re-encoded) with each topic's recorded QoS
+(reliability, durability, depth), spaced by their log times divided by ``--rate``. With
+``--clock`` the player publishes the bag's time on ``/clock`` (before each message, or at HZ),
+so nodes run with ``use_sim_time:=true`` follow the recording; a recorded ``/clock`` is then
+not replayed. Playing only ``/clutch_rig/state`` to a live controller re-runs that
+controller against the recorded plant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time as wall
+
+from clutch_bag.bag import BagError, read_bag
+from clutch_bag.recorder import message_class
+from clutch_msgs_config import interface as itf
+
+PLAYER_NODE = "clutch_player"
+
+
+def _qos(profiles: list[dict]):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    first = profiles[0] if profiles else {}
+    return QoSProfile(
+        depth=max(int(first.get("depth", 10)), 10),
+        reliability=(ReliabilityPolicy.BEST_EFFORT if first.get("reliability") == "best_effort"
+                     else ReliabilityPolicy.RELIABLE),
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL
+                    if first.get("durability") == "transient_local"
+                    else DurabilityPolicy.VOLATILE))
+
+
+def _parse_remaps(items: list[str]) -> dict[str, str]:
+    remaps = {}
+    for item in items:
+        source, sep, target = item.partition(":=")
+        if not sep or not source or not target:
+            raise ValueError(f"--remap {item!r}: expected FROM:=TO")
+        remaps[source] = target
+    return remaps
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="clutch-play", description=__doc__.split("\n")[0])
+    parser.add_argument("bag")
+    parser.add_argument("-r", "--rate", type=float, default=1.0, help="time scale (2: twice "
+                        "as fast)")
+    parser.add_argument("-l", "--loop", action="store_true")
+    parser.add_argument("--start-offset", type=float, default=0.0,
+                        help="seconds into the bag to start at")
+    parser.add_argument("--topics", nargs="+", help="play only these topics")
+    parser.add_argument("--remap", action="append", default=[], metavar="FROM:=TO")
+    parser.add_argument("--clock", nargs="?", const=0.0, type=float, metavar="HZ",
+                        help="publish /clock (before each message, or at HZ)")
+    parser.add_argument("--wait", type=float, default=2.0,
+                        help="wait up to this many seconds for every topic to have a "
+                        "subscriber before playing")
+    return parser
+
+
+def main(args: list[str] | None = None) -> int:
+    from rclpy.utilities import remove_ros_args
+
+    argv = list(sys.argv if args is None else args)
+    options = build_parser().parse_args(remove_ros_args(argv)[1:])
+    if not options.rate > 0:
+        print("clutch-play: --rate must be > 0", file=sys.stderr)
+        return 2
+    try:
+        remaps = _parse_remaps(options.remap)
+        bag = read_bag(options.bag, topics=options.topics)
+    except (BagError, ValueError) as exc:
+        print(f"clutch-play: {exc}", file=sys.stderr)
+        return 2
+    if options.topics:
+        unknown = sorted(set(options.topics) - set(bag.topics))
+        if unknown:
+            print(f"clutch-play: {options.bag} has no topic {unknown[0]}", file=sys.stderr)
+            return 2
+    messages = [m for m in bag.messages
+                if options.clock is None or m.topic != itf.CLOCK_TOPIC]
+    if not messages:
+        print(f"clutch-play: {options.bag}: nothing to play", file=sys.stderr)
+        return 2
+    if bag.truncated:
+        print(f"clutch-play: {options.bag} is truncated; playing what is whole",
+              file=sys.stderr)
+
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    stop = {"now": False}
+    signal.signal(signal.SIGINT, lambda *_: stop.update(now=True))
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    node = rclpy.create_node(PLAYER_NODE)
+    publishers = {}
+    for topic in {m.topic for m in messages}:
+        publishers[topic] = node.create_publisher(message_class(bag.topics[topic]),
+                                                  remaps.get(topic, topic),
+                                                  _qos(bag.qos.get(topic, [])))
+    clock_pub = (node.create_publisher(Clock, itf.CLOCK_TOPIC, itf.ros_qos(itf.CLOCK_QOS))
+                 if options.clock is not None else None)
+    deadline = wall.monotonic() + options.wait  # let discovery match the subscribers
+    while wall.monotonic() < deadline and not stop["now"] and not all(
+            p.get_subscription_count() > 0 for p in publishers.values()):
+        wall.sleep(0.01)
+    start_ns = messages[0].log_time_ns + int(options.start_offset * 1e9)
+    playable = [m for m in messages if m.log_time_ns >= start_ns]
+    published = 0
+    try:
+        while not stop["now"]:
+            t0 = wall.monotonic()
+            last_clock = -1.0
+            for message in playable:
+                if stop["now"]:
+                    break
+                due = t0 + (message.log_time_ns - start_ns) * 1e-9 / options.rate
+                delay = due - wall.monotonic()
+                if delay > 0:
+                    wall.sleep(delay)
+                if clock_pub is not None:
+                    now = wall.monotonic()
+                    if options.clock == 0 or now - last_clock >= 1.0 / options.clock:
+                        msg = Clock()
+                        msg.clock.sec, msg.clock.nanosec = divmod(message.log_time_ns,
+                                                                  1_000_000_000)
+                        clock_pub.publish(msg)
+                        last_clock = now
+                publishers[message.topic].publish(message.data)
+                published += 1
+            if not options.loop:
+                break
+    finally:
+        wall.sleep(0.2)  # let reliable messages leave before the node goes
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print(f"{PLAYER_NODE}: published {published} messages", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
