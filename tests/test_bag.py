@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import ProbeNode, Processes, fresh_domain
 
 from clutch_bag.bag import BagWriter, qos_dict, read_bag, typestore
 from clutch_bag.report import analyse
 from clutch_msgs_config import interface as itf
-from conftest import Processes, ProbeNode, fresh_domain
 from launch_scripts.closed_loop import simulate
 
 
@@ -95,11 +95,10 @@ def test_parameters_in_force_are_in_the_bag(recorded_run):
     controller = params["clutch_controller"]
     assert controller["slip_pid.p"] == 1.52 and controller["engine_pid.p"] == 0.875
     assert params["clutch_plant"]["time_mode"] == "lockstep"
-    assert itf.PARAMETER_EVENTS_TOPIC in bag.topics or True  # changes: see the replay test
 
 
 def test_report_of_a_lockstep_bag_equals_offline(recorded_run, tmp_path):
-    bag_dir, result = recorded_run
+    bag_dir, _ = recorded_run
     report = analyse(bag_dir)
     offline = simulate("standard_launch").metrics
     for key in ("t_lock", "engine_speed_min", "dissipated_energy", "slip_rate_at_lock"):
@@ -191,8 +190,8 @@ def test_recorder_killed_keeps_the_finished_chunks(tmp_path):
 
 
 def _write_small_bag(path: Path, topics=("/other",)) -> Path:
-    from std_msgs.msg import Float64
     from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64
 
     with BagWriter(path) as writer:
         for topic in topics:

@@ -100,6 +100,7 @@ class PlantStandIn:
 def set_param(probe, node: str, name: str, value):
     from rcl_interfaces.msg import Parameter
     from rcl_interfaces.srv import SetParameters
+
     from launch_scripts.param import _value_msg
 
     request = SetParameters.Request(parameters=[Parameter(name=name, value=_value_msg(value))])
@@ -123,25 +124,25 @@ def test_gain_set_from_a_third_process_acts_at_the_next_sample(procs, probe):
                                  Settings.from_values(values),
                                  Gains.from_values(values, "engine_pid"),
                                  Gains.from_values(values, "slip_pid"))
-    speeds = (100.0, 40.0, 40.0 / VehicleParams().ratio)
+    speeds = (95.0, 40.0, 40.0 / VehicleParams().ratio)  # 5 rad/s below the engine reference
     for seq in range(200):
         got = plant.exchange(seq, speeds)
         want = model.step(seq * 1e-3, *speeds)
         assert got == pytest.approx((want.engine_torque[0], want.clutch_torque[0]), abs=1e-9)
-    result = set_param(probe, "clutch_controller", "slip_pid.p", 6.0)
+    result = set_param(probe, "clutch_controller", "engine_pid.p", 6.0)
     assert result.successful, result.reason
-    values["slip_pid.p"] = 6.0
-    model.set_gains(slip_gains=Gains.from_values(values, "slip_pid"))
-    before = model.last.clutch_torque[0]
+    values["engine_pid.p"] = 6.0
+    model.set_gains(engine_gains=Gains.from_values(values, "engine_pid"))
+    before = model.last.engine_torque[0]
     for seq in range(200, 210):
         got = plant.exchange(seq, speeds)
         want = model.step(seq * 1e-3, *speeds)
         assert got == pytest.approx((want.engine_torque[0], want.clutch_torque[0]), abs=1e-9)
-    assert abs(plant.answers[200][1] - before) > 1.0, "the new gain changed the output"
+    assert abs(plant.answers[200][0] - before) > 1.0, "the new gain changed the output"
 
 
 @pytest.mark.parametrize("name, value, words", [
-    ("slip_pid.p", -1.0, "minimum"),
+    ("slip_pid.p", -1.0, "range"),                  # rclpy checks the descriptor's range
     ("slip_pid.p", math.nan, ""),
     ("slip_pid.p", 2, "type"),                      # integer for a double, as ros2 param set
     ("slip_pid.p", "fast", "type"),

@@ -38,6 +38,7 @@ from clutch_plant.driveline import Driveline
 
 LOG_EVERY = 2.0        # s between repeated warnings of one kind
 MAX_CATCH_UP = 50      # periods stepped in one tick before the plant gives up catching up
+START_GRACE = 0.5      # s between seeing the subscribers and starting (their side matches too)
 
 
 class PlantNode(Node):
@@ -104,6 +105,7 @@ class PlantNode(Node):
         self.seq = 0
         self.ticks_done = 0
         self.running = False
+        self._subscribers_seen: float | None = None
         self.last_sent = self._now()
         self._start_timer = self.create_timer(0.05, self._maybe_start, clock=self.steady)
         self._maybe_start()
@@ -120,6 +122,13 @@ class PlantNode(Node):
             return
         wanted = self.values["wait_for_subscribers"]
         if self.state_pub.get_subscription_count() < wanted:
+            self._subscribers_seen = None
+            return
+        # matched on this side is not yet matched on theirs: give discovery a moment
+        now = self._now()
+        if wanted and self._subscribers_seen is None:
+            self._subscribers_seen = now
+        if wanted and now - self._subscribers_seen < START_GRACE:
             return
         self.running = True
         self.destroy_timer(self._start_timer)
