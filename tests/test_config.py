@@ -85,3 +85,13 @@ def test_bad_scenario_names_key(tmp_path):
     typo.write_text("name: t\ndurration: 2\n")
     with pytest.raises(ConfigError, match="unknown key 'durration'"):
         load_scenario(typo)
+
+
+def test_parameter_reference_is_current():
+    from pathlib import Path
+
+    from clutch_msgs_config.params import markdown_reference
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
+    assert doc.read_text().strip() == markdown_reference().strip(), (
+        "docs/parameters.md is stale: python -m clutch_msgs_config.params > docs/parameters.md")

@@ -16,6 +16,7 @@ and, for open-loop runs, fixed torques instead of the controller.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -74,6 +75,15 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """Node name (or ``/**``) -> flat parameter dict, as written in a ROS 2 parameter file."""
     path = Path(path)
+    try:
+        stamp = path.stat().st_mtime_ns
+    except OSError:
+        stamp = None
+    return {node: dict(params) for node, params in _read_params_cached(path, stamp).items()}
+
+
+@functools.lru_cache(maxsize=64)
+def _read_params_cached(path: Path, stamp: int | None) -> dict[str, dict[str, Any]]:
     data = _read_yaml(path)
     if data is None:
         return {}

@@ -261,3 +261,27 @@ def validate_overrides(schema: str, overrides: Mapping[str, Any]) -> dict[str, P
     if reason:
         raise ParameterError(reason)
     return values
+
+
+def markdown_reference() -> str:
+    """The parameter reference of both nodes as Markdown tables (docs/parameters.md)."""
+    lines = ["# Parameter reference", "",
+             "Generated from `clutch_msgs_config/params.py` by "
+             "`python -m clutch_msgs_config.params > docs/parameters.md`; a test keeps it current.",
+             "Read-only parameters can only be set at start (parameter file or `-p`).", ""]
+    groups = (("Vehicle (both nodes, read-only)", VEHICLE), ("Plant node `clutch_plant`", PLANT),
+              ("Controller node `clutch_controller`", CONTROLLER))
+    for title, specs in groups:
+        lines += [f"## {title}", "", "| name | default | unit | range | live | description |",
+                  "|---|---|---|---|---|---|"]
+        for s in specs:
+            rng = (f"{', '.join(s.choices)}" if s.choices else
+                   f"[{s.min:g}, {s.max:g}]" if s.min is not None else "")
+            lines.append(f"| `{s.name}` | {s.default} | {s.unit} | {rng} | "
+                         f"{'no' if s.read_only else 'yes'} | {s.description} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(markdown_reference())

@@ -2,8 +2,8 @@
 
 No ROS imports. The numerical core is one numba-compiled kernel that advances a *batch* of
 independent rigs by one control period with a fixed RK4 step; the plant node runs a batch of
-one, the sweep runs thousands. ``advance.py_func`` is the same code interpreted, which the
-tests use as the scalar reference.
+one, the sweep runs thousands (the same source compiled with threads). With
+``NUMBA_DISABLE_JIT=1`` the same code runs interpreted: the tests' scalar reference.
 
 States per rig (twists, not absolute angles), SI units:
     0 engine_speed  omega_e      rad/s
@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from clutch_msgs_config.vehicle import GRAVITY, KERNEL_FIELDS, VehicleParams
 
@@ -86,8 +86,7 @@ def _sign(value):
     return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
 
 
-@njit(cache=True)
-def advance(x, status, engine_cmd, capacity_cmd, params, dt, substeps, out):
+def _advance(x, status, engine_cmd, capacity_cmd, params, dt, substeps, out):
     """Advance every rig of the batch by ``substeps`` RK4 steps of ``dt`` seconds.
 
     x (N, 6) and status (N, 3) are updated in place; engine_cmd, capacity_cmd (N,) in N*m are
@@ -96,12 +95,12 @@ def advance(x, status, engine_cmd, capacity_cmd, params, dt, substeps, out):
     Non-finite commands are treated as 0 N*m (the node refuses them before they get here).
     """
     n = x.shape[0]
-    k1 = np.empty(N_STATES)
-    k2 = np.empty(N_STATES)
-    k3 = np.empty(N_STATES)
-    k4 = np.empty(N_STATES)
-    tmp = np.empty(N_STATES)
-    for r in range(n):
+    for r in prange(n):
+        k1 = np.empty(N_STATES)
+        k2 = np.empty(N_STATES)
+        k3 = np.empty(N_STATES)
+        k4 = np.empty(N_STATES)
+        tmp = np.empty(N_STATES)
         p = params[r]
         xr = x[r]
         capacity = capacity_cmd[r]
@@ -164,6 +163,12 @@ def advance(x, status, engine_cmd, capacity_cmd, params, dt, substeps, out):
                                     + p[P_C2] * (xr[GEARBOX] / p[P_RATIO] - xr[WHEEL]))
         out[r, OUT_ENGINE_TORQUE] = engine_torque
         out[r, OUT_CAPACITY] = capacity
+
+
+# one source, two compilations: serial for the node's batch of one, threaded for sweeps
+advance = njit(cache=True)(_advance)
+advance_parallel = njit(cache=True, parallel=True)(_advance)
+PARALLEL_FROM = 64  # rigs in a batch from which the threaded kernel pays off
 
 
 @dataclass(frozen=True)
@@ -248,9 +253,11 @@ class Driveline:
             self.out[r, OUT_WHEEL_TORQUE] = shaft_torque
             self.status[r, LAST_SLIP] = self.x[r, ENGINE] - self.x[r, CLUTCH]
 
-    def step(self, engine_torque, clutch_capacity, *, kernel=advance) -> None:
+    def step(self, engine_torque, clutch_capacity, *, kernel=None) -> None:
         """Hold the commands (N*m, scalars or (N,) arrays) for one control period."""
         n = self.size
+        if kernel is None:
+            kernel = advance_parallel if n >= PARALLEL_FROM else advance
         te = np.ascontiguousarray(np.broadcast_to(np.asarray(engine_torque, float), (n,)))
         tc = np.ascontiguousarray(np.broadcast_to(np.asarray(clutch_capacity, float), (n,)))
         kernel(self.x, self.status, te, tc, self.params, self.integration_step,

@@ -1,0 +1,278 @@
+"""``clutch-sweep``: launch metrics over a list, range or grid of model/controller parameters.
+
+    clutch-sweep --param vehicle.gear=1,2,3,4,5 --duration 8
+    clutch-sweep --param vehicle.driveshaft_damping=10:200:8 --param slip_reference.gamma=2,5,8
+    clutch-sweep --param vehicle.mass=1000:1600:61 --dask          # local processes
+    clutch-sweep ... --dask-scheduler tcp://10.0.0.5:8786          # a cluster (distributed)
+
+A value list is ``a,b,c``; a range ``start:stop:count`` (inclusive, evenly spaced). Several
+``--param`` make a grid (every combination) or, with ``--zip``, run side by side. A name may
+carry its node (``clutch_controller:slip_pid.p``); without one it is looked up in both
+schemas (``vehicle.*`` goes to both nodes, as on the rig). Every value is checked against the
+parameter's range before anything runs.
+
+Runs go in batches through the vectorised simulator (one numba kernel step and one numpy
+controller step for the whole batch per control period); with ``--dask`` the batches become
+Dask tasks. Output: a table on stdout, ``sweep.csv`` and one PNG per metric.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import sys
+import time as wall
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clutch_bag.metrics import launch_metrics
+from clutch_msgs_config.config import ConfigError, Scenario, default_param_files, load_scenario
+from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+from clutch_msgs_config.params import SCHEMAS
+from clutch_msgs_config.vehicle import VehicleParams
+from launch_scripts.closed_loop import simulate_batch
+
+METRIC_SIGNALS = ("time", "engine_speed", "clutch_speed", "wheel_speed", "clutch_torque",
+                  "clutch_stuck", "engine_stalled")
+PLOTTED = ("t_lock", "engine_speed_min", "dissipated_energy", "lurch", "peak_jerk",
+           "judder_amplitude")
+
+
+class SweepError(ValueError):
+    """A sweep that cannot run; the message says which parameter and why."""
+
+
+@dataclass(frozen=True)
+class Axis:
+    node: str | None   # None: both nodes (vehicle.*)
+    name: str
+    values: tuple[Any, ...]
+
+
+def _convert(name: str, text: str) -> Any:
+    kinds = {s.name: s.kind for specs in SCHEMAS.values() for s in specs}
+    kind = kinds.get(name)
+    if kind is None:
+        raise SweepError(f"unknown parameter {name!r}")
+    try:
+        if kind is bool:
+            return text.strip().lower() in ("1", "true", "yes")
+        if kind is int:
+            return int(float(text))
+        if kind is float:
+            return float(text)
+        return text.strip()
+    except ValueError:
+        raise SweepError(f"{name}: {text!r} is not a {kind.__name__}") from None
+
+
+def parse_axis(spec: str) -> Axis:
+    """``[node:]name=a,b,c`` or ``[node:]name=start:stop:count``."""
+    left, eq, right = spec.partition("=")
+    if not eq or not right.strip():
+        raise SweepError(f"--param {spec!r}: expected NAME=LIST or NAME=START:STOP:COUNT")
+    node, colon, name = left.partition(":")
+    if not colon:
+        node, name = None, left
+    name = name.strip()
+    owners = [n for n, specs in SCHEMAS.items() if any(s.name == name for s in specs)]
+    if not owners:
+        raise SweepError(f"unknown parameter {name!r}")
+    if node is not None and node not in owners:
+        raise SweepError(f"{node} has no parameter {name!r} (it belongs to "
+                         f"{', '.join(owners)})")
+    if node is None and not name.startswith("vehicle."):
+        node = owners[0]
+    parts = right.split(":")
+    if len(parts) == 3 and "," not in right:
+        start, stop, count = (_convert(name, parts[0]), _convert(name, parts[1]), parts[2])
+        try:
+            n = int(count)
+        except ValueError:
+            raise SweepError(f"{name}: count {count!r} is not a whole number") from None
+        if n < 1:
+            raise SweepError(f"{name}: empty range ({n} values)")
+        values = tuple(np.linspace(float(start), float(stop), n).tolist())
+        if isinstance(start, int):
+            values = tuple(sorted({int(round(v)) for v in values}))
+    else:
+        values = tuple(_convert(name, v) for v in right.split(",") if v.strip())
+    if not values:
+        raise SweepError(f"{name}: empty list of values")
+    return Axis(node, name, values)
+
+
+def expand(axes: Sequence[Axis], *, zipped: bool = False) -> list[dict[Axis, Any]]:
+    """One dict {axis: value} per run."""
+    if zipped:
+        lengths = {len(a.values) for a in axes}
+        if len(lengths) > 1:
+            raise SweepError("--zip needs the same number of values on every --param")
+        return [dict(zip(axes, combo, strict=True))
+                for combo in zip(*(a.values for a in axes), strict=True)]
+    return [dict(zip(axes, combo, strict=True))
+            for combo in itertools.product(*(a.values for a in axes))]
+
+
+def _run_values(scenario: Scenario, files, point: Mapping[Axis, Any]):
+    plant_over: dict[str, Any] = {}
+    ctl_over: dict[str, Any] = {}
+    for axis, value in point.items():
+        if axis.node in (None, PLANT_NODE):
+            plant_over[axis.name] = value
+        if axis.node in (None, CONTROLLER_NODE):
+            ctl_over[axis.name] = value
+    label = ", ".join(f"{a.name}={v}" for a, v in point.items())
+    try:
+        return (scenario.params(PLANT_NODE, files, plant_over),
+                scenario.params(CONTROLLER_NODE, files, ctl_over))
+    except ConfigError as exc:
+        raise SweepError(f"{label}: {exc}") from None
+
+
+def run_chunk(plant_values: list[dict], controller_values: list[dict], duration: float,
+              open_loop: Mapping[str, float] | None) -> list[dict[str, Any]]:
+    """Simulate one batch and return the metrics of each run (picklable for Dask)."""
+    traces = simulate_batch(plant_values, None if open_loop else controller_values, duration,
+                            open_loop=open_loop, signals=METRIC_SIGNALS)
+    out = []
+    for r, (pv, cv) in enumerate(zip(plant_values, controller_values, strict=True)):
+        trace = {k: (v if v.ndim == 1 else v[r]) for k, v in traces.items()}
+        metrics = launch_metrics(trace, VehicleParams.from_values(pv),
+                                 engine_speed_min=float(cv["engine_speed_min"]))
+        out.append(metrics.as_dict())
+    return out
+
+
+def _group_key(pv: Mapping[str, Any], cv: Mapping[str, Any]) -> tuple:
+    """Runs of one batch must share what the batch cannot vary (rates, strategies)."""
+    return (pv["control_rate"], pv["integration_step"], cv["engine_pid.antiwindup_strategy"],
+            cv["slip_pid.antiwindup_strategy"])
+
+
+def sweep(axes: Sequence[Axis], *, scenario: str | Scenario = "standard_launch",
+          duration: float | None = None, zipped: bool = False, batch: int = 250,
+          files=None, dask: bool = False, dask_scheduler: str | None = None
+          ) -> tuple[list[dict[Axis, Any]], list[dict[str, Any]]]:
+    """Run every point; returns the points and their metrics, in the same order."""
+    scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    files = files if files is not None else default_param_files()
+    duration = duration if duration is not None else scenario.duration
+    points = expand(axes, zipped=zipped)
+    values = [_run_values(scenario, files, p) for p in points]
+    groups: dict[tuple, list[int]] = {}
+    for i, (pv, cv) in enumerate(values):
+        groups.setdefault(_group_key(pv, cv), []).append(i)
+    chunks = [idx[k:k + batch] for idx in groups.values() for k in range(0, len(idx), batch)]
+    jobs = [([values[i][0] for i in c], [values[i][1] for i in c]) for c in chunks]
+    if dask or dask_scheduler:
+        import dask as dask_module
+
+        tasks = [dask_module.delayed(run_chunk)(p, c, duration, scenario.open_loop)
+                 for p, c in jobs]
+        if dask_scheduler:
+            from distributed import Client  # optional: pip install distributed
+
+            with Client(dask_scheduler) as client:
+                results = client.compute(tasks, sync=True)
+        else:
+            results = dask_module.compute(*tasks, scheduler="processes")
+    else:
+        results = [run_chunk(p, c, duration, scenario.open_loop) for p, c in jobs]
+    metrics: list[dict[str, Any]] = [{} for _ in points]
+    for chunk, result in zip(chunks, results, strict=True):
+        for i, m in zip(chunk, result, strict=True):
+            metrics[i] = m
+    return points, metrics
+
+
+def write_outputs(axes: Sequence[Axis], points, metrics, out_dir: Path) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    keys = list(metrics[0])
+    with open(out_dir / "sweep.csv", "w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow([a.name for a in axes] + keys)
+        for point, m in zip(points, metrics, strict=True):
+            writer.writerow([point[a] for a in axes] + [m[k] for k in keys])
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = []
+    x_axis = axes[0]
+    others = axes[1:]
+    for key in PLOTTED:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        series: dict[tuple, list[tuple[Any, Any]]] = {}
+        for point, m in zip(points, metrics, strict=True):
+            tag = tuple((a.name, point[a]) for a in others)
+            series.setdefault(tag, []).append((point[x_axis], m[key]))
+        for tag, rows in series.items():
+            xs = [r[0] for r in rows]
+            ys = [np.nan if r[1] is None else r[1] for r in rows]
+            label = ", ".join(f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}"
+                              for n, v in tag) or None
+            ax.plot(xs, ys, "o-", label=label, ms=4)
+        ax.set_xlabel(x_axis.name)
+        ax.set_ylabel(key)
+        ax.grid(True, alpha=0.3)
+        if others:
+            ax.legend(fontsize=8)
+        ax.set_title(f"{key} vs {x_axis.name}")
+        fig.tight_layout()
+        path = out_dir / f"{key}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        figures.append(path)
+    return figures
+
+
+def format_table(axes: Sequence[Axis], points, metrics) -> str:
+    cols = ["t_lock", "engine_speed_min", "stalled", "lurch", "dissipated_energy"]
+    head = [a.name for a in axes] + cols
+    lines = ["  ".join(f"{h:>16}" for h in head)]
+    for point, m in zip(points, metrics, strict=True):
+        cells = [point[a] for a in axes] + [m[c] for c in cols]
+        lines.append("  ".join(f"{'n/a' if v is None else (f'{v:.4g}' if isinstance(v, float) else v)!s:>16}"
+                               for v in cells))
+    return "\n".join(lines)
+
+
+def main(args: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="clutch-sweep", description=__doc__.split("\n")[0])
+    parser.add_argument("--param", action="append", required=True,
+                        metavar="[NODE:]NAME=VALUES")
+    parser.add_argument("--scenario", default="standard_launch")
+    parser.add_argument("--duration", type=float)
+    parser.add_argument("--zip", action="store_true", help="pair the value lists, no grid")
+    parser.add_argument("--batch", type=int, default=250, help="runs per vectorised batch")
+    parser.add_argument("--out", default="runs/sweep", help="folder for sweep.csv and plots")
+    parser.add_argument("--dask", action="store_true", help="batches as Dask tasks, local "
+                        "processes")
+    parser.add_argument("--dask-scheduler", help="address of a Dask distributed scheduler")
+    options = parser.parse_args(args)
+    try:
+        axes = [parse_axis(p) for p in options.param]
+        start = wall.perf_counter()
+        points, metrics = sweep(axes, scenario=options.scenario, duration=options.duration,
+                                zipped=options.zip, batch=max(1, options.batch),
+                                dask=options.dask, dask_scheduler=options.dask_scheduler)
+        elapsed = wall.perf_counter() - start
+    except (SweepError, ConfigError) as exc:
+        print(f"clutch-sweep: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(axes, points, metrics))
+    figures = write_outputs(axes, points, metrics, Path(options.out))
+    print(f"\n{len(points)} runs in {elapsed:.1f} s; {Path(options.out) / 'sweep.csv'}, "
+          f"{len(figures)} plots")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,123 @@
+"""Paper reproduction and sweeps: claims pinned by direction and size, kernel equivalence."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from clutch_msgs_config.config import load_scenario, node_params
+from launch_scripts.closed_loop import simulate, simulate_batch
+from launch_scripts.sweep import SweepError, main, parse_axis, sweep
+
+
+def test_lock_up_time_grows_from_gear_1_to_5():
+    # paper conclusion 7: a higher gear reflects a larger J_w / i^2 to the clutch, so the
+    # same clutch torque closes the slip more slowly
+    points, metrics = sweep([parse_axis("vehicle.gear=1,2,3,4,5")], duration=12.0)
+    t_lock = [m["t_lock"] for m in metrics]
+    assert all(t is not None for t in t_lock)
+    assert all(a < b for a, b in zip(t_lock, t_lock[1:], strict=False)), t_lock
+    assert t_lock[-1] > 4 * t_lock[0]
+    assert not any(m["stalled"] for m in metrics)
+
+
+def test_gamma_sets_the_engagement_time():
+    # paper VI.4.1: gamma 2, 5, 8; larger gamma, faster lock-up, larger lurch
+    runs = {g: simulate(f"gamma_{g}").metrics for g in (2, 5, 8)}
+    assert runs[2].t_lock > runs[5].t_lock > runs[8].t_lock
+    assert 1.2 <= runs[5].t_lock <= 1.8
+    assert runs[2].lurch < runs[5].lurch < runs[8].lurch
+    assert all(m.engine_speed_min >= 90.0 for m in runs.values())
+
+
+def test_open_loop_karnopp_engagement_and_stall():
+    # paper VI.2: with a fixed clutch torque the engagement is slow; a larger one kills it
+    slow, stall = simulate("open_loop_engage").metrics, simulate("open_loop_stall").metrics
+    assert slow.locked and not slow.stalled and slow.t_lock > 1.5
+    assert stall.stalled
+
+
+def test_more_driveshaft_damping_smooths_the_open_loop_engagement():
+    _, metrics = sweep([parse_axis("vehicle.driveshaft_damping=5,50,500")],
+                       scenario="open_loop_engage")
+    amps = [m["judder_amplitude"] for m in metrics]
+    assert amps[0] > amps[1] > amps[2]
+
+
+def test_batch_equals_single_runs_on_a_sample_of_scenarios():
+    plant, controller = [], []
+    singles = []
+    for name, extra in (("standard_launch", {}), ("gamma_8", {}),
+                        ("standard_launch", {"vehicle.mass": 1500.0}),
+                        ("standard_launch", {"vehicle.gear": 2})):
+        scenario = load_scenario(name)
+        plant.append(scenario.params("clutch_plant", None, extra))
+        controller.append(scenario.params("clutch_controller", None, extra))
+        singles.append(simulate(scenario, plant_overrides=extra, duration=3.0))
+    batch = simulate_batch(plant, controller, 3.0)
+    for r, single in enumerate(singles):
+        for name in ("engine_speed", "clutch_speed", "wheel_speed", "clutch_torque"):
+            # same kernel and controller, run over a batch instead of one: identical up to
+            # the order of floating-point operations in numpy's vector loops
+            np.testing.assert_allclose(batch[name][r], single.trace[name], rtol=0, atol=1e-9)
+
+
+def test_compiled_kernel_equals_interpreted_scalar_code():
+    """NUMBA_DISABLE_JIT=1 runs the very same kernel source as plain Python."""
+    code = ("import json; from launch_scripts.closed_loop import simulate; "
+            "r = simulate('standard_launch', duration=0.4); "
+            "print(json.dumps({k: r.trace[k].tolist() for k in "
+            "('engine_speed', 'clutch_speed', 'wheel_speed')}))")
+    out = {}
+    for jit in ("0", "1"):
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                timeout=300, env={**os.environ, "NUMBA_DISABLE_JIT": jit})
+        assert result.returncode == 0, result.stderr
+        out[jit] = json.loads(result.stdout)
+    for name in out["0"]:
+        np.testing.assert_allclose(out["0"][name], out["1"][name], rtol=1e-12, atol=1e-9)
+
+
+def test_dask_gives_the_same_metrics():
+    axes = [parse_axis("slip_reference.gamma=3,6")]
+    _, local = sweep(axes, duration=2.0)
+    _, distributed = sweep(axes, duration=2.0, dask=True, batch=1)
+    assert [m["t_lock"] for m in local] == [m["t_lock"] for m in distributed]
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("vehicle.wings=1,2", "unknown parameter"),
+    ("clutch_plant:slip_pid.p=1,2", "clutch_plant has no parameter"),
+    ("vehicle.mass=1000:1500:0", "empty range"),
+    ("vehicle.mass=", "expected NAME"),
+    ("vehicle.mass=fast", "not a float"),
+])
+def test_bad_axis_is_refused(spec, words):
+    with pytest.raises(SweepError, match=words):
+        parse_axis(spec)
+
+
+def test_value_out_of_its_range_is_refused_before_running():
+    with pytest.raises(SweepError, match="vehicle.gear"):
+        sweep([parse_axis("vehicle.gear=1,9")])
+    with pytest.raises(SweepError, match="below its minimum"):
+        sweep([parse_axis("slip_pid.p=-1,1")])
+
+
+def test_cli_writes_csv_and_plots(tmp_path, capsys):
+    assert main(["--param", "slip_reference.gamma=4:6:3", "--duration", "2.5",
+                 "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "sweep.csv").read_text().splitlines()
+    assert text[0].startswith("slip_reference.gamma,") and len(text) == 4
+    assert (tmp_path / "t_lock.png").stat().st_size > 5000
+    assert main(["--param", "nope=1"]) == 2
+    assert "unknown parameter" in capsys.readouterr().err
+
+
+def test_node_params_unaffected_by_sweeps():
+    assert node_params("clutch_plant")["vehicle.mass"] == 1200.0
