@@ -25,7 +25,8 @@ setup(
             'clutch-rig = launch_scripts.rig:main',
             'clutch-sim = launch_scripts.simulate:main',
             'clutch-sweep = launch_scripts.sweep:main',
-            'clutch-param = launch_scripts.param:main'
+            'clutch-param = launch_scripts.param:main',
+            'clutch-paper-figures = launch_scripts.paper:main'
         ],
     },
 )
