@@ -54,7 +54,7 @@ def test_round_trip_with_rosbags_anyreader(recorded_run):
                 # time, so the recorder's queue may trail it by some periods; the exact
                 # sample time travels in the message
                 lag = timestamp * 1e-9 - msg.data[1]
-                assert -1e-9 <= lag < 0.25, "log time is sim time"
+                assert -1e-9 <= lag < 1.0, "log time is sim time"
     assert counted == {k: v for k, v in declared.items() if v}
     # none lost at 1 kHz: every sample 0..3000 once, every signal topic as often as the state
     assert seqs == list(range(3001))

@@ -59,7 +59,10 @@ class ControllerNode(Node):
             self.vehicle, Settings.from_values(values), Gains.from_values(values, "engine_pid"),
             Gains.from_values(values, "slip_pid"))
         self.counters = {"samples": 0, "refused_samples": 0, "resent": 0, "stale_events": 0,
-                         "restarts": 0}
+                         "restarts": 0, "frozen_events": 0}
+        self._last_speeds: tuple[float, float, float] | None = None
+        self._speeds_changed = wall.monotonic()
+        self._frozen_reported = False
         self._last_log: dict[str, float] = {}
         self._index: dict[str, int] | None = None
         self._index_label = ""
@@ -135,6 +138,8 @@ class ControllerNode(Node):
                 self._publish(self.last_seq if self.last_seq is not None else -1.0)
             return
         now = wall.monotonic()
+        if self._frozen(speeds, now):
+            return  # the watchdog commands safe torques until the speeds move again
         if seq == self.last_seq and self.controller.last is not None:
             self.counters["resent"] += 1
             self._publish(seq)
@@ -162,6 +167,26 @@ class ControllerNode(Node):
         self.controller.step(time, *speeds)
         self._publish(seq)
 
+    def _frozen(self, speeds: tuple[float, float, float], now: float) -> bool:
+        """True while the speeds have been bit-identical for frozen_feedback_timeout."""
+        timeout = self.gate.values["frozen_feedback_timeout"]
+        if speeds != self._last_speeds:
+            self._last_speeds = speeds
+            self._speeds_changed = now
+            if self._frozen_reported:
+                self._frozen_reported = False
+                self.restart_pending = True
+                self.get_logger().info("feedback moves again")
+            return False
+        if timeout <= 0 or now - self._speeds_changed < timeout:
+            return False
+        if not self._frozen_reported:
+            self._frozen_reported = True
+            self.counters["frozen_events"] += 1
+            self.get_logger().warning(f"speeds unchanged for {timeout} s: frozen sensor? "
+                                      "treating the feedback as stale")
+        return True
+
     def _publish(self, seq: float) -> None:
         cmd = self.controller.last
         self.command_msg.data = array("d", (seq, float(cmd.engine_torque[0]),
@@ -176,15 +201,16 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ safety
     def _watchdog(self) -> None:
         timeout = self.gate.values["feedback_timeout"]
-        if timeout <= 0 or self.last_feedback is None:
+        if self.last_feedback is None:
             return  # never had feedback: nothing to command yet (the plant holds safe)
-        if wall.monotonic() - self.last_feedback <= timeout:
+        late = timeout > 0 and wall.monotonic() - self.last_feedback > timeout
+        if not (late or self._frozen_reported):
             return
         if not self.feedback_stale:
             self.feedback_stale = True
             self.counters["stale_events"] += 1
-            self.get_logger().warning(f"feedback stale for more than {timeout} s: commanding "
-                                      "the clutch open")
+            self.get_logger().warning("feedback stale (late or frozen): commanding the "
+                                      "clutch open")
         hold = self.vehicle.engine_damping * float(self.gate.values["engine_speed_reference"])
         self.command_msg.data = array("d", (-1.0, hold, 0.0))
         self.command_pub.publish(self.command_msg)
@@ -204,6 +230,7 @@ class ControllerNode(Node):
         locked = bool(self.controller.locked[0])
         status.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ("loop_rate_hz", f"{rate:.1f}"), ("locked", locked),
+            ("stall_guard_active", bool(self.controller.stall_guard[0])),
             ("feedback_stale", self.feedback_stale),
             ("refused_parameter_sets", self.gate.refused),
             ("pid_rejected_inputs",

@@ -15,6 +15,9 @@ Limits, in order of priority (no-kill over engagement time):
    instead of the engine speed dropping.
 2. T_cl is kept in [0, T_cl,max].
 3. The loops are told what they really got (``Pid.track``) so their integrators do not wind up.
+4. No-kill guard: when the measured engine speed, extrapolated ``stall_guard_horizon`` ahead,
+   falls below ``engine_speed_min``, the clutch torque is backed off by a share of the
+   measured acceleration deficit every step: it works even where the engine model is wrong.
 After lock-up (|slip| < lock_slip_threshold) the slip loop stops, the capacity ramps to
 T_cl,max at ``clamp_rate`` (the clutch is clamped shut) and the engine loop drives the now
 rigid driveline, T_e = T_L + (J_e + J_1) v1.
@@ -35,6 +38,8 @@ from clutch_msgs_config.vehicle import ROAD_FIELDS, VehicleParams, road_load, st
 
 # lock-up is declared only once the slip reference is below this many lock thresholds
 LOCK_REFERENCE_FACTOR = 10.0
+ENGINE_RATE_FILTER = 0.02  # s, low-pass on the engine acceleration the stall guard uses
+STALL_GUARD_GAIN = 0.1     # fraction of the torque deficit taken off per control step
 
 
 @dataclass(frozen=True)
@@ -49,6 +54,7 @@ class Settings:
     lock_slip_threshold: Any = 0.3        # rad/s
     clamp_rate: Any = 500.0               # N*m/s
     clutch_rate_max: Any = 120.0          # N*m/s, rise rate of the capacity while slipping
+    stall_guard_horizon: Any = 0.1        # s, 0: off
     enabled: Any = True
 
     @classmethod
@@ -113,6 +119,9 @@ class DecouplingController:
         self.initial_slip = np.zeros(self.shape)
         self.slip_ref = np.zeros(self.shape)
         self.reference_rate = np.ones(self.shape)
+        self.engine_rate = np.zeros(self.shape)
+        self.prev_engine_speed = np.zeros(self.shape)
+        self.stall_guard = np.zeros(self.shape, dtype=bool)
         self.locked = np.zeros(self.shape, dtype=bool)
         self.capacity = np.zeros(self.shape)
         self.last: Command | None = None
@@ -140,6 +149,7 @@ class DecouplingController:
             self.prev_time = time
             self.initial_slip = slip.copy()
             self.slip_ref = slip.copy()
+            self.prev_engine_speed = engine_speed.copy()
         dt = time - self.prev_time
         self.prev_time = time
         enabled = np.broadcast_to(np.asarray(s.enabled, bool), self.shape)
@@ -165,7 +175,26 @@ class DecouplingController:
         # clutch first: decoupled demand, then its limits (no-kill: the engine must still be
         # able to follow v1 with its maximum torque), then the engine torque that goes with it
         clutch_torque = load + j1 * (v1 - v2)
+        # no-kill guard: extrapolate the engine speed; if it would fall below the limit, the
+        # clutch torque is backed off until the engine recovers (ahead of engagement time)
+        horizon = np.asarray(s.stall_guard_horizon, float)
+        if dt > 0:
+            raw = (engine_speed - self.prev_engine_speed) / dt
+            self.engine_rate = self.engine_rate + (dt / (ENGINE_RATE_FILTER + dt)) * (
+                raw - self.engine_rate)
+        self.prev_engine_speed = engine_speed.copy()
+        guarded = (horizon > 0) & ~self.locked & enabled
+        predicted = engine_speed + self.engine_rate * horizon
+        # acceleration that would bring the engine back to its limit within the horizon,
+        # against the one measured: the deficit comes out of the clutch torque (the engine is
+        # assumed at its limit; its model may be wrong, the measurement is not)
+        needed = np.divide(np.asarray(s.engine_speed_min) - engine_speed, horizon,
+                           out=np.zeros(self.shape), where=horizon > 0)
+        deficit = needed - self.engine_rate
+        self.stall_guard = guarded & (predicted < s.engine_speed_min) & (deficit > 0)
         clutch_torque = np.minimum(clutch_torque, self.engine_torque_max - drag - je * v1)
+        clutch_torque = np.where(self.stall_guard, np.minimum(
+            clutch_torque, self.capacity - je * deficit * STALL_GUARD_GAIN), clutch_torque)
         if dt > 0:
             clutch_torque = np.minimum(clutch_torque, self.capacity + s.clutch_rate_max * dt)
         clutch_torque = np.clip(clutch_torque, 0.0, self.clutch_torque_max)

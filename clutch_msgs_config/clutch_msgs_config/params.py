@@ -151,6 +151,26 @@ PLANT: tuple[ParamSpec, ...] = (
     _spec("wait_for_subscribers", 0, "hold simulated time at 0 until the state topic has this "
           "many subscribers (the launcher waits for the controller and the recorder)", "1",
           min=0, max=100, read_only=True),
+    # fault injection (live): what a real rig's sensors and actuators do to a controller
+    _spec("faults.noise.engine_speed", 0.0, "white noise on the measured engine speed (sigma)",
+          "rad/s", min=0.0, max=100.0),
+    _spec("faults.noise.clutch_speed", 0.0, "white noise on the measured clutch speed (sigma)",
+          "rad/s", min=0.0, max=100.0),
+    _spec("faults.noise.wheel_speed", 0.0, "white noise on the measured wheel speed (sigma)",
+          "rad/s", min=0.0, max=100.0),
+    _spec("faults.sensor_delay", 0.0, "pure delay of the measured speeds", "s", min=0.0,
+          max=1.0),
+    _spec("faults.drop_rate", 0.0, "probability that a state sample is not published "
+          "(realtime only)", "1", min=0.0, max=1.0),
+    _spec("faults.frozen", False, "the measured speeds stop changing (a dead sensor)"),
+    _spec("faults.actuator_lag", 0.0, "first-order lag of both torque actuators", "s",
+          min=0.0, max=5.0),
+    _spec("faults.actuator_offset.engine", 0.0, "offset added to the engine torque command",
+          "N*m", min=-500.0, max=500.0),
+    _spec("faults.actuator_offset.clutch", 0.0, "offset added to the clutch torque command",
+          "N*m", min=-500.0, max=500.0),
+    _spec("faults.seed", 0, "seed of the noise and drop generator", "1", min=0, max=2**31 - 1,
+          read_only=True),
     _spec("publish_signals", True, "also publish every signal as its own Float64/Bool topic",
           read_only=True),
 )
@@ -203,6 +223,11 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "N*m/s", min=1.0, max=1e6),
     _spec("feedback_timeout", 0.1, "feedback older than this makes the controller command "
           "safe torques (0: off)", "s", min=0.0, max=10.0),
+    _spec("stall_guard_horizon", 0.1, "no-kill guard: if the engine speed, extrapolated this "
+          "far ahead, falls below engine_speed_min, the clutch torque is cut so the engine "
+          "can recover (0: off)", "s", min=0.0, max=2.0),
+    _spec("frozen_feedback_timeout", 0.5, "bit-identical speeds for this long count as stale "
+          "feedback (a frozen sensor; 0: off)", "s", min=0.0, max=10.0),
     _spec("enabled", True, "false: command the clutch open and the engine to hold"),
 )
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time as wall
 from array import array
+from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
@@ -34,7 +35,8 @@ from clutch_msgs_config.config import ConfigError
 from clutch_msgs_config.params import SCHEMAS, check_consistency
 from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
 from clutch_msgs_config.vehicle import VehicleParams
-from clutch_plant.driveline import Driveline
+from clutch_plant.driveline import Driveline, Sample
+from clutch_plant.faults import FaultInjector, FaultSettings
 
 LOG_EVERY = 2.0        # s between repeated warnings of one kind
 MAX_CATCH_UP = 50      # periods stepped in one tick before the plant gives up catching up
@@ -62,6 +64,7 @@ class PlantNode(Node):
             initial_vehicle_speed=values["initial_vehicle_speed"])
         Driveline(self.vehicle).step(0.0, 0.0)  # compile (or load) the kernel before time runs
         self.lockstep = values["time_mode"] == "lockstep"
+        self.faults = FaultInjector(FaultSettings.from_values(values), self.period)
         self.done = Future()
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
 
@@ -73,7 +76,7 @@ class PlantNode(Node):
         self.last_command_time = self._now()
         self.stale = False
         self.counters = {"rejected": 0, "clamped": 0, "out_of_step": 0, "late_periods": 0,
-                         "stale_events": 0, "resent": 0}
+                         "stale_events": 0, "resent": 0, "dropped": 0}
         self._last_log: dict[str, float] = {}
 
         control_qos = itf.ros_qos(itf.CONTROL_QOS)
@@ -152,6 +155,7 @@ class PlantNode(Node):
 
     def _on_params(self, changed: dict) -> None:
         self.values = self.gate.values
+        self.faults.update(FaultSettings.from_values(self.values))
         self.get_logger().info(f"parameters changed: {changed}")
 
     # ------------------------------------------------------------------ commands
@@ -233,6 +237,8 @@ class PlantNode(Node):
         for _ in range(periods):
             engine, clutch = self._effective()
             self.applied_clutch = clutch
+            if self.faults.settings.active:
+                engine, clutch = self.faults.actuate(engine, clutch)
             self.driveline.step(engine, clutch)
             self.seq += 1
             self._publish()
@@ -266,8 +272,27 @@ class PlantNode(Node):
             self.counters["resent"] += 1
             self._publish()
 
-    def _publish(self) -> None:
+    def _measured(self) -> Sample | None:
+        """The sample as the rig's sensors report it (None: this one is dropped)."""
         s = self.driveline.sample()
+        if not self.faults.settings.active:
+            return s
+        measured = self.faults.measure(s.engine_speed, s.clutch_speed, s.wheel_speed)
+        if measured is None:
+            if not self.lockstep:  # a lockstep plant must answer: it never drops
+                self.counters["dropped"] += 1
+                return None
+            measured = self.faults.measure(s.engine_speed, s.clutch_speed, s.wheel_speed)
+            if measured is None:
+                return s
+        engine, clutch, wheel = measured[0][:, 0]
+        return replace(s, engine_speed=float(engine), clutch_speed=float(clutch),
+                       wheel_speed=float(wheel), slip_speed=float(engine - clutch))
+
+    def _publish(self) -> None:
+        s = self._measured()
+        if s is None:
+            return
         if self.clock_pub is not None:
             clock = ClockMsg()
             nanoseconds = int(round(s.time * 1e9))

@@ -20,6 +20,7 @@ from clutch_msgs_config.config import Scenario, load_scenario
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
+from clutch_plant.faults import FaultInjector, FaultSettings
 
 TRACE_SIGNALS: tuple[str, ...] = (
     "time", "engine_speed", "clutch_speed", "gearbox_speed", "wheel_speed", "slip_speed",
@@ -57,12 +58,15 @@ def simulate_batch(
     *,
     open_loop: Mapping[str, Any] | None = None,
     signals: Sequence[str] = TRACE_SIGNALS,
+    faults: FaultSettings | None = None,
 ) -> dict[str, np.ndarray]:
     """Run N rigs for ``duration`` s; returns {signal: (N, samples)} (time is (samples,)).
 
     ``plant_values`` / ``controller_values`` are validated parameter dicts of the two nodes
     (see ``clutch_msgs_config.config.node_params``); ``open_loop`` replaces the controller by
-    fixed ``engine_torque`` and ``clutch_torque`` (N*m, scalars or (N,) arrays).
+    fixed ``engine_torque`` and ``clutch_torque`` (N*m, scalars or (N,) arrays). ``faults``
+    puts the plant node's fault injection between plant and controller (the trace keeps the
+    true values; a dropped sample makes the controller hold its last command).
     """
     n = len(plant_values)
     vehicles = [VehicleParams.from_values(v) for v in plant_values]
@@ -84,6 +88,9 @@ def simulate_batch(
             _batched([Gains.from_values(v, "engine_pid") for v in controller_values], Gains),
             _batched([Gains.from_values(v, "slip_pid") for v in controller_values], Gains),
         )
+    injector = FaultInjector(faults, 1.0 / rate, n) if faults and faults.active else None
+    engine_cmd = np.zeros(n)
+    clutch_cmd = np.zeros(n)
     samples = int(round(duration * rate)) + 1
     out = {name: np.zeros((n, samples)) for name in signals if name != "time"}
     out["time"] = np.zeros(samples)
@@ -99,11 +106,21 @@ def simulate_batch(
             "engine_stalled": plant.stalled,
         }
         if controller is not None:
-            cmd = controller.step(time, plant.engine_speed, plant.clutch_speed,
-                                  plant.wheel_speed)
-            engine_cmd, clutch_cmd = cmd.engine_torque, cmd.clutch_torque
-            row.update(slip_speed_ref=cmd.slip_speed_ref, engine_speed_ref=cmd.engine_speed_ref,
-                       locked=cmd.locked)
+            measured = (np.vstack([plant.engine_speed, plant.clutch_speed, plant.wheel_speed]),
+                        None) if injector is None else injector.measure(
+                plant.engine_speed, plant.clutch_speed, plant.wheel_speed)
+            if measured is not None:
+                speeds, kept = measured
+                cmd = controller.step(time, *speeds)
+                keep = True if kept is None else kept
+                engine_cmd = np.where(keep, cmd.engine_torque, engine_cmd)
+                clutch_cmd = np.where(keep, cmd.clutch_torque, clutch_cmd)
+            last = controller.last
+            if last is not None:
+                row.update(slip_speed_ref=last.slip_speed_ref,
+                           engine_speed_ref=last.engine_speed_ref, locked=last.locked)
+            else:
+                row.update(slip_speed_ref=np.nan, engine_speed_ref=np.nan, locked=False)
         else:
             engine_cmd = np.broadcast_to(open_loop["engine_torque"], (n,))
             clutch_cmd = np.broadcast_to(open_loop["clutch_torque"], (n,))
@@ -112,7 +129,10 @@ def simulate_batch(
         for name, column in out.items():
             if name != "time":
                 column[:, k] = row[name]
-        plant.step(engine_cmd, clutch_cmd)
+        if injector is not None:
+            plant.step(*injector.actuate(engine_cmd, clutch_cmd))
+        else:
+            plant.step(engine_cmd, clutch_cmd)
     return out
 
 

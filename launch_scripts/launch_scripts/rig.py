@@ -71,8 +71,15 @@ def write_params_file(path: Path, nodes: Mapping[str, Mapping[str, Any]]) -> Pat
                 branch = branch.setdefault(part, {})
             branch[parts[-1]] = value
         doc[node] = {"ros__parameters": tree}
-    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    path.write_text(yaml.dump(doc, Dumper=_PlainDumper, sort_keys=False))
     return path
+
+
+class _PlainDumper(yaml.SafeDumper):
+    """No YAML aliases: rcl's parameter-file parser refuses them."""
+
+    def ignore_aliases(self, data) -> bool:
+        return True
 
 
 class Rig:
