@@ -56,10 +56,11 @@ def test_round_trip_with_rosbags_anyreader(recorded_run):
                 lag = timestamp * 1e-9 - msg.data[1]
                 assert -1e-9 <= lag < 1.0, "log time is sim time"
     assert counted == {k: v for k, v in declared.items() if v}
-    # none lost at 1 kHz: every sample 0..3000 once, every signal topic as often as the state
+    # none lost at 1 kHz: every sample 0..3000 once; the signal topics carry every 10th
+    # (signal_rate 100 Hz), /clock every sample
     assert seqs == list(range(3001))
     for topic in itf.SIGNAL_TOPICS.values():
-        assert counted[topic] == counted[itf.STATE_TOPIC]
+        assert counted[topic] == 301
     assert counted[itf.CLOCK_TOPIC] == counted[itf.STATE_TOPIC]
 
 
@@ -86,7 +87,7 @@ def test_round_trip_with_mcap_ros2_reader(recorded_run):
             assert channel.topic == "/clutch_rig/engine_speed"
             assert 0.0 < decoded.data < 200.0
             count += 1
-    assert count == 3001
+    assert count == 301
 
 
 def test_parameters_in_force_are_in_the_bag(recorded_run):

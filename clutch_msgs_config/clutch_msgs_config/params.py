@@ -173,6 +173,9 @@ PLANT: tuple[ParamSpec, ...] = (
           read_only=True),
     _spec("publish_signals", True, "also publish every signal as its own Float64/Bool topic",
           read_only=True),
+    _spec("signal_rate", 100.0, "rate of the per-signal topics (plots, dashboards); the state "
+          "topic always carries every sample (0: every sample)", "Hz", min=0.0, max=10000.0,
+          read_only=True),
 )
 
 # --------------------------------------------------------------------------- controller node

@@ -258,8 +258,11 @@ class Driveline:
         n = self.size
         if kernel is None:
             kernel = advance_parallel if n >= PARALLEL_FROM else advance
-        te = np.ascontiguousarray(np.broadcast_to(np.asarray(engine_torque, float), (n,)))
-        tc = np.ascontiguousarray(np.broadcast_to(np.asarray(clutch_capacity, float), (n,)))
+        # fresh writable arrays: a read-only broadcast view costs numba ~1 ms per call
+        te = np.empty(n)
+        te[:] = engine_torque
+        tc = np.empty(n)
+        tc[:] = clutch_capacity
         kernel(self.x, self.status, te, tc, self.params, self.integration_step,
                self.substeps, self.out)
         self.periods += 1

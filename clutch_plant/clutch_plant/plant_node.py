@@ -87,6 +87,8 @@ class PlantNode(Node):
             stride=len(itf.STATE_LABELS))]
         self.signal_pubs = {}
         self.flag_pubs = {}
+        rate = values["signal_rate"]
+        self.signal_every = max(1, round(values["control_rate"] / rate)) if rate > 0 else 1
         if values["publish_signals"]:
             signal_qos = itf.ros_qos(itf.SIGNAL_QOS)
             self.signal_pubs = {name: self.create_publisher(Float64, topic, signal_qos)
@@ -304,10 +306,11 @@ class PlantNode(Node):
             s.clutch_capacity, float(s.clutch_stuck), float(s.engine_stalled),
             float(self.stale)))
         self.state_pub.publish(self.state_msg)
-        for name, pub in self.signal_pubs.items():
-            pub.publish(Float64(data=getattr(s, name)))
-        for name, pub in self.flag_pubs.items():
-            pub.publish(Bool(data=getattr(s, name)))
+        if self.seq % self.signal_every == 0:
+            for name, pub in self.signal_pubs.items():
+                pub.publish(Float64(data=getattr(s, name)))
+            for name, pub in self.flag_pubs.items():
+                pub.publish(Bool(data=getattr(s, name)))
         if self.lockstep:
             self.last_sent = self._now()
 

@@ -1,0 +1,229 @@
+"""Faults and bad input: the rig stays safe, keeps running, and says what happened."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_ros_rig import StateListener, get_param, set_param
+
+from clutch_bag.metrics import launch_metrics
+from clutch_msgs_config import interface as itf
+from clutch_msgs_config.config import node_params
+from clutch_msgs_config.params import SCHEMAS, check_consistency, check_value
+from clutch_plant.faults import FaultSettings
+from launch_scripts.closed_loop import simulate_batch
+
+# the levels the README states: a rig's sensors and actuators on a good day
+FAULT_LEVELS = {
+    "speed noise 0.2 rad/s": FaultSettings(noise_engine_speed=0.2, noise_clutch_speed=0.2,
+                                           noise_wheel_speed=0.05, seed=1),
+    "sensor delay 5 ms": FaultSettings(sensor_delay=0.005),
+    "5 % samples dropped": FaultSettings(drop_rate=0.05, seed=2),
+    "actuator lag 20 ms": FaultSettings(actuator_lag=0.02),
+    "engine torque offset -10 N m": FaultSettings(engine_torque_offset=-10.0),
+    "clutch torque offset +5 N m": FaultSettings(clutch_torque_offset=5.0),
+}
+
+
+def run_offline(faults=None, plant=None, controller=None, duration=4.0):
+    pv = node_params("clutch_plant", None, plant or {})
+    cv = node_params("clutch_controller", None, controller or {})
+    batch = simulate_batch([pv], [cv], duration, faults=faults)
+    trace = {k: (v if v.ndim == 1 else v[0]) for k, v in batch.items()}
+    return launch_metrics(trace)
+
+
+@pytest.mark.parametrize("name", list(FAULT_LEVELS))
+def test_standard_launch_survives_each_fault_at_its_level(name):
+    m = run_offline(FAULT_LEVELS[name])
+    assert m.locked and 1.0 <= m.t_lock <= 2.5, (name, m.t_lock)
+    assert not m.stalled and m.engine_speed_min >= 88.0, (name, m.engine_speed_min)
+
+
+def test_stall_guard_saves_an_engine_weaker_than_the_model():
+    # the controller believes 150 N m, the plant's engine gives 40: without the guard it dies
+    weak = {"vehicle.engine_torque_max": 40.0}
+    without = run_offline(plant=weak, controller={"stall_guard_horizon": 0.0})
+    guarded = run_offline(plant=weak)
+    assert without.stalled
+    assert not guarded.stalled and guarded.engine_speed_min >= 89.0 and guarded.locked
+
+
+# ---------------------------------------------------------------- over DDS, separate processes
+def _wait_engaging(probe, listener, capacity: float = 20.0, timeout: float = 20.0) -> bool:
+    return probe.spin_until(lambda: bool(listener.rows)
+                            and listener.rows[-1]["clutch_capacity"] > capacity, timeout)
+
+
+@pytest.mark.ros
+def test_controller_killed_mid_engagement_plant_opens_clutch_then_resumes(procs, probe):
+    procs.start("plant", "clutch_plant", "plant_node")
+    procs.start("controller", "clutch_controller", "controller_node")
+    listener = StateListener(probe)
+    assert _wait_engaging(probe, listener), procs.log("plant") + procs.log("controller")
+    procs.stop("controller", sig=signal.SIGKILL)
+    killed_at = listener.rows[-1]["time"]
+    assert probe.spin_until(lambda: listener.rows[-1]["clutch_capacity"] == 0.0, 5.0)
+    opened = next(r for r in listener.rows if r["time"] > killed_at
+                  and r["clutch_capacity"] == 0.0)
+    # timeout 0.1 s, then the capacity ramps out at 2000 N m/s
+    assert opened["time"] - killed_at < 0.1 + 0.2
+    assert any(r["commands_stale"] > 0.5 for r in listener.rows if r["time"] > killed_at)
+    probe.spin_for(1.0)
+    assert all(r["engine_stalled"] < 0.5 for r in listener.rows)
+    assert min(r["engine_speed"] for r in listener.rows) > 60.0
+    # restarted: it rejoins the running loop and engages again
+    procs.start("controller2", "clutch_controller", "controller_node")
+    assert probe.spin_until(lambda: listener.rows[-1]["clutch_stuck"] > 0.5
+                            and listener.rows[-1]["commands_stale"] < 0.5, 30.0), \
+        procs.log("controller2")
+    assert all(r["engine_stalled"] < 0.5 for r in listener.rows)
+
+
+@pytest.mark.ros
+def test_plant_killed_controller_goes_safe_then_resumes(procs, probe):
+    from std_msgs.msg import Float64MultiArray
+
+    commands = []
+    probe.node.create_subscription(Float64MultiArray, itf.COMMAND_TOPIC,
+                                   lambda m: commands.append(tuple(m.data)),
+                                   itf.ros_qos(itf.CONTROL_QOS))
+    listener = StateListener(probe)
+    procs.start("controller", "clutch_controller", "controller_node")
+    procs.start("plant", "clutch_plant", "plant_node")
+    assert _wait_engaging(probe, listener)
+    procs.stop("plant", sig=signal.SIGKILL)
+    count = len(commands)
+    assert probe.spin_until(lambda: any(c[0] == -1.0 for c in commands[count:]), 5.0)
+    safe = [c for c in commands[count:] if c[0] == -1.0]
+    assert all(c[2] == 0.0 for c in safe), "safe command: clutch open"
+    probe.spin_for(1.5)  # a diagnostics period
+    stale = [kv.value for d in listener.diagnostics for s in d.status
+             if s.name.startswith("clutch_controller") for kv in s.values
+             if kv.key == "feedback_stale"]
+    assert stale and stale[-1] == "True"
+    n = len(listener.rows)
+    procs.start("plant2", "clutch_plant", "plant_node")
+    assert probe.spin_until(lambda: len(listener.rows) > n
+                            and listener.rows[-1]["clutch_stuck"] > 0.5, 30.0), \
+        procs.log("plant2") + procs.log("controller")
+    assert all(r["engine_stalled"] < 0.5 for r in listener.rows[n:])
+
+
+@pytest.mark.ros
+def test_frozen_sensor_makes_the_controller_go_safe(procs, probe):
+    procs.start("plant", "clutch_plant", "plant_node")
+    procs.start("controller", "clutch_controller", "controller_node")
+    listener = StateListener(probe)
+    assert _wait_engaging(probe, listener)
+    assert set_param(probe, "clutch_plant", "faults.frozen", True).successful
+    # the controller notices after frozen_feedback_timeout (0.5 s) and commands the clutch
+    # open; the plant opens it and the engine is held, nothing stalls
+    assert probe.spin_until(lambda: listener.rows[-1]["clutch_capacity"] == 0.0, 5.0)
+    probe.spin_for(0.5)
+    assert all(r["engine_stalled"] < 0.5 for r in listener.rows)
+    assert set_param(probe, "clutch_plant", "faults.frozen", False).successful
+    assert probe.spin_until(lambda: listener.rows[-1]["clutch_stuck"] > 0.5, 30.0)
+
+
+# ---------------------------------------------------------------- parameter fuzz
+_names = {node: [s.name for s in specs] for node, specs in SCHEMAS.items()}
+_values = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.floats(min_value=-10, max_value=10),
+    st.integers(min_value=-10, max_value=10_000),
+    st.booleans(),
+    st.sampled_from(["realtime", "lockstep", "none", "back_calculation",
+                     "conditional_integration", "", "x" * 40]),
+    st.lists(st.floats(min_value=-5, max_value=25), min_size=0, max_size=6),
+)
+
+
+def expected_ok(node: str, current: dict, name: str, value) -> bool:
+    specs = {s.name: s for s in SCHEMAS[node]}
+    spec = specs.get(name)
+    if spec is None or spec.read_only:
+        return False
+    kind = spec.kind
+    if kind is float and not (isinstance(value, float)):
+        return False  # rclpy: no integer for a double, as ros2 param set
+    if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        return False
+    if kind is list and not (isinstance(value, list) and value
+                             and all(isinstance(v, float) for v in value)):
+        return False
+    if check_value(spec, value) is not None:
+        return False
+    return check_consistency({**current, name: value}) is None
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("node, package, executable", [
+    ("clutch_controller", "clutch_controller", "controller_node"),
+    ("clutch_plant", "clutch_plant", "plant_node"),
+])
+def test_parameter_fuzz_refuses_invalid_applies_valid_and_never_kills(procs, probe, node,
+                                                                    package, executable):
+    proc = procs.start(node, package, executable)
+    current = dict(node_params(node))
+    outcomes = {"applied": 0, "refused": 0}
+
+    @settings(max_examples=60, deadline=None,
+              suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                     HealthCheck.too_slow])
+    @given(name=st.one_of(st.sampled_from(_names[node]), st.text(min_size=1, max_size=12)),
+           value=_values)
+    def attempt(name, value):
+        if node == "clutch_plant" and name in ("stop_time",):
+            return  # a valid stop_time ends the plant by design
+        want = expected_ok(node, current, name, value)
+        result = set_param(probe, node, name, value)
+        assert proc.poll() is None, f"{node} died on {name}={value!r}"
+        if want:
+            assert result.successful, (name, value, result.reason)
+            got = get_param(probe, node, name)
+            assert got == pytest.approx(value) if isinstance(value, float) else \
+                list(got) == value if isinstance(value, list) else got == value
+            current[name] = value
+            outcomes["applied"] += 1
+        else:
+            assert not result.successful, (name, value)
+            assert result.reason, f"refusal of {name}={value!r} has no reason"
+            outcomes["refused"] += 1
+
+    attempt()
+    assert outcomes["refused"] > 10
+    assert proc.poll() is None
+
+
+# ---------------------------------------------------------------- start-up configuration
+@pytest.mark.ros
+@pytest.mark.parametrize("content, words", [
+    ("clutch_controller:\n  ros__parameters:\n    slip_pid: {p: [1,\n", "malformed YAML"),
+    ("clutch_controller:\n  ros__parameters:\n    slip_pid: {q: 1.0}\n", "slip_pid.q"),
+    ("/**:\n  ros__parameters:\n    vehicle: {mass: -1.0}\n", "vehicle.mass"),
+    (None, "no such file"),
+])
+def test_bad_configuration_at_start_is_one_clear_line(procs, tmp_path, content, words):
+    path = tmp_path / "params.yaml"
+    if content is not None:
+        path.write_text(content)
+    result = subprocess.run(
+        [*procs.command("clutch_controller", "controller_node"), "--ros-args",
+         "--params-file", str(path)], env=procs.env, capture_output=True, text=True,
+        timeout=60)
+    assert result.returncode == 2
+    lines = [line for line in result.stderr.strip().splitlines() if line]
+    assert len(lines) == 1 and words in lines[0] and "params.yaml" in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_rig_launcher_refuses_bad_settings_before_starting(procs, tmp_path):
+    result = procs.run([*procs.command("launch_scripts", "clutch-rig"), "--runs-dir",
+                        str(tmp_path), "--set", "clutch_controller:slip_pid.p=-3"])
+    assert result.returncode == 2 and "slip_pid.p" in result.stderr
+    assert not any(tmp_path.iterdir()), "nothing may start"
