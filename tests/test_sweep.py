@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import subprocess
@@ -18,10 +19,10 @@ from launch_scripts.sweep import SweepError, main, parse_axis, sweep
 def test_lock_up_time_grows_from_gear_1_to_5():
     # paper conclusion 7: a higher gear reflects a larger J_w / i^2 to the clutch, so the
     # same clutch torque closes the slip more slowly
-    points, metrics = sweep([parse_axis("vehicle.gear=1,2,3,4,5")], duration=12.0)
+    _, metrics = sweep([parse_axis("vehicle.gear=1,2,3,4,5")], duration=12.0)
     t_lock = [m["t_lock"] for m in metrics]
     assert all(t is not None for t in t_lock)
-    assert all(a < b for a, b in zip(t_lock, t_lock[1:], strict=False)), t_lock
+    assert all(a < b for a, b in itertools.pairwise(t_lock)), t_lock
     assert t_lock[-1] > 4 * t_lock[0]
     assert not any(m["stalled"] for m in metrics)
 
@@ -103,7 +104,7 @@ def test_bad_axis_is_refused(spec, words):
 
 
 def test_value_out_of_its_range_is_refused_before_running():
-    with pytest.raises(SweepError, match="vehicle.gear"):
+    with pytest.raises(SweepError, match=r"vehicle\.gear"):
         sweep([parse_axis("vehicle.gear=1,9")])
     with pytest.raises(SweepError, match="below its minimum"):
         sweep([parse_axis("slip_pid.p=-1,1")])

@@ -233,14 +233,19 @@ def write_outputs(axes: Sequence[Axis], points, metrics, out_dir: Path) -> list[
     return figures
 
 
+def _cell(value: Any) -> str:
+    if value is None:
+        return "n/a"
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
 def format_table(axes: Sequence[Axis], points, metrics) -> str:
     cols = ["t_lock", "engine_speed_min", "stalled", "lurch", "dissipated_energy"]
     head = [a.name for a in axes] + cols
     lines = ["  ".join(f"{h:>16}" for h in head)]
     for point, m in zip(points, metrics, strict=True):
         cells = [point[a] for a in axes] + [m[c] for c in cols]
-        lines.append("  ".join(f"{'n/a' if v is None else (f'{v:.4g}' if isinstance(v, float) else v)!s:>16}"
-                               for v in cells))
+        lines.append("  ".join(f"{_cell(v):>16}" for v in cells))
     return "\n".join(lines)
 
 
