@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import ProbeNode, Processes, fresh_domain
+from conftest import Processes, fresh_domain
 
 from clutch_bag.bag import BagWriter, qos_dict, read_bag, typestore
 from clutch_bag.report import analyse
@@ -126,32 +126,31 @@ def test_two_bags_side_by_side(recorded_run, tmp_path):
 
 def test_replayed_states_rerun_the_controller(recorded_run, tmp_path):
     """Play only the recorded plant states to a live controller: it answers as recorded."""
-    from std_msgs.msg import Float64MultiArray
-
     bag_dir, _ = recorded_run
     procs = Processes(fresh_domain(), tmp_path)
-    probe = ProbeNode(procs.domain)
+    answers_bag = tmp_path / "answers"
     try:
-        answers: dict[int, tuple[float, float]] = {}
-        probe.node.create_subscription(
-            Float64MultiArray, itf.COMMAND_TOPIC,
-            lambda m: answers.setdefault(int(m.data[0]), (m.data[1], m.data[2])),
-            itf.ros_qos(itf.CONTROL_QOS))
         procs.start("controller", "clutch_controller", "controller_node")
-        probe.spin_for(1.0)
+        procs.start("recorder", "clutch_bag", "recorder", "-o", str(answers_bag), "--topics",
+                    itf.COMMAND_TOPIC)
+        time.sleep(2.0)
         player = procs.start("player", "clutch_bag", "player", str(bag_dir), "--topics",
-                             itf.STATE_TOPIC, "--rate", "1.0", "--wait", "20")
-        probe.spin_until(lambda: player.poll() is not None, 30.0)
-        probe.spin_for(0.5)
+                             itf.STATE_TOPIC, "--rate", "0.5", "--wait", "20")
+        player.wait(60)
         assert player.returncode == 0, procs.log("player")
+        time.sleep(0.5)
     finally:
         procs.stop_all()
-        probe.close()
-    recorded = {}
-    bag = read_bag(bag_dir, topics=[itf.COMMAND_TOPIC])
-    for message in bag.messages:
-        data = bag.decode(message).data
-        recorded.setdefault(int(data[0]), (data[1], data[2]))
+
+    def commands(path: Path) -> dict[int, tuple[float, float]]:
+        bag = read_bag(path, topics=[itf.COMMAND_TOPIC])
+        out: dict[int, tuple[float, float]] = {}
+        for message in bag.messages:
+            data = bag.decode(message).data
+            out.setdefault(int(data[0]), (data[1], data[2]))
+        return out
+
+    recorded, answers = commands(bag_dir), commands(answers_bag)
     common = [s for s in range(3001) if s in answers]
     assert len(common) >= 2990, f"only {len(common)} answers"
     for s in common:

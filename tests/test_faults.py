@@ -77,13 +77,18 @@ def test_controller_killed_mid_engagement_plant_opens_clutch_then_resumes(procs,
     listener = StateListener(probe)
     assert _wait_engaging(probe, listener), procs.log("plant") + procs.log("controller")
     procs.stop("controller", sig=signal.SIGKILL)
-    killed_at = listener.rows[-1]["time"]
     assert probe.spin_until(lambda: listener.rows[-1]["clutch_capacity"] == 0.0, 5.0)
-    opened = next(r for r in listener.rows if r["time"] > killed_at
-                  and r["clutch_capacity"] == 0.0)
-    # timeout 0.1 s, then the capacity ramps out at 2000 N m/s
-    assert opened["time"] - killed_at < 0.1 + 0.2
-    assert any(r["commands_stale"] > 0.5 for r in listener.rows if r["time"] > killed_at)
+    rows = listener.rows
+    stale_at = next(i for i, r in enumerate(rows) if r["commands_stale"] > 0.5)
+    opened_at = next(i for i in range(stale_at, len(rows)) if rows[i]["clutch_capacity"] == 0.0)
+    # the last command: the capacity stops changing (zero-order hold) until the watchdog
+    last_command = max(i for i in range(1, stale_at)
+                       if rows[i]["clutch_capacity"] != rows[i - 1]["clutch_capacity"])
+    held = rows[stale_at]["time"] - rows[last_command]["time"]
+    ramp = rows[stale_at]["time"], rows[opened_at]["time"]
+    # command_timeout 0.1 s, then the capacity ramps out at 2000 N m/s
+    assert 0.09 <= held <= 0.13, held
+    assert ramp[1] - ramp[0] <= rows[stale_at - 1]["clutch_capacity"] / 2000.0 + 0.01
     probe.spin_for(1.0)
     assert all(r["engine_stalled"] < 0.5 for r in listener.rows)
     assert min(r["engine_speed"] for r in listener.rows) > 60.0

@@ -47,6 +47,16 @@ def test_lockstep_run_over_ros_matches_offline(procs, tmp_path):
     assert "offline simulator" in result.stdout and "t_lock" in result.stdout
 
 
+def test_open_loop_scenario_over_ros_stalls_like_offline(procs, tmp_path):
+    # paper VI.2 with the same command line as offline: the controller node answers every
+    # sample with the scenario's fixed torques
+    _, report = run_rig(procs, tmp_path, "--scenario", "open_loop_stall")
+    offline = simulate("open_loop_stall")
+    assert report.metrics.stalled and offline.metrics.stalled
+    np.testing.assert_allclose(report.trace["engine_speed"], offline.trace["engine_speed"],
+                               atol=1e-6)
+
+
 def test_realtime_run_over_ros_engages(procs, tmp_path):
     _, report = run_rig(procs, tmp_path, "--mode", "realtime")
     m = report.metrics

@@ -50,6 +50,19 @@ def test_more_driveshaft_damping_smooths_the_open_loop_engagement():
     assert amps[0] > amps[1] > amps[2]
 
 
+def test_basic_two_plate_model_reaches_the_papers_speeds():
+    # paper VI.1: driver plate ~32.5 rad/s, driven ~17 rad/s, steady after ~10 s
+    trace = simulate("basic_two_plate").trace
+    driver, driven, time = trace["driver_speed"], trace["driven_speed"], trace["time"]
+    assert driver[-1] == pytest.approx(32.5, abs=0.3)
+    assert driven[-1] == pytest.approx(17.0, abs=1.0)
+    at_10 = int(np.searchsorted(time, 10.0))
+    assert driver[at_10] > 0.98 * driver[-1] and driven[at_10] > 0.98 * driven[-1]
+    # the plotted plate torque K*theta grows (almost) linearly and is "very high"
+    torque = trace["driver_plate_torque"]
+    assert torque[-1] > 5e5 and np.all(np.diff(torque) > 0)
+
+
 def test_batch_equals_single_runs_on_a_sample_of_scenarios():
     plant, controller = [], []
     singles = []

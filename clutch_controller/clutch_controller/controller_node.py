@@ -13,6 +13,8 @@ Every gain, limit and reference is a parameter; changes through the parameter se
   not stepped meanwhile (no wind-up) and the engagement restarts from the measured slip when
   feedback returns (also when the plant restarts, or reports its own safe state);
 - a sample with non-finite speeds is refused (counted) and the last command is repeated.
+With ``open_loop.enabled`` the node answers every sample with fixed torques instead (the
+paper's open-loop Karnopp runs), keeping the lockstep handshake.
 """
 
 from __future__ import annotations
@@ -167,6 +169,12 @@ class ControllerNode(Node):
         self.controller.step(time, *speeds)
         self._publish(seq)
 
+    def _open_loop(self) -> tuple[float, float] | None:
+        values = self.gate.values
+        if not values["open_loop.enabled"]:
+            return None
+        return values["open_loop.engine_torque"], values["open_loop.clutch_torque"]
+
     def _frozen(self, speeds: tuple[float, float, float], now: float) -> bool:
         """True while the speeds have been bit-identical for frozen_feedback_timeout."""
         timeout = self.gate.values["frozen_feedback_timeout"]
@@ -189,8 +197,10 @@ class ControllerNode(Node):
 
     def _publish(self, seq: float) -> None:
         cmd = self.controller.last
-        self.command_msg.data = array("d", (seq, float(cmd.engine_torque[0]),
-                                            float(cmd.clutch_torque[0])))
+        fixed = self._open_loop()
+        engine, clutch = fixed if fixed is not None else (float(cmd.engine_torque[0]),
+                                                          float(cmd.clutch_torque[0]))
+        self.command_msg.data = array("d", (seq, engine, clutch))
         self.command_pub.publish(self.command_msg)
         self.status_msg.data = array("d", (
             seq, self.last_time if self.last_time is not None else 0.0,

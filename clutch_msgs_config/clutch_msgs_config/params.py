@@ -232,6 +232,12 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("frozen_feedback_timeout", 0.5, "bit-identical speeds for this long count as stale "
           "feedback (a frozen sensor; 0: off)", "s", min=0.0, max=10.0),
     _spec("enabled", True, "false: command the clutch open and the engine to hold"),
+    _spec("open_loop.enabled", False, "answer every sample with the fixed torques below "
+          "instead of the decoupling controller (paper VI.2 open-loop runs)"),
+    _spec("open_loop.engine_torque", 60.0, "fixed engine torque in open loop", "N*m",
+          min=-1e4, max=1e4),
+    _spec("open_loop.clutch_torque", 50.0, "fixed clutch torque in open loop", "N*m",
+          min=0.0, max=1e4),
 )
 
 SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {

@@ -16,11 +16,12 @@ import numpy as np
 from clutch_bag.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
-from clutch_msgs_config.config import Scenario, load_scenario
+from clutch_msgs_config.config import ConfigError, Scenario, load_scenario
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
 from clutch_plant.faults import FaultInjector, FaultSettings
+from clutch_plant.two_plate import TwoPlateParams, simulate_two_plate
 
 TRACE_SIGNALS: tuple[str, ...] = (
     "time", "engine_speed", "clutch_speed", "gearbox_speed", "wheel_speed", "slip_speed",
@@ -158,15 +159,34 @@ def simulate(
     """Simulate one scenario offline and judge it."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
+    if scenario.model == "basic_two_plate":
+        return _simulate_two_plate(scenario, duration)
     plant_values = scenario.params(PLANT_NODE, files, plant_overrides)
     controller_values = scenario.params(CONTROLLER_NODE, files, {
         **{k: v for k, v in (plant_overrides or {}).items() if k.startswith("vehicle.")},
         **(controller_overrides or {}),
     })
+    open_loop = scenario.open_loop
+    if open_loop is None and controller_values["open_loop.enabled"]:
+        open_loop = {"engine_torque": controller_values["open_loop.engine_torque"],
+                     "clutch_torque": controller_values["open_loop.clutch_torque"]}
     batch = simulate_batch([plant_values], [controller_values],
                            duration if duration is not None else scenario.duration,
-                           open_loop=scenario.open_loop)
+                           open_loop=open_loop)
     trace = {k: (v if v.ndim == 1 else v[0]) for k, v in batch.items()}
     metrics = launch_metrics(trace, VehicleParams.from_values(plant_values),
                              engine_speed_min=float(controller_values["engine_speed_min"]))
     return Run(scenario, plant_values, controller_values, trace, metrics)
+
+
+def _simulate_two_plate(scenario: Scenario, duration: float | None) -> Run:
+    """The paper's basic two-plate model (section III): offline only."""
+    try:
+        params = TwoPlateParams(**scenario.two_plate)
+    except TypeError as exc:
+        raise ConfigError(f"{scenario.source}: two_plate: {exc}") from None
+    raw = simulate_two_plate(params, duration if duration is not None else scenario.duration)
+    trace = {"time": raw["time"], "engine_speed": raw["driver_speed"],
+             "clutch_speed": raw["driven_speed"], "wheel_speed": raw["driven_speed"],
+             "clutch_torque": raw["coupling_torque"], **raw}
+    return Run(scenario, {}, {}, trace, launch_metrics(trace, engine_speed_min=0.0))

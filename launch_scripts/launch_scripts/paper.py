@@ -20,6 +20,35 @@ def _as_report(name: str, run) -> RunReport:
                      metrics=run.metrics, gains={}, changes=[], trace=run.trace)
 
 
+def _two_plate_figure(out: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trace = simulate("basic_two_plate").trace
+    out.mkdir(parents=True, exist_ok=True)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    top.plot(trace["time"], trace["driver_speed"], label="driver plate")
+    top.plot(trace["time"], trace["driven_speed"], label="driven plate")
+    top.set_ylabel("speed [rad/s]")
+    top.legend()
+    top.grid(True, alpha=0.3)
+    bottom.plot(trace["time"], trace["driver_plate_torque"], label="K θ_1 (paper's torque)")
+    bottom.plot(trace["time"], trace["coupling_torque"] * 1e4, label="coupling torque × 10⁴")
+    bottom.set_ylabel("torque [N·m]")
+    bottom.set_xlabel("time [s]")
+    bottom.legend()
+    bottom.grid(True, alpha=0.3)
+    top.set_title("Basic two-plate model (paper III / VI.1), reconstructed")
+    fig.tight_layout()
+    fig.savefig(out / "speeds.png", dpi=100)
+    plt.close(fig)
+    return {"driver_speed_end": float(trace["driver_speed"][-1]),
+            "driven_speed_end": float(trace["driven_speed"][-1]),
+            "coupling_torque_end": float(trace["coupling_torque"][-1])}
+
+
 def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="clutch-paper-figures", description=__doc__)
     parser.add_argument("--out", default="docs/figures")
@@ -43,6 +72,7 @@ def main(args: list[str] | None = None) -> int:
         write_outputs(axes, points, metrics, out / folder)
         numbers[folder] = [{**{a.name: p[a] for a in axes}, **m}
                            for p, m in zip(points, metrics, strict=True)]
+    numbers["basic_two_plate"] = _two_plate_figure(out / "basic_two_plate")
     (out / "numbers.json").write_text(json.dumps(numbers, indent=1))
     print(f"figures and numbers in {out}")
     return 0

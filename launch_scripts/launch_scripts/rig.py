@@ -170,10 +170,15 @@ def main(args: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"clutch-rig: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    if scenario.open_loop is not None:
-        print("clutch-rig: open-loop scenarios run offline only (clutch-sim); over ROS 2 "
-              "publish the torques on /clutch_rig/*_torque_cmd", file=sys.stderr)
+    if scenario.model != "driveline":
+        print(f"clutch-rig: scenario {scenario.name} uses the {scenario.model} model, which "
+              "runs offline only (clutch-sim): the plant node simulates the driveline",
+              file=sys.stderr)
         return EXIT_CONFIG
+    if scenario.open_loop is not None:  # the controller node answers with fixed torques
+        controller.update({"open_loop.enabled": True,
+                           "open_loop.engine_torque": scenario.open_loop["engine_torque"],
+                           "open_loop.clutch_torque": scenario.open_loop["clutch_torque"]})
 
     stamp = wall.strftime("%Y%m%d-%H%M%S")
     run_dir = Path(options.runs_dir) / f"{stamp}_{scenario.name}_{options.mode}"

@@ -161,6 +161,8 @@ def sweep(axes: Sequence[Axis], *, scenario: str | Scenario = "standard_launch",
           ) -> tuple[list[dict[Axis, Any]], list[dict[str, Any]]]:
     """Run every point; returns the points and their metrics, in the same order."""
     scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    if scenario.model != "driveline":
+        raise SweepError(f"scenario {scenario.name}: the sweep runs the driveline model only")
     files = files if files is not None else default_param_files()
     duration = duration if duration is not None else scenario.duration
     points = expand(axes, zipped=zipped)
