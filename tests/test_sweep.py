@@ -104,6 +104,20 @@ def test_dask_gives_the_same_metrics():
     assert [m["t_lock"] for m in local] == [m["t_lock"] for m in distributed]
 
 
+def test_dask_cluster_scheduler_gives_the_same_metrics():
+    """--dask-scheduler ADDRESS: the batches go to a Dask distributed scheduler (here a local
+    cluster on loopback, as a user's cluster would be reached)."""
+    from distributed import LocalCluster
+
+    axes = [parse_axis("slip_reference.gamma=3,6")]
+    _, local = sweep(axes, duration=2.0)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      host="127.0.0.1", dashboard_address=None) as cluster:
+        _, remote = sweep(axes, duration=2.0, dask_scheduler=cluster.scheduler_address,
+                          batch=1)
+    assert [m["t_lock"] for m in local] == [m["t_lock"] for m in remote]
+
+
 @pytest.mark.parametrize("spec, words", [
     ("vehicle.wings=1,2", "unknown parameter"),
     ("clutch_plant:slip_pid.p=1,2", "clutch_plant has no parameter"),

@@ -3,7 +3,7 @@
     clutch-sweep --param vehicle.gear=1,2,3,4,5 --duration 8
     clutch-sweep --param vehicle.driveshaft_damping=10:200:8 --param slip_reference.gamma=2,5,8
     clutch-sweep --param vehicle.mass=1000:1600:61 --dask          # local processes
-    clutch-sweep ... --dask-scheduler tcp://10.0.0.5:8786          # a cluster (distributed)
+    clutch-sweep ... --dask-scheduler tcp://scheduler:8786         # a Dask cluster
 
 A value list is ``a,b,c``; a range ``start:stop:count`` (inclusive, evenly spaced). Several
 ``--param`` make a grid (every combination) or, with ``--zip``, run side by side. A name may
@@ -178,7 +178,7 @@ def sweep(axes: Sequence[Axis], *, scenario: str | Scenario = "standard_launch",
         tasks = [dask_module.delayed(run_chunk)(p, c, duration, scenario.open_loop)
                  for p, c in jobs]
         if dask_scheduler:
-            from distributed import Client  # optional: pip install distributed
+            from distributed import Client
 
             with Client(dask_scheduler) as client:
                 results = client.compute(tasks, sync=True)
