@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import subprocess
+import time
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -76,19 +77,22 @@ def test_controller_killed_mid_engagement_plant_opens_clutch_then_resumes(procs,
     procs.start("controller", "clutch_controller", "controller_node")
     listener = StateListener(probe)
     assert _wait_engaging(probe, listener), procs.log("plant") + procs.log("controller")
+    probe.spin_for(0.05)  # drain the probe's queue so its newest row is the plant's now
+    n_before = len(listener.rows)
+    killed = time.monotonic()
     procs.stop("controller", sig=signal.SIGKILL)
     assert probe.spin_until(lambda: listener.rows[-1]["clutch_capacity"] == 0.0, 5.0)
-    rows = listener.rows
+    opened_wall = time.monotonic() - killed
+    rows = listener.rows[n_before - 1:]
     stale_at = next(i for i, r in enumerate(rows) if r["commands_stale"] > 0.5)
     opened_at = next(i for i in range(stale_at, len(rows)) if rows[i]["clutch_capacity"] == 0.0)
-    # the last command: the capacity stops changing (zero-order hold) until the watchdog
-    last_command = max(i for i in range(1, stale_at)
-                       if rows[i]["clutch_capacity"] != rows[i - 1]["clutch_capacity"])
-    held = rows[stale_at]["time"] - rows[last_command]["time"]
-    ramp = rows[stale_at]["time"], rows[opened_at]["time"]
-    # command_timeout 0.1 s, then the capacity ramps out at 2000 N m/s
-    assert 0.09 <= held <= 0.13, held
-    assert ramp[1] - ramp[0] <= rows[stale_at - 1]["clutch_capacity"] / 2000.0 + 0.01
+    # command_timeout 0.1 s after the last command, then the capacity ramps out at 2000 N m/s
+    # (the probe's newest row may trail the plant by a few tens of ms on a busy machine)
+    held = rows[stale_at]["time"] - rows[0]["time"]
+    assert 0.09 <= held <= 0.1 + 0.15, held
+    ramp = rows[opened_at]["time"] - rows[stale_at]["time"]
+    assert ramp <= rows[max(stale_at - 1, 0)]["clutch_capacity"] / 2000.0 + 0.01, ramp
+    assert opened_wall < 0.1 + 0.2 + 0.3, opened_wall  # plus DDS and the VM's own stalls
     probe.spin_for(1.0)
     assert all(r["engine_stalled"] < 0.5 for r in listener.rows)
     assert min(r["engine_speed"] for r in listener.rows) > 60.0

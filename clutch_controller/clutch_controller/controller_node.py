@@ -24,7 +24,7 @@ import time as wall
 from array import array
 from dataclasses import replace
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -34,7 +34,12 @@ from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import ConfigError
 from clutch_msgs_config.params import SCHEMAS, check_consistency
-from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
+from clutch_msgs_config.ros_params import (
+    ParameterGate,
+    declare_schema,
+    node_main,
+    publish_diagnostics,
+)
 from clutch_msgs_config.vehicle import VehicleParams
 
 LOG_EVERY = 2.0
@@ -238,24 +243,18 @@ class ControllerNode(Node):
         else:
             status.level, status.message = DiagnosticStatus.OK, "running"
         locked = bool(self.controller.locked[0])
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in (
+        publish_diagnostics(self, self.diag_pub, status, (
             ("loop_rate_hz", f"{rate:.1f}"), ("locked", locked),
             ("stall_guard_active", bool(self.controller.stall_guard[0])),
             ("feedback_stale", self.feedback_stale),
             ("refused_parameter_sets", self.gate.refused),
             ("pid_rejected_inputs",
              self.controller.engine_pid.rejected + self.controller.slip_pid.rejected),
-            *self.counters.items())]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(msg)
+            *self.counters.items()))
 
 
 def main(args: list[str] | None = None) -> int:
-    code = run_node(ControllerNode, itf.CONTROLLER_NODE, args)
-    if args is None:
-        raise SystemExit(code)
-    return code
+    return node_main(ControllerNode, itf.CONTROLLER_NODE, args)
 
 
 if __name__ == "__main__":  # pragma: no cover

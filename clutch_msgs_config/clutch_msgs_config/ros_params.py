@@ -170,3 +170,22 @@ def run_node(node_factory: Callable[[], Any], node_name: str,
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return 0
+
+
+def publish_diagnostics(node, publisher, status, values) -> None:
+    """Fill ``status`` (diagnostic_msgs/DiagnosticStatus) with key/values and publish it."""
+    from diagnostic_msgs.msg import DiagnosticArray, KeyValue
+
+    status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values]
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = node.get_clock().now().to_msg()
+    publisher.publish(msg)
+
+
+def node_main(node_factory: Callable[[], Any], node_name: str,
+              args: Sequence[str] | None = None) -> int:
+    """Console entry point: exits the process with ``run_node``'s code when run as a script."""
+    code = run_node(node_factory, node_name, args)
+    if args is None:
+        raise SystemExit(code)
+    return code

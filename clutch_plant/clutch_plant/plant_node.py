@@ -23,7 +23,7 @@ import time as wall
 from array import array
 from dataclasses import replace
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
@@ -33,7 +33,12 @@ from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import ConfigError
 from clutch_msgs_config.params import SCHEMAS, check_consistency
-from clutch_msgs_config.ros_params import ParameterGate, declare_schema, run_node
+from clutch_msgs_config.ros_params import (
+    ParameterGate,
+    declare_schema,
+    node_main,
+    publish_diagnostics,
+)
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline, Sample
 from clutch_plant.faults import FaultInjector, FaultSettings
@@ -327,20 +332,14 @@ class PlantNode(Node):
             status.level, status.message = DiagnosticStatus.WARN, "commands stale: safe state"
         else:
             status.level, status.message = DiagnosticStatus.OK, "running"
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in (
+        publish_diagnostics(self, self.diag_pub, status, (
             ("loop_rate_hz", f"{rate:.1f}"), ("sim_time_s", f"{s.time:.3f}"),
             ("clutch_stuck", s.clutch_stuck), ("engine_stalled", s.engine_stalled),
-            ("commands_stale", self.stale), *self.counters.items())]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(msg)
+            ("commands_stale", self.stale), *self.counters.items()))
 
 
 def main(args: list[str] | None = None) -> int:
-    code = run_node(PlantNode, itf.PLANT_NODE, args)
-    if args is None:
-        raise SystemExit(code)
-    return code
+    return node_main(PlantNode, itf.PLANT_NODE, args)
 
 
 if __name__ == "__main__":  # pragma: no cover
