@@ -57,6 +57,16 @@ def test_open_loop_scenario_over_ros_stalls_like_offline(procs, tmp_path):
                                atol=1e-6)
 
 
+def test_basic_two_plate_scenario_over_ros_equals_offline(procs, tmp_path):
+    # paper III / VI.1: the plant node runs the two-plate model, the controller node feeds
+    # the input torque (open loop); same command line as offline
+    _, report = run_rig(procs, tmp_path, "--scenario", "basic_two_plate")
+    offline = simulate("basic_two_plate")
+    assert report.trace["engine_speed"][-1] == pytest.approx(32.5, abs=0.3)
+    for name in ("engine_speed", "clutch_speed"):
+        np.testing.assert_allclose(report.trace[name], offline.trace[name], atol=1e-6)
+
+
 def test_realtime_run_over_ros_engages(procs, tmp_path):
     _, report = run_rig(procs, tmp_path, "--mode", "realtime")
     m = report.metrics

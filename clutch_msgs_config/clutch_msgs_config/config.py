@@ -150,8 +150,10 @@ class Scenario:
     controller: dict[str, Any] = field(default_factory=dict)
     open_loop: dict[str, float] | None = None
     source: str = ""
-    model: str = "driveline"                       # or "basic_two_plate" (offline only)
-    two_plate: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def model(self) -> str:
+        return str(self.plant.get("model", "driveline"))
 
     def params(self, node: str, files: Iterable[str | Path] | None = None,
                extra: Mapping[str, Any] | None = None) -> dict[str, ParamValue]:
@@ -162,8 +164,7 @@ class Scenario:
 
 
 SCENARIO_KEYS = {"name", "description", "duration", "vehicle", "plant", "controller",
-                 "open_loop", "model", "two_plate"}
-MODELS = ("driveline", "basic_two_plate")
+                 "open_loop"}
 
 
 def scenario_names() -> list[str]:
@@ -202,18 +203,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if isinstance(duration, bool) or not isinstance(duration, int | float) or not \
             0 < duration <= 600:
         raise ConfigError(f"{path}: duration: must be a number of seconds in (0, 600]")
-    model = data.get("model", "driveline")
-    if model not in MODELS:
-        raise ConfigError(f"{path}: model: must be one of {', '.join(MODELS)}, got {model!r}")
-    two_plate = data.get("two_plate") or {}
-    if not isinstance(two_plate, Mapping) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) for v in two_plate.values()):
-        raise ConfigError(f"{path}: two_plate: expected numbers by name")
     scenario = Scenario(name=str(data.get("name", path.stem)),
                         description=str(data.get("description", "")),
                         duration=float(duration), plant=plant, controller=controller,
-                        open_loop=open_loop, source=str(path), model=model,
-                        two_plate={k: float(v) for k, v in two_plate.items()})
+                        open_loop=open_loop, source=str(path))
     for node in (PLANT_NODE, CONTROLLER_NODE):  # fail now, naming the file, not mid-run
         try:
             scenario.params(node)

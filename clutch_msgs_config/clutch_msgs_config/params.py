@@ -126,6 +126,21 @@ VEHICLE: tuple[ParamSpec, ...] = tuple(
 
 # --------------------------------------------------------------------------- plant node
 PLANT: tuple[ParamSpec, ...] = (
+    _spec("model", "driveline", "plant model: the driveline of SPEC 2, or the paper's basic "
+          "two-plate model (section III; its engine-torque command is the input torque)",
+          read_only=True, choices=("driveline", "basic_two_plate")),
+    *(_spec(f"two_plate.{n}", d, desc, u, min=lo, max=hi, read_only=True)
+      for n, d, desc, u, lo, hi in (
+          ("driver_inertia", 1.0, "two-plate model: driver plate inertia J_1", "kg*m^2",
+           1e-4, 1e3),
+          ("driven_inertia", 1.0, "two-plate model: driven plate inertia J_2", "kg*m^2",
+           1e-4, 1e3),
+          ("viscous", 0.6, "two-plate model: viscous friction (each plate, and coupling)",
+           "N*m*s/rad", 0.0, 1e3),
+          ("coulomb", 0.4, "two-plate model: Coulomb friction of the coupling", "N*m", 0.0,
+           1e3),
+          ("stiffness", 2000.0, "two-plate model: K of the plotted plate torque K*theta",
+           "N*m/rad", 0.0, 1e7))),
     _spec("time_mode", "realtime", "realtime: step on the wall clock; lockstep: publish /clock "
           "and advance only when the controller has answered", read_only=True,
           choices=("realtime", "lockstep")),

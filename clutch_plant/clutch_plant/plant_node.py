@@ -42,6 +42,7 @@ from clutch_msgs_config.ros_params import (
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline, Sample
 from clutch_plant.faults import FaultInjector, FaultSettings
+from clutch_plant.two_plate import TwoPlate, TwoPlateParams
 
 LOG_EVERY = 2.0        # s between repeated warnings of one kind
 MAX_CATCH_UP = 50      # periods stepped in one tick before the plant gives up catching up
@@ -62,12 +63,18 @@ class PlantNode(Node):
         self.values = self.gate.values
         self.vehicle = VehicleParams.from_values(values)
         self.period = 1.0 / values["control_rate"]
-        self.driveline = Driveline(
-            self.vehicle, control_period=self.period,
-            integration_step=values["integration_step"],
-            initial_engine_speed=values["initial_engine_speed"],
-            initial_vehicle_speed=values["initial_vehicle_speed"])
-        Driveline(self.vehicle).step(0.0, 0.0)  # compile (or load) the kernel before time runs
+        if values["model"] == "basic_two_plate":
+            self.driveline = TwoPlate(
+                TwoPlateParams(**{k.split(".", 1)[1]: v for k, v in values.items()
+                                  if k.startswith("two_plate.")}),
+                control_period=self.period, integration_step=values["integration_step"])
+        else:
+            self.driveline = Driveline(
+                self.vehicle, control_period=self.period,
+                integration_step=values["integration_step"],
+                initial_engine_speed=values["initial_engine_speed"],
+                initial_vehicle_speed=values["initial_vehicle_speed"])
+            Driveline(self.vehicle).step(0.0, 0.0)  # compile (or load) the kernel first
         self.lockstep = values["time_mode"] == "lockstep"
         self.faults = FaultInjector(FaultSettings.from_values(values), self.period)
         self.done = Future()
@@ -122,7 +129,8 @@ class PlantNode(Node):
         self.create_timer(1.0, self._diagnose, clock=self.steady)
         self._diag_last = (self._now(), 0)
         self.get_logger().info(
-            f"plant up: {values['time_mode']}, {values['control_rate']:.0f} Hz, gear "
+            f"plant up: {values['model']}, {values['time_mode']}, "
+            f"{values['control_rate']:.0f} Hz, gear "
             f"{self.vehicle.gear} (i = {self.vehicle.ratio:.2f}), J_1 = "
             f"{self.vehicle.reflected_inertia:.3f} kg m^2")
 

@@ -16,7 +16,7 @@ import numpy as np
 from clutch_bag.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
-from clutch_msgs_config.config import ConfigError, Scenario, load_scenario
+from clutch_msgs_config.config import Scenario, load_scenario
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
@@ -159,13 +159,13 @@ def simulate(
     """Simulate one scenario offline and judge it."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
-    if scenario.model == "basic_two_plate":
-        return _simulate_two_plate(scenario, duration)
     plant_values = scenario.params(PLANT_NODE, files, plant_overrides)
     controller_values = scenario.params(CONTROLLER_NODE, files, {
         **{k: v for k, v in (plant_overrides or {}).items() if k.startswith("vehicle.")},
         **(controller_overrides or {}),
     })
+    if plant_values["model"] == "basic_two_plate":
+        return _simulate_two_plate(scenario, plant_values, controller_values, duration)
     open_loop = scenario.open_loop
     if open_loop is None and controller_values["open_loop.enabled"]:
         open_loop = {"engine_torque": controller_values["open_loop.engine_torque"],
@@ -179,14 +179,24 @@ def simulate(
     return Run(scenario, plant_values, controller_values, trace, metrics)
 
 
-def _simulate_two_plate(scenario: Scenario, duration: float | None) -> Run:
-    """The paper's basic two-plate model (section III): offline only."""
-    try:
-        params = TwoPlateParams(**scenario.two_plate)
-    except TypeError as exc:
-        raise ConfigError(f"{scenario.source}: two_plate: {exc}") from None
-    raw = simulate_two_plate(params, duration if duration is not None else scenario.duration)
-    trace = {"time": raw["time"], "engine_speed": raw["driver_speed"],
-             "clutch_speed": raw["driven_speed"], "wheel_speed": raw["driven_speed"],
-             "clutch_torque": raw["coupling_torque"], **raw}
-    return Run(scenario, {}, {}, trace, launch_metrics(trace, engine_speed_min=0.0))
+def two_plate_params(plant_values: Mapping[str, Any],
+                     controller_values: Mapping[str, Any]) -> TwoPlateParams:
+    """The two-plate model's numbers from the plant's parameters; T_in is the open-loop
+    engine-torque command, as on the rig."""
+    return TwoPlateParams(**{k.split(".", 1)[1]: float(v) for k, v in plant_values.items()
+                             if k.startswith("two_plate.")},
+                          input_torque=float(controller_values["open_loop.engine_torque"]))
+
+
+def _simulate_two_plate(scenario: Scenario, plant_values, controller_values,
+                        duration: float | None) -> Run:
+    """The paper's basic two-plate model (section III), stepped like the plant node does."""
+    raw = simulate_two_plate(two_plate_params(plant_values, controller_values),
+                             duration if duration is not None else scenario.duration,
+                             control_period=1.0 / plant_values["control_rate"],
+                             integration_step=plant_values["integration_step"])
+    trace = {"engine_speed": raw["driver_speed"], "clutch_speed": raw["driven_speed"],
+             "wheel_speed": raw["driven_speed"], "clutch_torque": raw["coupling_torque"],
+             **raw}
+    return Run(scenario, dict(plant_values), dict(controller_values), trace,
+               launch_metrics(trace, engine_speed_min=0.0))

@@ -170,11 +170,6 @@ def main(args: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"clutch-rig: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    if scenario.model != "driveline":
-        print(f"clutch-rig: scenario {scenario.name} uses the {scenario.model} model, which "
-              "runs offline only (clutch-sim): the plant node simulates the driveline",
-              file=sys.stderr)
-        return EXIT_CONFIG
     if scenario.open_loop is not None:  # the controller node answers with fixed torques
         controller.update({"open_loop.enabled": True,
                            "open_loop.engine_torque": scenario.open_loop["engine_torque"],
