@@ -227,6 +227,7 @@ def test_parameter_fuzz_refuses_invalid_applies_valid_and_never_kills(procs, pro
     ("clutch_controller:\n  ros__parameters:\n    slip_pid: {q: 1.0}\n", "slip_pid.q"),
     ("/**:\n  ros__parameters:\n    vehicle: {mass: -1.0}\n", "vehicle.mass"),
     (None, "no such file"),
+    ("clutch_controller:\n  ros__parameters:\n    slip_pid: {p: 2}\n", "slip_pid.p"),
 ])
 def test_bad_configuration_at_start_is_one_clear_line(procs, tmp_path, content, words):
     path = tmp_path / "params.yaml"

@@ -88,18 +88,12 @@ class RecorderNode(Node):
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:
                 continue
-            msgtype = types[0]
-            try:
-                qos = [qos_dict(depth=p.qos_profile.depth,
-                                reliability=_reliability(p.qos_profile.reliability),
-                                durability="transient_local" if p.qos_profile.durability == 1
-                                else "volatile")
-                       for p in publishers]
-            except ValueError as exc:
-                self.get_logger().warning(f"not recording {topic} ({msgtype}): {exc}")
-                self.subscriptions_by_topic[topic] = None
-                continue
-            self._subscribe(topic, msgtype, qos)
+            qos = [qos_dict(depth=p.qos_profile.depth,
+                            reliability=_reliability(p.qos_profile.reliability),
+                            durability="transient_local" if p.qos_profile.durability == 1
+                            else "volatile")
+                   for p in publishers]
+            self._subscribe(topic, types[0], qos)
         for name, namespace in self.get_node_names_and_namespaces():
             full = f"{namespace.rstrip('/')}/{name}"
             if full not in self.nodes_seen and name != RECORDER_NODE:

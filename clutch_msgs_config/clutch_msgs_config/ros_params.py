@@ -138,6 +138,7 @@ def run_node(node_factory: Callable[[], Any], node_name: str,
     except Exception as exc:  # rcl refuses the command line: say it once, no traceback
         print(f"{node_name}: cannot start: {str(exc).splitlines()[0]}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    from rclpy.exceptions import ParameterException
     from rclpy.experimental import EventsExecutor
 
     stop = {"signal": None}
@@ -150,8 +151,10 @@ def run_node(node_factory: Callable[[], Any], node_name: str,
     try:
         try:
             node = node_factory()
-        except (ConfigError, ValueError) as exc:
-            print(f"{node_name}: configuration error: {exc}", file=sys.stderr)
+        except (ConfigError, ValueError, ParameterException) as exc:
+            # e.g. `control_rate: 1000` in a parameter file: rclpy wants 1000.0 for a double
+            where = f" (from {', '.join(map(str, files))})" if files else ""
+            print(f"{node_name}: configuration error{where}: {exc}", file=sys.stderr)
             return EXIT_CONFIG_ERROR
         executor = EventsExecutor()
         executor.add_node(node)
