@@ -137,9 +137,11 @@ def test_plant_killed_controller_goes_safe_then_resumes(procs, probe):
 @pytest.mark.ros
 def test_frozen_sensor_makes_the_controller_go_safe(procs, probe):
     procs.start("plant", "clutch_plant", "plant_node")
-    procs.start("controller", "clutch_controller", "controller_node")
     listener = StateListener(probe)
-    assert _wait_engaging(probe, listener)
+    assert probe.spin_until(lambda: len(listener.rows) > 20, 20.0)  # the probe is caught up
+    procs.start("controller", "clutch_controller", "controller_node")
+    assert _wait_engaging(probe, listener)  # freeze while the clutch slips under torque
+    assert listener.rows[-1]["slip_speed"] > 10.0
     assert set_param(probe, "clutch_plant", "faults.frozen", True).successful
     # the controller notices after frozen_feedback_timeout (0.5 s) and commands the clutch
     # open; the plant opens it and the engine is held, nothing stalls

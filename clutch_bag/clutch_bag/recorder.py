@@ -35,7 +35,7 @@ RECORDER_NODE = "clutch_recorder"
 DEFAULT_TOPICS = (*itf.rig_topics(), itf.CLOCK_TOPIC, itf.DIAGNOSTICS_TOPIC,
                   itf.PARAMETER_EVENTS_TOPIC)
 KNOWN_TOPICS = {
-    **{topic: (msgtype, itf.CONTROL_QOS) for topic, msgtype in itf.TOPIC_TYPES.items()},
+    **{topic: (msgtype, itf.PUBLISH_QOS) for topic, msgtype in itf.TOPIC_TYPES.items()},
     itf.CLOCK_TOPIC: (itf.CLOCK, itf.CLOCK_QOS),
 }
 SUBSCRIPTION_DEPTH = 1000   # room for a late executor at 1 kHz without losing a sample

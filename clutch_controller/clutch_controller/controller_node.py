@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 import time as wall
 from array import array
-from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
@@ -32,14 +31,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
-from clutch_msgs_config.config import ConfigError
-from clutch_msgs_config.params import SCHEMAS, check_consistency
-from clutch_msgs_config.ros_params import (
-    ParameterGate,
-    declare_schema,
-    node_main,
-    publish_diagnostics,
-)
+from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.vehicle import VehicleParams
 
 LOG_EVERY = 2.0
@@ -55,12 +47,8 @@ class ControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__(itf.CONTROLLER_NODE)
-        specs = SCHEMAS[itf.CONTROLLER_NODE]
-        values = declare_schema(self, specs)
-        reason = check_consistency(values)
-        if reason:
-            raise ConfigError(reason)
-        self.gate = ParameterGate(self, specs, values, self._on_params)
+        self.gate = parameter_gate(self, itf.CONTROLLER_NODE, self._on_params)
+        values = dict(self.gate.values)
         self.vehicle = VehicleParams.from_values(values)
         self.controller = DecouplingController(
             self.vehicle, Settings.from_values(values), Gains.from_values(values, "engine_pid"),
@@ -84,9 +72,11 @@ class ControllerNode(Node):
         self.status_msg.layout.dim = _layout(itf.CONTROLLER_STATUS_LABELS)
 
         qos = itf.ros_qos(itf.CONTROL_QOS)
-        self.command_pub = self.create_publisher(Float64MultiArray, itf.COMMAND_TOPIC, qos)
+        published = itf.ros_qos(itf.PUBLISH_QOS)
+        self.command_pub = self.create_publisher(Float64MultiArray, itf.COMMAND_TOPIC,
+                                                 published)
         self.status_pub = self.create_publisher(Float64MultiArray,
-                                                itf.CONTROLLER_STATUS_TOPIC, qos)
+                                                itf.CONTROLLER_STATUS_TOPIC, published)
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(Float64MultiArray, itf.STATE_TOPIC, self._on_state, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -110,7 +100,7 @@ class ControllerNode(Node):
         slip = Gains.from_values(values, "slip_pid")
         self.controller.set_gains(engine, slip)
         was_enabled = bool(self.controller.settings.enabled)
-        self.controller.settings = replace(Settings.from_values(values))
+        self.controller.settings = Settings.from_values(values)
         if bool(values["enabled"]) and not was_enabled:
             self.restart_pending = True  # a new engagement from the measured slip
         self.get_logger().info(f"parameters in force: {changed}")
@@ -145,7 +135,9 @@ class ControllerNode(Node):
                 self._publish(self.last_seq if self.last_seq is not None else -1.0)
             return
         now = wall.monotonic()
-        if self._frozen(speeds, now):
+        applying = ("clutch_capacity" in index and data[index["clutch_capacity"]] > 1.0
+                    and abs(speeds[0] - speeds[1]) > 1.0)
+        if self._frozen(speeds, applying, now):
             return  # the watchdog commands safe torques until the speeds move again
         if seq == self.last_seq and self.controller.last is not None:
             self.counters["resent"] += 1
@@ -180,8 +172,10 @@ class ControllerNode(Node):
             return None
         return values["open_loop.engine_torque"], values["open_loop.clutch_torque"]
 
-    def _frozen(self, speeds: tuple[float, float, float], now: float) -> bool:
-        """True while the speeds have been bit-identical for frozen_feedback_timeout."""
+    def _frozen(self, speeds: tuple[float, float, float], applying: bool, now: float) -> bool:
+        """True while the speeds stay bit-identical although the plant reports clutch torque
+        on a slipping clutch (physically impossible: a dead sensor). A steady state with the
+        clutch open, as a simulator can hold it exactly, is not taken for one."""
         timeout = self.gate.values["frozen_feedback_timeout"]
         if speeds != self._last_speeds:
             self._last_speeds = speeds
@@ -191,13 +185,17 @@ class ControllerNode(Node):
                 self.restart_pending = True
                 self.get_logger().info("feedback moves again")
             return False
+        if self._frozen_reported:
+            return True
+        if not applying:
+            self._speeds_changed = now
+            return False
         if timeout <= 0 or now - self._speeds_changed < timeout:
             return False
-        if not self._frozen_reported:
-            self._frozen_reported = True
-            self.counters["frozen_events"] += 1
-            self.get_logger().warning(f"speeds unchanged for {timeout} s: frozen sensor? "
-                                      "treating the feedback as stale")
+        self._frozen_reported = True
+        self.counters["frozen_events"] += 1
+        self.get_logger().warning(f"speeds unchanged for {timeout} s with the clutch slipping "
+                                  "under torque: frozen sensor? treating the feedback as stale")
         return True
 
     def _publish(self, seq: float) -> None:

@@ -101,11 +101,13 @@ class QosSpec:
     durability: str = "volatile"
 
 
-# Depth >= 2 removes the ~1 % drops a depth-1 queue shows at 1 kHz (SPEC §6). A reliable
-# writer keeps its last `depth` samples for readers that have not acknowledged them yet: 100
-# (0.1 s at 1 kHz) lets a busy recorder catch up without a loss.
-CONTROL_QOS = QosSpec(depth=100)
-SIGNAL_QOS = QosSpec(depth=100)
+# Publishers keep 1000 samples (1 s at 1 kHz): a reliable writer holds what a slow reader (the
+# recorder on a busy machine) has not acknowledged yet, so nothing is lost while it catches
+# up. Control subscriptions keep 10: a controller wants fresh samples, not a backlog; depth
+# >= 2 already removes the ~1 % drops a depth-1 queue shows at 1 kHz (SPEC §6).
+PUBLISH_QOS = QosSpec(depth=1000)
+CONTROL_QOS = QosSpec(depth=10)
+SIGNAL_QOS = PUBLISH_QOS
 CLOCK_QOS = QosSpec(depth=10, reliability="best_effort")
 
 TOPIC_TYPES: dict[str, str] = {

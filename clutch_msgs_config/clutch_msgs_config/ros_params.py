@@ -107,6 +107,20 @@ class ParameterGate:
             self.on_change(changed)
 
 
+def parameter_gate(node, schema: str,
+                   on_change: Callable[[dict[str, Any]], None]) -> ParameterGate:
+    """Declare the node's schema (``params.SCHEMAS[schema]``), check the values it starts
+    with (ConfigError when inconsistent) and guard every later change."""
+    from clutch_msgs_config.params import SCHEMAS
+
+    specs = SCHEMAS[schema]
+    values = declare_schema(node, specs)
+    reason = check_consistency(values)
+    if reason:
+        raise ConfigError(reason)
+    return ParameterGate(node, specs, values, on_change)
+
+
 def params_files_from_args(args: Sequence[str]) -> list[Path]:
     """The ``--params-file`` paths of a ROS command line."""
     files = []

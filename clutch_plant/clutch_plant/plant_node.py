@@ -31,14 +31,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
 
 from clutch_msgs_config import interface as itf
-from clutch_msgs_config.config import ConfigError
-from clutch_msgs_config.params import SCHEMAS, check_consistency
-from clutch_msgs_config.ros_params import (
-    ParameterGate,
-    declare_schema,
-    node_main,
-    publish_diagnostics,
-)
+from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline, Sample
 from clutch_plant.faults import FaultInjector, FaultSettings
@@ -54,12 +47,8 @@ class PlantNode(Node):
 
     def __init__(self) -> None:
         super().__init__(itf.PLANT_NODE)
-        specs = SCHEMAS[itf.PLANT_NODE]
-        values = declare_schema(self, specs)
-        reason = check_consistency(values)
-        if reason:
-            raise ConfigError(reason)
-        self.gate = ParameterGate(self, specs, values, self._on_params)
+        self.gate = parameter_gate(self, itf.PLANT_NODE, self._on_params)
+        values = dict(self.gate.values)
         self.values = self.gate.values
         self.vehicle = VehicleParams.from_values(values)
         self.period = 1.0 / values["control_rate"]
@@ -92,7 +81,8 @@ class PlantNode(Node):
         self._last_log: dict[str, float] = {}
 
         control_qos = itf.ros_qos(itf.CONTROL_QOS)
-        self.state_pub = self.create_publisher(Float64MultiArray, itf.STATE_TOPIC, control_qos)
+        self.state_pub = self.create_publisher(Float64MultiArray, itf.STATE_TOPIC,
+                                               itf.ros_qos(itf.PUBLISH_QOS))
         self.state_msg = Float64MultiArray()
         self.state_msg.layout.dim = [MultiArrayDimension(
             label=",".join(itf.STATE_LABELS), size=len(itf.STATE_LABELS),
