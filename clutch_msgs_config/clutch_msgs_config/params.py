@@ -244,8 +244,9 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("stall_guard_horizon", 0.1, "no-kill guard: if the engine speed, extrapolated this "
           "far ahead, falls below engine_speed_min, the clutch torque is cut so the engine "
           "can recover (0: off)", "s", min=0.0, max=2.0),
-    _spec("frozen_feedback_timeout", 0.5, "bit-identical speeds for this long count as stale "
-          "feedback (a frozen sensor; 0: off)", "s", min=0.0, max=10.0),
+    _spec("frozen_feedback_timeout", 0.5, "bit-identical speeds for this long, while the "
+          "plant reports torque on a slipping clutch, count as stale feedback (a frozen "
+          "sensor; 0: off)", "s", min=0.0, max=10.0),
     _spec("enabled", True, "false: command the clutch open and the engine to hold"),
     _spec("open_loop.enabled", False, "answer every sample with the fixed torques below "
           "instead of the decoupling controller (paper VI.2 open-loop runs)"),
