@@ -194,7 +194,9 @@ def test_parameter_fuzz_refuses_invalid_applies_valid_and_never_kills(procs, pro
     current = dict(node_params(node))
     outcomes = {"applied": 0, "refused": 0}
 
-    @settings(max_examples=60, deadline=None,
+    # derandomized: the same 150 generated cases on every machine, so CI cannot draw a case
+    # nobody has run; widen the search locally with derandomize=False
+    @settings(max_examples=150, deadline=None, derandomize=True, database=None,
               suppress_health_check=[HealthCheck.function_scoped_fixture,
                                      HealthCheck.too_slow])
     @given(name=st.one_of(st.sampled_from(_names[node]), st.text(min_size=1, max_size=12)),
