@@ -66,7 +66,6 @@ class RecorderNode(Node):
         self.regex = re.compile(regex) if regex else None
         self.subscriptions_by_topic = {}
         self.nodes_seen: set[str] = set()
-        self.received = 0
         self._param_clients = {}
         for topic, (msgtype, spec) in KNOWN_TOPICS.items():  # no wait for discovery
             if self._wanted(topic):
@@ -151,7 +150,6 @@ class RecorderNode(Node):
 
     def _on_message(self, topic: str, data: bytes) -> None:
         self.writer.write(topic, self.get_clock().now().nanoseconds, data)
-        self.received += 1
 
     def close(self) -> None:
         self.writer.close()

@@ -114,9 +114,7 @@ class DecouplingController:
         """Forget the engagement: the next step starts a new one from the measured slip."""
         self.engine_pid.reset()
         self.slip_pid.reset()
-        self.start_time: float | None = None
         self.prev_time: float | None = None
-        self.initial_slip = np.zeros(self.shape)
         self.slip_ref = np.zeros(self.shape)
         self.reference_rate = np.ones(self.shape)
         self.engine_rate = np.zeros(self.shape)
@@ -144,10 +142,8 @@ class DecouplingController:
         clutch_speed = np.broadcast_to(np.asarray(clutch_speed, float), self.shape)
         wheel_speed = np.broadcast_to(np.asarray(wheel_speed, float), self.shape)
         slip = engine_speed - clutch_speed
-        if self.start_time is None:
-            self.start_time = time
+        if self.prev_time is None:  # a new engagement starts from the measured slip
             self.prev_time = time
-            self.initial_slip = slip.copy()
             self.slip_ref = slip.copy()
             self.prev_engine_speed = engine_speed.copy()
         dt = time - self.prev_time

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -46,8 +47,8 @@ class FaultSettings:
     def from_values(cls, values: Mapping[str, Any]) -> FaultSettings:
         return cls(**{f: values[p] for p, f in FAULT_PARAMS.items() if p in values})
 
-    @property
-    def active(self) -> bool:
+    @cached_property
+    def active(self) -> bool:  # asked every control period: computed once
         return any(getattr(self, f.name) for f in fields(self) if f.name != "seed")
 
 
@@ -71,9 +72,10 @@ class FaultInjector:
             self.frozen_value = None
         self.settings = settings
 
-    def measure(self, engine, clutch, wheel) -> tuple[np.ndarray, np.ndarray] | None:
+    def measure(self, engine, clutch, wheel, *, allow_drop: bool = True
+                ) -> tuple[np.ndarray, np.ndarray] | None:
         """Measured (engine, clutch, wheel) speeds as a (3, N) array and a kept mask; None
-        when every sample of the batch is dropped."""
+        when every sample of the batch is dropped (never with ``allow_drop=False``)."""
         s = self.settings
         true = np.vstack([np.broadcast_to(np.asarray(v, float), (self.size,))
                           for v in (engine, clutch, wheel)])
@@ -90,7 +92,7 @@ class FaultInjector:
         if np.any(sigma > 0):
             value += sigma[:, None] * self.rng.standard_normal(value.shape)
         kept = np.ones(self.size, dtype=bool)
-        if s.drop_rate > 0:
+        if s.drop_rate > 0 and allow_drop:
             kept = self.rng.random(self.size) >= s.drop_rate
             self.dropped += int(np.count_nonzero(~kept))
             if not kept.any():

@@ -282,14 +282,12 @@ class PlantNode(Node):
         s = self.driveline.sample()
         if not self.faults.settings.active:
             return s
-        measured = self.faults.measure(s.engine_speed, s.clutch_speed, s.wheel_speed)
+        # a lockstep plant must answer every step: it never drops a sample
+        measured = self.faults.measure(s.engine_speed, s.clutch_speed, s.wheel_speed,
+                                       allow_drop=not self.lockstep)
         if measured is None:
-            if not self.lockstep:  # a lockstep plant must answer: it never drops
-                self.counters["dropped"] += 1
-                return None
-            measured = self.faults.measure(s.engine_speed, s.clutch_speed, s.wheel_speed)
-            if measured is None:
-                return s
+            self.counters["dropped"] += 1
+            return None
         engine, clutch, wheel = measured[0][:, 0]
         return replace(s, engine_speed=float(engine), clutch_speed=float(clutch),
                        wheel_speed=float(wheel), slip_speed=float(engine - clutch))
