@@ -103,10 +103,11 @@ class QosSpec:
 
 # Publishers keep 1000 samples (1 s at 1 kHz): a reliable writer holds what a slow reader (the
 # recorder on a busy machine) has not acknowledged yet, so nothing is lost while it catches
-# up. Control subscriptions keep 10: a controller wants fresh samples, not a backlog; depth
-# >= 2 already removes the ~1 % drops a depth-1 queue shows at 1 kHz (SPEC §6).
+# up. Control subscriptions keep 100: depth >= 2 removes the ~1 % drops a depth-1 queue shows
+# at 1 kHz, but the VM stalls up to ~10 ms now and then (SPEC §6), and a replayed or lockstep
+# run should lose no sample to such a stall; 0.1 s of backlog is answered in a few ms.
 PUBLISH_QOS = QosSpec(depth=1000)
-CONTROL_QOS = QosSpec(depth=10)
+CONTROL_QOS = QosSpec(depth=100)
 SIGNAL_QOS = PUBLISH_QOS
 CLOCK_QOS = QosSpec(depth=10, reliability="best_effort")
 
