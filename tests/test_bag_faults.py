@@ -456,41 +456,162 @@ def test_report_of_a_read_only_bag_goes_to_the_working_folder(small_bag, small_d
 
 
 
-FSIZE_WRITER = r'''
-import resource, signal, sys
-sys.path.insert(0, sys.argv[3])
-from pathlib import Path
-from test_bag_faults import write_run
-signal.signal(signal.SIGXFSZ, signal.SIG_IGN)     # EFBIG instead of being killed
-resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[2]), resource.RLIM_INFINITY))
-try:
-    write_run(Path(sys.argv[1]), samples=3000, chunk_size=65536, compression="none")
-except Exception as exc:
-    print(type(exc).__name__, exc)
-'''
+# ------------------------------------------------------------------ every failure point
+def _every_reader(bag: Path) -> dict[str, list]:
+    """(topic, log time, CDR bytes) of every message, sorted, as each reader returns it:
+    ours, rosbags' AnyReader, mcap's indexed reader and mcap's record-by-record stream
+    reader (what the files hold, index or not); mcap_ros2 decodes them: (topic, log time,
+    the decoded ``data`` field)."""
+    from mcap.reader import NonSeekingReader, make_reader
+    from mcap_ros2.reader import read_ros2_messages
+    from rosbags.highlevel import AnyReader
+
+    files = [bag / f for f in yaml.safe_load((bag / "metadata.yaml").read_text())
+             ["rosbag2_bagfile_information"]["relative_file_paths"]]
+    out: dict[str, list] = {"ours": [(m.topic, m.log_time_ns, m.data)
+                                     for m in read_bag(bag).messages]}
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        out["rosbags"] = [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
+    out["mcap"], out["mcap_stream"], out["mcap_ros2"] = [], [], []
+    for file in files:
+        with open(file, "rb") as stream:
+            out["mcap"] += [(c.topic, m.log_time, m.data)
+                            for _, c, m in make_reader(stream).iter_messages()]
+        with open(file, "rb") as stream:
+            out["mcap_stream"] += [(c.topic, m.log_time, m.data)
+                                   for _, c, m in NonSeekingReader(stream).iter_messages()]
+        out["mcap_ros2"] += [(m.channel.topic, m.log_time_ns, tuple(np.atleast_1d(
+            m.ros_msg.data))) for m in read_ros2_messages(str(file))]
+    return {name: sorted(messages) for name, messages in out.items()}
 
 
-def test_a_chunk_whose_index_did_not_fit_is_still_counted(tmp_path):
-    """RLIMIT_FSIZE cuts the file right after chunk 6, before its message index: the bag
-    still counts chunk 6's messages (metadata.yaml agrees with the file). RLIMIT_FSIZE,
-    not a full disk, because only it puts the failure at an exact byte."""
-    whole = write_run(tmp_path / "whole", samples=3000, chunk_size=65536, compression="none")
-    chunks, summary = _chunks(_file(whole))
-    sixth = chunks[5]
-    limit = sixth.chunk_start_offset + sixth.chunk_length + 5
-    out = subprocess.run([sys.executable, "-c", FSIZE_WRITER, str(tmp_path / "cut"),
-                          str(limit), str(Path(__file__).parent)], capture_output=True,
-                         text=True, timeout=60)
-    assert "BagWriteError" in out.stdout and "file size limit reached" in out.stdout, out
-    expected: dict[str, int] = {}
-    for index in chunks[:6]:
-        for topic, _ in _chunk_messages(_file(whole), index, summary):
-            expected[topic] = expected.get(topic, 0) + 1
-    bag = read_bag(tmp_path / "cut", topics=())
-    assert bag.counts == expected
-    assert {t: n for t, n in bag.metadata_counts.items() if n} == expected
-    assert sorted(p.name for p in (tmp_path / "cut").iterdir()) == ["cut_0.mcap",
-                                                                     "metadata.yaml"]
+def _check_every_reader(bag: Path, writer: BagWriter, accepted: int) -> int:
+    """Every reader returns the same messages, which are those the writer says are on
+    disk; with the ones it counts as lost they make up every accepted message."""
+    got = _every_reader(bag)
+    ours = got.pop("ours")
+    bag_read = read_bag(bag, topics=())
+    decoded = sorted((topic, t, tuple(np.atleast_1d(typestore().deserialize_cdr(
+        data, bag_read.topics[topic]).data))) for topic, t, data in ours)
+    assert got.pop("mcap_ros2") == decoded
+    for name, messages in got.items():
+        assert messages == ours, name
+    assert not bag_read.problems and not bag_read.truncated and not bag_read.damage
+    on_disk = {t: n for t, n in writer.counts_on_disk().items() if n}
+    assert bag_read.counts == on_disk
+    assert {t: n for t, n in bag_read.metadata_counts.items() if n} == on_disk
+    assert sum(on_disk.values()) + sum(writer.lost_counts().values()) == accepted
+    assert writer.sealed
+    return len(ours)
+
+
+def _recording(path: Path, payloads: list[bytes], *, chunk_size: int = 16384,
+               split_size: int = 0, steal_reserve: Path | None = None
+               ) -> tuple[BagWriter, int, BagError | None]:
+    """What the recorder does, writer alone: 3 topics (one never written), a parameters
+    record every 400 samples, until the disk refuses; then close with a final record
+    made from the final counts. ``steal_reserve``: a hard link that keeps the reserve's
+    blocks when the writer releases it (another process took the space)."""
+    writer = BagWriter(path, chunk_size=chunk_size, compression="none",
+                       split_size=split_size)
+    if steal_reserve is not None:
+        os.link(path / ".clutch_bag_reserve", steal_reserve)
+    error = None
+    try:
+        writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
+        writer.add_topic("/clutch_rig/engine_speed", itf.FLOAT64, [qos_dict(depth=1000)])
+        writer.add_topic(EMPTY_TOPIC, itf.BOOL, [qos_dict(depth=7)])
+        for k, payload in enumerate(payloads):
+            writer.write(itf.STATE_TOPIC, k * 1_000_000, payload)
+            if k % 3 == 0:
+                writer.write("/clutch_rig/engine_speed", k * 1_000_000,
+                             serialize_message(Float64(data=float(k))))
+            if k % 400 == 0:
+                writer.add_parameters(f"/node_{k}", {"gain": k * 0.5, "name": "x" * 40})
+    except BagError as exc:
+        error = exc
+    writer.close(metadata=lambda: {"why": {"stopped": str(error), "lost": str(
+        sum(writer.lost_counts().values()))}})
+    return writer, writer.message_count, error
+
+
+class _Payloads(list):
+    """State messages to record (a short repr: hypothesis prints its arguments)."""
+
+    def __repr__(self) -> str:
+        return f"<{len(self)} state messages>"
+
+
+@pytest.fixture(scope="module")
+def payloads() -> _Payloads:
+    return _Payloads(_state(k, k * 1e-3) for k in range(2500))
+
+
+@pytest.fixture(scope="module")
+def record_starts(payloads, tmp_path_factory) -> _Payloads:
+    """The recording written without limit: the offset of every record in its file, and
+    the file's size last."""
+    path = tmp_path_factory.mktemp("whole") / "bag"
+    _recording(path, payloads)
+    blob = _file(path).read_bytes()
+    starts, p = _Payloads(), 8
+    while p < len(blob) - 8:
+        starts.append(p)
+        p += 9 + int.from_bytes(blob[p + 1:p + 9], "little")
+    starts.append(len(blob))
+    return starts
+
+
+@settings(max_examples=30, derandomize=True, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_property_a_file_size_limit_anywhere_leaves_a_bag_every_reader_agrees_on(
+        payloads, record_starts, tmp_path_factory, data):
+    """RLIMIT_FSIZE cuts the .mcap file at an exact byte near any record boundary (inside a
+    chunk, its message indexes, a metadata record, the summary, the footer): the finished
+    bag reads the same in every reader, the summary indexes exactly the whole chunks on
+    disk, and what did not fit is counted as lost (also in the bag's final record)."""
+    import resource
+    import signal
+
+    reserve = 340_000         # the reserve file is held to the same limit
+    at = data.draw(st.sampled_from([p for p in record_starts if p > reserve]))
+    limit = at + data.draw(st.integers(-20, 40))
+    path = tmp_path_factory.mktemp("fsize") / "bag"
+    old_handler = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # EFBIG, not killed
+    old_limit = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, old_limit[1]))
+    try:
+        writer, accepted, _ = _recording(path, payloads)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, old_limit)
+        signal.signal(signal.SIGXFSZ, old_handler)
+    assert _file(path).stat().st_size <= limit
+    if limit < record_starts[-1]:
+        assert "file size limit reached" in str(writer.error)
+    kept = _check_every_reader(path, writer, accepted)
+    assert read_bag(path, topics=()).metadata["why"]["lost"] == str(accepted - kept)
+
+
+@settings(max_examples=15, derandomize=True, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(free=st.integers(350_000, 700_000), split=st.sampled_from([0, 150_000]))
+def test_property_a_full_disk_whose_reserve_was_taken_still_leaves_a_whole_bag(
+        payloads, small_disk, free, split):
+    """A real full disk (tmpfs) where another process took the space the writer's reserve
+    gave back: the tail and metadata.yaml do not fit, so the writer cuts its last chunks
+    (removing a split file left without any) until they do, and counts them as lost."""
+    for leftover in small_disk.iterdir():
+        (shutil.rmtree if leftover.is_dir() else os.unlink)(leftover)
+    _fill(small_disk, free)
+    writer, accepted, error = _recording(small_disk / "bag", payloads, split_size=split,
+                                         steal_reserve=small_disk / "stolen")
+    assert error is not None and error.disk_full
+    assert sorted(p.name for p in (small_disk / "bag").iterdir() if not p.name.endswith(
+        ".mcap")) == ["metadata.yaml"]
+    kept = _check_every_reader(small_disk / "bag", writer, accepted)
+    assert read_bag(small_disk / "bag", topics=()).metadata["why"]["lost"] == \
+        str(accepted - kept)
 
 
 def test_our_chunks_equal_the_mcap_librarys(tmp_path):

@@ -32,7 +32,7 @@ import sys
 import time as wall
 import zlib
 from array import array
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,6 +63,8 @@ MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 1 << 30       # an uncompressed size beyond this is a damaged header
 RESERVE_FILE = ".clutch_bag_reserve"   # disk space held back for the summary and metadata
 RESERVE_MIN = 256 * 1024
+FINAL_RECORDS_ROOM = 16 * 1024   # reserved for the records ``close(metadata=...)`` adds
+BLOCK = 4096                     # file system allocation unit (tmpfs pages, ext4 blocks)
 
 _TYPESTORE = None
 _HEADER = struct.Struct("<BQ")            # opcode, record length
@@ -145,25 +147,31 @@ class _Topic:
     msgtype: str
     qos: list[dict[str, Any]]
     type_hash: str
-    count: int = 0
+    count: int = 0               # messages accepted by BagWriter.write
     channel_id: int = 0
 
 
 class _Sink:
-    """The stream the ``mcap`` writer writes to: each write goes to the file at once (so a
-    finished chunk survives SIGKILL) and is indexed (chunks, message indexes, metadata
-    records) for the summary. A failed write cuts the file back to its last whole record."""
+    """One .mcap file on disk and the index of the whole records in it. Every write goes to
+    the file at once (a finished chunk survives SIGKILL) as whole records: a chunk together
+    with its message indexes, a metadata record, the tail (data end, summary, footer). A
+    failed write cuts the file back to its last whole record, so the file never holds a
+    record (or a chunk without its indexes) that the index does not list."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self.offset = 0                     # bytes on disk, always after a whole record
         self.chunks: list[ChunkIndex] = []
+        self.chunk_counts: list[dict[int, int]] = []   # messages per channel, per chunk
         self.metadata: list[MetadataIndex] = []
         self.channel_counts: dict[int, int] = {}
+        self.schemas: dict[str, Schema] = {}      # type -> its schema record
+        self.channels: dict[int, Channel] = {}
         self.error: BagWriteError | None = None
+        self.tail_at: int | None = None     # where the tail (sealed) begins
 
-    def write(self, data: bytes | bytearray | memoryview) -> int:
+    def write(self, data: bytes | bytearray | memoryview) -> None:
         view = memoryview(data)
         done = 0
         try:
@@ -173,95 +181,112 @@ class _Sink:
             with contextlib.suppress(OSError):  # back to the last whole record
                 os.ftruncate(self.fd, self.offset)
                 os.lseek(self.fd, self.offset, os.SEEK_SET)
-            if len(view) and view[0] == Opcode.MESSAGE_INDEX and self.chunks \
-                    and not self.chunks[-1].message_index_offsets:
-                self._count_last_chunk()   # its index is gone, its messages are on disk
             error = BagWriteError(self.path, exc)
             self.error = self.error or error
             raise error from None
-        self._index(view, self.offset)
         self.offset += len(view)
-        return len(view)
 
-    def _count_last_chunk(self) -> None:
-        """Messages per channel of the last chunk, read back from the file."""
-        index = self.chunks[-1]
-        with contextlib.suppress(Exception):
-            raw = _read_at(self.path, index.chunk_start_offset, index.chunk_length)
-            _start, _end, size, _crc, compression, data_at = _chunk_fields(
-                memoryview(raw), index.chunk_length - 9)
-            data = _decompress(compression, bytes(raw[data_at:]), size)
-            counts: dict[int, int] = {}
-            p = 0
-            while p + 9 <= len(data):
-                opcode, length = _HEADER.unpack_from(data, p)
-                if opcode == Opcode.MESSAGE:
-                    (channel,) = struct.unpack_from("<H", data, p + 9)
-                    counts[channel] = counts.get(channel, 0) + 1
-                p += 9 + length
-            for channel, n in counts.items():
-                self.channel_counts[channel] = self.channel_counts.get(channel, 0) + n
+    def add_chunk(self, chunk: bytes, indexes: list[tuple[int, bytes]], info: ChunkIndex,
+                  counts: dict[int, int]) -> None:
+        """A chunk record and its message index records (channel, record), in one write:
+        the file gets both or neither."""
+        start = self.offset
+        at = start + len(chunk)
+        offsets = {}
+        for channel_id, record in indexes:
+            offsets[channel_id] = at
+            at += len(record)
+        self.write(b"".join([chunk, *(record for _, record in indexes)]))
+        info.chunk_start_offset = start
+        info.chunk_length = len(chunk)
+        info.message_index_offsets = offsets
+        info.message_index_length = at - start - len(chunk)
+        self.chunks.append(info)
+        self.chunk_counts.append(counts)
+        for channel_id, n in counts.items():
+            self.channel_counts[channel_id] = self.channel_counts.get(channel_id, 0) + n
 
-    def tell(self) -> int:
-        return self.offset
+    def add_metadata(self, record: bytes, name: str) -> None:
+        at = self.offset
+        self.write(record)
+        self.metadata.append(MetadataIndex(offset=at, length=len(record), name=name))
 
-    def flush(self) -> None:
-        pass
+    def cut(self, offset: int) -> None:
+        """Cut the file back to ``offset`` (the start of a whole record): what followed goes
+        from the index too."""
+        try:
+            os.ftruncate(self.fd, offset)
+            os.lseek(self.fd, offset, os.SEEK_SET)
+        except OSError as exc:
+            error = BagWriteError(self.path, exc)
+            self.error = self.error or error
+            raise error from None
+        self.offset = offset
+        self.tail_at = None
+        self.metadata = [m for m in self.metadata if m.offset < offset]
+        while self.chunks and self.chunks[-1].chunk_start_offset >= offset:
+            self.chunks.pop()
+            for channel_id, n in self.chunk_counts.pop().items():
+                self.channel_counts[channel_id] -= n
 
-    def _index(self, data: memoryview, base: int) -> None:
-        p = 0
-        while p + 9 <= len(data):
-            opcode, length = _HEADER.unpack_from(data, p)
-            if opcode == Opcode.CHUNK:
-                start, end, size, _crc, n = _CHUNK_HEAD.unpack_from(data, p + 9)
-                compression = bytes(data[p + 41:p + 41 + n]).decode()
-                (compressed,) = struct.unpack_from("<Q", data, p + 41 + n)
-                self.chunks.append(ChunkIndex(
-                    message_start_time=start, message_end_time=end, chunk_start_offset=base + p,
-                    chunk_length=9 + length, message_index_offsets={}, message_index_length=0,
-                    compression=compression, compressed_size=compressed, uncompressed_size=size))
-            elif opcode == Opcode.MESSAGE_INDEX and self.chunks:
-                channel, records = struct.unpack_from("<HI", data, p + 9)
-                chunk = self.chunks[-1]
-                chunk.message_index_offsets[channel] = base + p
-                chunk.message_index_length += 9 + length
-                self.channel_counts[channel] = self.channel_counts.get(channel, 0) + records // 16
-            elif opcode == Opcode.METADATA:
-                (n,) = struct.unpack_from("<I", data, p + 9)
-                name = bytes(data[p + 13:p + 13 + n]).decode()
-                self.metadata.append(MetadataIndex(offset=base + p, length=9 + length, name=name))
-            p += 9 + length
+    def drop_last_chunk(self) -> bool:
+        """Cut the file back to where its last chunk began (False: it has no chunk)."""
+        if not self.chunks:
+            return False
+        self.cut(self.chunks[-1].chunk_start_offset)
+        return True
 
-    def seal(self, schemas: Iterable[Schema], channels: Iterable[Channel]) -> None:
-        """Append the data end, the summary of what is on disk, the footer and the magic."""
+    def counts(self) -> dict[str, int]:
+        """Messages per topic in the indexed chunks."""
+        out: dict[str, int] = {}
+        for channel_id, n in self.channel_counts.items():
+            channel = self.channels.get(channel_id)
+            if channel is not None and n:
+                out[channel.topic] = out.get(channel.topic, 0) + n
+        return out
+
+    def seal(self, schemas: Iterable[Schema] | None = None,
+             channels: Iterable[Channel] | None = None,
+             records: Iterable[tuple[str, Mapping[str, str]]] = ()) -> None:
+        """Append the metadata ``records``, the data end, the summary of what is on disk
+        (``schemas`` and ``channels``: the file's own by default), the footer and the
+        magic, in one write."""
+        schemas = self.schemas.values() if schemas is None else schemas
+        channels = self.channels.values() if channels is None else channels
         out = RecordBuilder()
+        start = self.offset
+        metadata = list(self.metadata)
+        for name, data in records:
+            at = out.count
+            Metadata(name=name, metadata=dict(data)).write(out)
+            metadata.append(MetadataIndex(offset=start + at, length=out.count - at, name=name))
         DataEnd(data_section_crc=0).write(out)
-        summary_start = self.offset + out.count
+        summary_start = start + out.count
         body = RecordBuilder()
         offsets = []
 
-        def group(opcode: Opcode, records: Iterable[Any]) -> None:
-            start = body.count
-            for record in records:
-                record.write(body)
-            if body.count > start:   # no empty group (mcap doctor: SUMMARY_OFFSET_WITHOUT_GROUP)
+        def group(opcode: Opcode, items: Iterable[Any]) -> None:
+            first = body.count
+            for item in items:
+                item.write(body)
+            if body.count > first:   # no empty group (mcap doctor: SUMMARY_OFFSET_WITHOUT_GROUP)
                 offsets.append(SummaryOffset(group_opcode=opcode,
-                                             group_start=summary_start + start,
-                                             group_length=body.count - start))
+                                             group_start=summary_start + first,
+                                             group_length=body.count - first))
 
-        channels = list(channels)
+        schemas, channels = list(schemas), list(channels)
         counts = {c.id: self.channel_counts.get(c.id, 0) for c in channels}
         group(Opcode.SCHEMA, schemas)
         group(Opcode.CHANNEL, channels)
         group(Opcode.STATISTICS, [Statistics(
-            message_count=sum(counts.values()), schema_count=len(list(schemas)) or 0,
-            channel_count=len(channels), attachment_count=0, metadata_count=len(self.metadata),
+            message_count=sum(counts.values()), schema_count=len(schemas),
+            channel_count=len(channels), attachment_count=0, metadata_count=len(metadata),
             chunk_count=len(self.chunks),
             message_start_time=min((c.message_start_time for c in self.chunks), default=0),
             message_end_time=max((c.message_end_time for c in self.chunks), default=0),
             channel_message_counts=counts)])
         group(Opcode.CHUNK_INDEX, self.chunks)
-        group(Opcode.METADATA_INDEX, self.metadata)
+        group(Opcode.METADATA_INDEX, metadata)
         summary_offset_start = summary_start + body.count
         for offset in offsets:
             offset.write(body)
@@ -272,11 +297,22 @@ class _Sink:
         Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
                summary_crc=crc).write(body)
         self.write(out.end() + summary + body.end() + MAGIC)
+        self.metadata = metadata
+        self.tail_at = start
 
     def close(self) -> None:
+        if self.fd < 0:
+            return
         with contextlib.suppress(OSError):
             os.fsync(self.fd)
         os.close(self.fd)
+        self.fd = -1
+
+    def reopen(self) -> None:
+        """Open a closed file again to cut or seal it."""
+        if self.fd < 0:
+            self.fd = os.open(self.path, os.O_WRONLY)
+            os.lseek(self.fd, self.offset, os.SEEK_SET)
 
 
 class _ChunkedFile:
@@ -284,8 +320,8 @@ class _ChunkedFile:
     header; schema and channel records inside the chunk where they are first needed;
     zstd/lz4 chunks with the CRC of their records, each followed by its message indexes;
     metadata records between chunks. Every record is serialized by the library's record
-    classes except the message record, the hot path (one struct.pack, ~7x cheaper per
-    message than ``mcap.writer.Writer.add_message`` here)."""
+    classes except the two hot ones: the message record (one struct.pack per message) and
+    the message index (one array per channel and chunk)."""
 
     def __init__(self, sink: _Sink, *, chunk_size: int, compression: str) -> None:
         self.sink = sink
@@ -308,6 +344,11 @@ class _ChunkedFile:
         out = RecordBuilder()
         Header(profile="ros2", library="clutch_bag (mcap records)").write(out)
         sink.write(MAGIC + out.end())
+
+    @property
+    def pending(self) -> int:
+        """Messages in the open chunk (not on disk yet)."""
+        return self._count
 
     def add(self, record: Schema | Channel) -> None:
         out = RecordBuilder()
@@ -336,7 +377,8 @@ class _ChunkedFile:
             self.flush()
 
     def flush(self) -> None:
-        """Write the open chunk (if it holds a message) and its message indexes."""
+        """Write the open chunk (if it holds a message) with its message indexes; on a
+        write error both are gone (the messages are lost, the file stays whole)."""
         if not self._count:
             return
         data = bytes(self._records)
@@ -344,24 +386,45 @@ class _ChunkedFile:
         self._records = bytearray()
         self._index = {}
         self._count = 0
+        compressed = self._compress(data)
         out = RecordBuilder()
-        Chunk(compression=self.compression, data=self._compress(data),
-              message_start_time=start, message_end_time=end,
-              uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)).write(out)
-        self.sink.write(out.end())
-        indexes = bytearray()
+        Chunk(compression=self.compression, data=compressed, message_start_time=start,
+              message_end_time=end, uncompressed_crc=zlib.crc32(data),
+              uncompressed_size=len(data)).write(out)
+        indexes = []
+        counts = {}
         for channel_id, entries in index.items():
             if sys.byteorder != "little":
                 entries.byteswap()
             size = 8 * len(entries)
-            indexes += _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + size, channel_id, size)
-            indexes += entries.tobytes()
-        self.sink.write(indexes)
+            indexes.append((channel_id, _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 6 + size,
+                                                         channel_id, size) + entries.tobytes()))
+            counts[channel_id] = len(entries) // 2
+        self.sink.add_chunk(out.end(), indexes, ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=0,
+            chunk_length=0, message_index_offsets={}, message_index_length=0,
+            compression=self.compression, compressed_size=len(compressed),
+            uncompressed_size=len(data)), counts)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         out = RecordBuilder()
         Metadata(name=name, metadata=dict(data)).write(out)
-        self.sink.write(out.end())
+        self.sink.add_metadata(out.end(), name)
+
+
+FinalMetadata = Mapping[str, Mapping[str, str]]
+
+
+def _room_would_help(error: BagWriteError | None) -> bool:
+    """Whether freeing bytes can cure ``error``: the disk or file size is full (not a
+    read-only disk, an I/O error or a file system out of inodes)."""
+    if error is None or not error.disk_full:
+        return False
+    with contextlib.suppress(OSError):
+        stat = os.statvfs(error.path.parent)
+        if stat.f_files and not stat.f_favail:
+            return False
+    return True
 
 
 class BagWriter:
@@ -374,7 +437,8 @@ class BagWriter:
     the files ``<file_stem>_<i>.mcap`` (default: the folder's name).
 
     A failed write raises ``BagWriteError``; ``error`` keeps it and every later ``write``
-    raises it again. ``close`` still finalises what is on disk (see the module doc).
+    raises it again. ``close`` still finalises what is on disk (see the module doc);
+    ``counts_on_disk()`` and ``lost_counts()`` then say what the bag holds and what it lost.
     """
 
     def __init__(self, path: str | Path, *, chunk_size: int = 256 * 1024,
@@ -405,18 +469,20 @@ class BagWriter:
         self.files: list[dict[str, Any]] = []
         self.error: BagWriteError | None = None
         self.sealed = True                  # every file has its summary
+        self.error_yaml: BagWriteError | None = None   # metadata.yaml could not be written
+        self.chunks_dropped = 0             # whole chunks cut again to fit the summary
+        self._sinks: list[_Sink] = []
         self._writer: _ChunkedFile | None = None
         self._sink: _Sink | None = None
-        self._schemas: dict[str, Schema] = {}
-        self._channels: dict[int, Channel] = {}
         self._file_start: int | None = None
-        self.message_count = 0
+        self.message_count = 0              # messages accepted by write()
         self.start_ns: int | None = None
         self.end_ns = 0
         self.closed = False
         self._reserve_fd: int | None = None
         self._reserve_size = 0
         self._reserve_chunks = -1
+        self._info_size: tuple[tuple[int, int], int] = ((-1, -1), 0)
         try:
             self._guard(self._open_file)
             self._guard(self._keep_reserve)
@@ -430,22 +496,56 @@ class BagWriter:
             raise
 
     # ------------------------------------------------------------------ reserve
+    def _bag_room(self) -> int:
+        """Bytes metadata.yaml takes (its counts at their widest), for the reserve."""
+        key = (len(self.topics), len(self.files))
+        if self._info_size[0] != key:
+            text = _dump({"rosbag2_bagfile_information": self._bag_info()})
+            self._info_size = (key, len(text) + 20 * (len(self.topics) + 3 * len(self.files)
+                                                      + 8))
+        return self._info_size[1]
+
+    def _file_room(self) -> int:
+        """Bytes the open file's tail takes: metadata records not on disk, the rosbag2
+        record, the data end, the summary (an upper bound), the footer."""
+        sink = self._sink
+        if sink is None:
+            return 0
+        channels = len(sink.channels)
+        on_disk = {m.name for m in sink.metadata}
+        pending = sum(64 + len(name) + sum(16 + len(k) + len(v) for k, v in data.items())
+                      for name, data in self.metadata.items() if name not in on_disk)
+        schemas = sum(64 + len(s.name) + len(s.data) for s in sink.schemas.values())
+        channel_records = sum(64 + len(c.topic) + sum(16 + len(k) + len(v) for k, v in
+                                                      c.metadata.items())
+                              for c in sink.channels.values())
+        return (FINAL_RECORDS_ROOM + pending + self._bag_room() + schemas + channel_records
+                + 100 + 10 * channels                              # statistics
+                + len(sink.chunks) * (110 + 10 * channels)         # chunk indexes
+                + sum(48 + len(m.name) for m in sink.metadata)     # metadata indexes
+                + 200)                                             # offsets, footer, magic
+
     def _keep_reserve(self) -> None:
-        """Hold back disk space for this file's summary, the rosbag2 record and
-        metadata.yaml (released to write them), so a full disk still gets a whole bag."""
-        chunks = len(self._sink.chunks)
+        """Hold back disk space for this file's tail and metadata.yaml (released to write
+        them), so a full disk still gets a whole bag."""
+        chunks = len(self._sink.chunks) if self._sink is not None else 0
         if chunks == self._reserve_chunks:
             return
         self._reserve_chunks = chunks
-        need = (RESERVE_MIN + 320 * chunks + 2000 * len(self.topics)
-                + sum(len(s.data) for s in self._schemas.values()))
+        need = max(RESERVE_MIN, self._file_room() + self._bag_room() + 4 * BLOCK)
         if need <= self._reserve_size:
             return
+        self._set_reserve(need + RESERVE_MIN // 4)   # headroom: one fallocate per ~200 chunks
+
+    def _set_reserve(self, size: int) -> None:
+        """Grow (fallocate) or shrink (truncate) the reserve file to ``size`` bytes."""
         if self._reserve_fd is None:
             self._reserve_fd = os.open(self.path / RESERVE_FILE,
                                        os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        size = need + RESERVE_MIN // 4   # headroom: one fallocate per ~200 chunks
-        os.posix_fallocate(self._reserve_fd, 0, size)
+        if size < self._reserve_size:
+            os.ftruncate(self._reserve_fd, size)
+        else:
+            os.posix_fallocate(self._reserve_fd, 0, size)
         self._reserve_size = size
 
     def _release_reserve(self) -> None:
@@ -472,79 +572,129 @@ class BagWriter:
 
     def _open_file(self) -> None:
         name = f"{self.file_stem}_{len(self.files)}.mcap"
-        self._sink = _Sink(self.path / name)
+        sink = _Sink(self.path / name)
+        try:
+            writer = _ChunkedFile(sink, chunk_size=self.chunk_size,
+                                  compression=self.compression)
+        except BagWriteError:   # not even its header fits: no file
+            sink.close()
+            with contextlib.suppress(OSError):
+                (self.path / name).unlink()
+            raise
+        self._sink, self._writer = sink, writer
+        self._sinks.append(sink)
         self.files.append({"path": name, "starting_time": {"nanoseconds_since_epoch": 0},
                            "duration": {"nanoseconds": 0}, "message_count": 0})
         self._file_start = None
-        self._schemas = {}
-        self._channels = {}
-        self._writer = _ChunkedFile(self._sink, chunk_size=self.chunk_size,
-                                    compression=self.compression)
         for topic in self.topics.values():
             self._register(topic)
         for name_, data in self.metadata.items():
             self._writer.add_metadata(name_, data)
 
     def _register(self, topic: _Topic) -> None:
-        schema = self._schemas.get(topic.msgtype)
+        sink = self._sink
+        schema = sink.schemas.get(topic.msgtype)
         if schema is None:  # one schema record per type, as rosbag2 writes it
             msgdef, _ = typestore().generate_msgdef(topic.msgtype, ros_version=2)
-            schema = Schema(id=len(self._schemas) + 1, name=topic.msgtype, encoding="ros2msg",
+            schema = Schema(id=len(sink.schemas) + 1, name=topic.msgtype, encoding="ros2msg",
                             data=msgdef.encode())
-            self._schemas[topic.msgtype] = schema
+            sink.schemas[topic.msgtype] = schema
             self._writer.add(schema)
         metadata = {"offered_qos_profiles": _dump(topic.qos), "topic_type_hash": topic.type_hash}
-        topic.channel_id = len(self._channels) + 1
+        topic.channel_id = len(sink.channels) + 1
         channel = Channel(id=topic.channel_id, topic=topic.name, message_encoding="cdr",
                           schema_id=schema.id, metadata=metadata)
-        self._channels[topic.channel_id] = channel
+        sink.channels[topic.channel_id] = channel
         self._writer.add(channel)
 
-    def _close_file(self, final: Mapping[str, Mapping[str, str]] | None = None) -> None:
-        """Finish the current file: last chunk, the ``final`` metadata records, the rosbag2
-        record, the summary. On a write error the file keeps every whole record that
-        reached the disk."""
-        if self._writer is None:
-            return
-        sink, writer = self._sink, self._writer
-        self._writer = None
-        self._sink = None
-        entry = self.files[-1]
-        try:
-            if sink.error is None:
-                writer.flush()  # the open chunk and its message indexes
-            for name, data in (final or {}).items():
-                writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
-            self._update_entry(entry, sink)
-            writer.add_metadata("rosbag2", {"serialized_metadata": _dump(self._bag_info())})
-        except BagWriteError as exc:
-            self.error = self.error or exc
-        try:
-            sink.seal(self._schemas.values(), self._channels.values())
-        except BagWriteError as exc:
-            self.error = self.error or exc
-            self.sealed = False
-        finally:
-            sink.close()
-        self._update_entry(entry, sink)
+    def _tail_records(self, sink: _Sink, final: FinalMetadata | Callable[[], FinalMetadata]
+                      | None) -> list[tuple[str, dict[str, str]]]:
+        """The metadata records the file's tail carries: those not on disk (a write error
+        or a dropped chunk took them), the ``final`` ones, the rosbag2 record."""
+        on_disk = {m.name for m in sink.metadata}
+        records = [(name, data) for name, data in self.metadata.items() if name not in on_disk]
+        final = final() if callable(final) else final
+        records += [(name, {str(k): str(v) for k, v in data.items()})
+                    for name, data in (final or {}).items()]
+        records.append(("rosbag2", {"serialized_metadata": _dump(self._bag_info())}))
+        return records
 
-    def _update_entry(self, entry: dict[str, Any], sink: _Sink) -> None:
-        """The file's entry as it is on disk (whole chunks only)."""
-        start = min((c.message_start_time for c in sink.chunks), default=0)
-        end = max((c.message_end_time for c in sink.chunks), default=0)
-        entry.update(starting_time={"nanoseconds_since_epoch": start},
-                     duration={"nanoseconds": max(0, end - start)},
-                     message_count=sum(sink.channel_counts.values()))
-        entry["_counts"] = {self._channels[c].topic: n for c, n in sink.channel_counts.items()
-                            if c in self._channels}
+    def _seal(self, sink: _Sink, final: FinalMetadata | Callable[[], FinalMetadata] | None
+              ) -> bool:
+        """Write the file's tail; when it does not fit, drop the last chunk (its messages
+        are then lost, and counted) and try again. False: not even an empty tail fits."""
+        while True:
+            try:
+                sink.seal(records=self._tail_records(sink, final))
+                return True
+            except BagWriteError as exc:
+                self.error = self.error or exc
+                if not _room_would_help(exc) or not self._drop_chunk(sink):
+                    return False
+
+    def _drop_chunk(self, sink: _Sink) -> bool:
+        try:
+            dropped = sink.drop_last_chunk()
+        except BagWriteError as exc:
+            self.error = self.error or exc
+            return False
+        self.chunks_dropped += dropped
+        return dropped
+
+    def _give_back_room(self, final: FinalMetadata | Callable[[], FinalMetadata] | None
+                        ) -> bool:
+        """Free room (for metadata.yaml): take the last file's tail off, cut its last
+        chunk (or, when it has none, the whole file and then the previous file's last
+        chunk) and seal it again. False: nothing left to give."""
+        if not self._sinks or (len(self._sinks) == 1 and not self._sinks[0].chunks):
+            return False
+        sink = self._sinks[-1]
+        try:
+            sink.reopen()
+            if not sink.chunks:   # a file without messages: remove it whole
+                sink.close()
+                sink.path.unlink()
+                self._sinks.pop()
+                self.files.pop()
+                sink = self._sinks[-1]
+                sink.reopen()
+            if sink.tail_at is not None:
+                sink.cut(sink.tail_at)
+        except OSError as exc:
+            self.error = self.error or BagWriteError(sink.path, exc)
+            return False
+        self._drop_chunk(sink)
+        return self._seal(sink, final)
+
+    def _finish_chunks(self) -> None:
+        """Write the open chunk (unless a write error came first: then it is lost)."""
+        if self._writer is not None and self._sink.error is None:
+            with contextlib.suppress(BagWriteError):
+                self._guard(self._writer.flush)
+
+    def _close_file(self) -> None:
+        """Finish the current file at a split: last chunk, the tail (see ``_seal``)."""
+        sink = self._sink
+        self._finish_chunks()
+        self._seal(sink, None)
+        sink.close()
+        self._sink = self._writer = None
 
     def counts_on_disk(self) -> dict[str, int]:
-        """Messages per topic in whole chunks on disk (after ``close``: what the bag holds)."""
-        counts = {name: 0 for name in self.topics}
-        for entry in self.files:
-            for name, n in entry.get("_counts", {}).items():
+        """Messages per topic in whole, indexed chunks on disk (after ``close``: what the
+        bag holds)."""
+        counts = dict.fromkeys(self.topics, 0)
+        for sink in self._sinks:
+            for name, n in sink.counts().items():
                 counts[name] = counts.get(name, 0) + n
         return counts
+
+    def lost_counts(self) -> dict[str, int]:
+        """Messages per topic that ``write`` accepted but the bag does not hold: after a
+        write error, the open chunk and any chunk dropped to make room for the summary."""
+        on_disk = self.counts_on_disk()
+        return {name: t.count - on_disk.get(name, 0) for name, t in self.topics.items()
+                if t.count > on_disk.get(name, 0)}
 
     # ------------------------------------------------------------------ writing
     def add_topic(self, name: str, msgtype: str,
@@ -568,6 +718,8 @@ class BagWriter:
         """A metadata record (kept in every split file)."""
         self._check()
         self.metadata[name] = {str(k): str(v) for k, v in data.items()}
+        self._reserve_chunks = -1
+        self._guard(self._keep_reserve)
         self._guard(self._writer.add_metadata, name, self.metadata[name])
 
     def add_parameters(self, node: str, values: Mapping[str, Any]) -> None:
@@ -588,20 +740,8 @@ class BagWriter:
             raise self.error
         t = self.topics[topic]
         if (self.split_size or self.split_duration_ns) and self._needs_split(log_time_ns):
-            self._release_reserve()
-            self._close_file()
-            if self.error is not None:
-                raise self.error
-            self._guard(self._open_file)
-        try:
-            self._writer.add_message(t.channel_id, t.count, log_time_ns, log_time_ns
-                                     if publish_time_ns is None else publish_time_ns, data)
-        except (BagWriteError, OSError) as exc:   # the sink's, or any other write error
-            self.error = self.error or (exc if isinstance(exc, BagWriteError)
-                                        else BagWriteError(self.path, exc))
-            raise self.error from None
-        if len(self._sink.chunks) != self._reserve_chunks:
-            self._guard(self._keep_reserve)
+            self._split()
+        sequence = t.count
         t.count += 1
         self.message_count += 1
         if self._file_start is None:
@@ -610,6 +750,15 @@ class BagWriter:
             self.start_ns = log_time_ns
         if log_time_ns > self.end_ns:
             self.end_ns = log_time_ns
+        try:
+            self._writer.add_message(t.channel_id, sequence, log_time_ns, log_time_ns
+                                     if publish_time_ns is None else publish_time_ns, data)
+        except (BagWriteError, OSError) as exc:   # the sink's, or any other write error
+            self.error = self.error or (exc if isinstance(exc, BagWriteError)
+                                        else BagWriteError(self.path, exc))
+            raise self.error from None
+        if len(self._sink.chunks) != self._reserve_chunks:
+            self._guard(self._keep_reserve)
 
     def _needs_split(self, log_time_ns: int) -> bool:
         if self.split_size and self._sink.offset >= self.split_size:
@@ -617,11 +766,30 @@ class BagWriter:
         return bool(self.split_duration_ns and self._file_start is not None
                     and log_time_ns - self._file_start >= self.split_duration_ns)
 
+    def _split(self) -> None:
+        """Close the current file (the reserve keeps metadata.yaml's room) and open the
+        next one."""
+        if self._reserve_fd is not None:
+            self._guard(self._set_reserve, self._bag_room() + RESERVE_MIN // 4)
+        self._reserve_chunks = -1
+        self._close_file()
+        if self.error is not None:
+            raise self.error
+        self._guard(self._open_file)
+        self._guard(self._keep_reserve)
+
     def _bag_info(self) -> dict[str, Any]:
         """The bag's metadata as rosbag2_storage's yaml.hpp encodes BagMetadata (v9), for
         the messages on disk."""
         counts = self.counts_on_disk()
-        used = [f for f in self.files if f["message_count"]]
+        files = []
+        for entry, sink in zip(self.files, self._sinks, strict=True):
+            start = min((c.message_start_time for c in sink.chunks), default=0)
+            end = max((c.message_end_time for c in sink.chunks), default=0)
+            files.append({**entry, "starting_time": {"nanoseconds_since_epoch": start},
+                          "duration": {"nanoseconds": max(0, end - start)},
+                          "message_count": sum(sink.counts().values())})
+        used = [f for f in files if f["message_count"]]
         start = min((f["starting_time"]["nanoseconds_since_epoch"] for f in used), default=0)
         end = max((f["starting_time"]["nanoseconds_since_epoch"] + f["duration"]["nanoseconds"]
                    for f in used), default=0)
@@ -640,31 +808,51 @@ class BagWriter:
                 for t in self.topics.values()],
             "compression_format": "",
             "compression_mode": "",
-            "relative_file_paths": [f["path"] for f in self.files],
-            "files": [{k: v for k, v in f.items() if not k.startswith("_")}
-                      for f in self.files],
+            "relative_file_paths": [f["path"] for f in files],
+            "files": files,
             "custom_data": dict(self.custom_data),
             "ros_distro": self.ros_distro,
         }
 
-    def close(self, *, metadata: Mapping[str, Mapping[str, str]] | None = None) -> None:
-        """Finish the current file (with the ``metadata`` records, written even after a
-        write error: the reserve holds room for them) and write ``metadata.yaml``; safe to
-        call twice. After a write error it keeps what is on disk and raises nothing
-        (``error`` says what)."""
-        if self.closed:
-            return
-        self.closed = True
-        self._release_reserve()
-        self._close_file(metadata)
+    def _write_metadata_yaml(self) -> bool:
         tmp = self.path / "metadata.yaml.tmp"
         try:
             tmp.write_text(_dump({"rosbag2_bagfile_information": self._bag_info()}))
             tmp.replace(self.path / "metadata.yaml")
         except OSError as exc:
-            self.error = self.error or BagWriteError(self.path / "metadata.yaml", exc)
+            self.error_yaml = BagWriteError(self.path / "metadata.yaml", exc)
+            self.error = self.error or self.error_yaml
             with contextlib.suppress(OSError):
                 tmp.unlink()
+            return False
+        self.error_yaml = None
+        return True
+
+    def close(self, *, metadata: FinalMetadata | Callable[[], FinalMetadata] | None = None
+              ) -> None:
+        """Finish the current file and write ``metadata.yaml``; safe to call twice.
+
+        ``metadata`` (records, or a function returning them, called once the bag's
+        contents are final so it can state ``counts_on_disk``/``lost_counts``) goes into
+        the last file's tail, also after a write error: the reserve holds room for it.
+        Where the tail or metadata.yaml still does not fit, the last chunks are cut off
+        again until they do (their messages count as lost): every file stays whole and
+        indexed, and the summary, metadata.yaml and the records agree. After a write error
+        nothing is raised (``error`` says what)."""
+        if self.closed:
+            return
+        self.closed = True
+        self._finish_chunks()    # the open chunk still outside the reserve
+        self._release_reserve()
+        if self._sink is not None:   # None: a split failed before the next file's header
+            self._seal(self._sink, metadata)
+        self._sink = self._writer = None
+        while not self._write_metadata_yaml():
+            if not (_room_would_help(self.error_yaml) and self._give_back_room(metadata)):
+                break
+        for sink in self._sinks:
+            sink.close()
+        self.sealed = all(sink.tail_at is not None for sink in self._sinks)
 
     def __enter__(self) -> BagWriter:
         return self

@@ -263,7 +263,7 @@ class RecorderNode(Node):
         index = "indexed" if self.writer.sealed else \
             "not indexed: run clutch-bag-reindex on it where there is space"
         self.stopped = (f"{reason} ({exc}); the bag keeps {kept:,} messages in whole chunks "
-                        f"({index})")
+                        f"({index}), {self._lost_writing()}")
         print(f"clutch-record: {self.stopped}", file=sys.stderr, flush=True)
         self.done.set_result(self.stopped)
 
@@ -321,15 +321,29 @@ class RecorderNode(Node):
             ("priority", self.priority), ("bag", self.writer.path),
             *((f"samples_lost:{t}", n) for t, n in sorted(self.lost.items()) if n)))
 
+    def _lost_writing(self) -> str:
+        lost = sum(self.writer.lost_counts().values())
+        return f"{lost:,} received messages lost (the chunk that did not fit on the disk)"
+
     def _finish(self, stopped: str | None = None) -> None:
-        """Close the bag with the recorder's counts as a metadata record."""
+        """Close the bag with the recorder's counts as a metadata record (made when the
+        bag's contents are final, so a stop reason states the messages lost writing)."""
         if self.writer.closed:
             return
-        record = {f"samples_lost:{t}": str(n) for t, n in sorted(self.lost.items())}
-        record.update(messages_received=str(self.writer.message_count), priority=self.priority)
-        if stopped:
-            record["stopped"] = stopped
-        self.writer.close(metadata={RECORDER_METADATA: record})
+
+        def record() -> dict[str, dict[str, str]]:
+            out = {f"samples_lost:{t}": str(n) for t, n in sorted(self.lost.items())}
+            out.update(messages_received=str(self.writer.message_count),
+                       priority=self.priority)
+            lost = self.writer.lost_counts()
+            if lost or stopped:
+                out["messages_lost_writing"] = str(sum(lost.values()))
+                out.update({f"messages_lost_writing:{t}": str(n) for t, n in lost.items()})
+            if stopped:
+                out["stopped"] = f"{stopped}; {self._lost_writing()}"
+            return {RECORDER_METADATA: out}
+
+        self.writer.close(metadata=record)
 
     def drain(self, limit: float = DRAIN_LIMIT) -> int:
         """Take what DDS already holds for us (a backlog behind a stopped rig) before the
