@@ -593,19 +593,22 @@ def test_property_a_file_size_limit_anywhere_leaves_a_bag_every_reader_agrees_on
     assert read_bag(path, topics=()).metadata["why"]["lost"] == str(accepted - kept)
 
 
-@settings(max_examples=15, derandomize=True, deadline=None,
+@settings(max_examples=40, derandomize=True, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(free=st.integers(350_000, 700_000), split=st.sampled_from([0, 150_000]))
-def test_property_a_full_disk_whose_reserve_was_taken_still_leaves_a_whole_bag(
-        payloads, small_disk, free, split):
-    """A real full disk (tmpfs) where another process took the space the writer's reserve
-    gave back: the tail and metadata.yaml do not fit, so the writer cuts its last chunks
+@given(pages=st.integers(86, 170), split=st.sampled_from([0, 150_000]), steal=st.booleans())
+def test_property_a_full_disk_anywhere_leaves_a_bag_every_reader_agrees_on(
+        payloads, small_disk, pages, split, steal):
+    """A real full disk (tmpfs, ``pages`` of 4 KiB free) fills inside a chunk, its message
+    indexes or a metadata record: the finished bag reads the same in every reader. With
+    ``steal`` another process took the space the writer's reserve gave back at the end:
+    the tail and metadata.yaml do not fit either, so the writer cuts its last chunks
     (removing a split file left without any) until they do, and counts them as lost."""
     for leftover in small_disk.iterdir():
         (shutil.rmtree if leftover.is_dir() else os.unlink)(leftover)
-    _fill(small_disk, free)
+    _fill(small_disk, pages * 4096)
     writer, accepted, error = _recording(small_disk / "bag", payloads, split_size=split,
-                                         steal_reserve=small_disk / "stolen")
+                                         steal_reserve=small_disk / "stolen" if steal
+                                         else None)
     assert error is not None and error.disk_full
     assert sorted(p.name for p in (small_disk / "bag").iterdir() if not p.name.endswith(
         ".mcap")) == ["metadata.yaml"]
