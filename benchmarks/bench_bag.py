@@ -11,7 +11,11 @@
    /clock, per-signal topics at 100 Hz) of 1 and 10 minutes are streamed and judged by
    ``clutch-report`` in a child process: messages/s against rosbags' raw read of the same
    bag, and peak resident memory against the bag's size (and the interpreter's own).
-Run: make bench (or python benchmarks/bench_bag.py [--quick]).
+4. Writer cost per message (one process, no DDS): ``BagWriter.write`` of rig-sized state
+   messages into zstd chunks, against ``mcap.writer.Writer.add_message`` (the library
+   alone, into a file) on the same messages; best of 5 rounds of 200,000.
+Run: make bench (or python benchmarks/bench_bag.py [--quick]). ROS domains: a random id in
+``CLUTCH_TEST_DOMAINS`` (lo:hi) when set, else in 150-200.
 """
 
 from __future__ import annotations
@@ -88,7 +92,8 @@ HOG = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end: 
 
 
 def _env() -> dict[str, str]:
-    return {**os.environ, "ROS_DOMAIN_ID": str(random.randint(150, 200)),
+    lo, _, hi = os.environ.get("CLUTCH_TEST_DOMAINS", "150:200").partition(":")
+    return {**os.environ, "ROS_DOMAIN_ID": str(random.randint(int(lo), int(hi or lo))),
             "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
@@ -319,10 +324,58 @@ def report_streaming(lengths: list[float]) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
 
+def writer_cost(messages: int = 200_000, rounds: int = 5) -> None:
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    from clutch_bag.bag import BagWriter, qos_dict
+    from clutch_msgs_config import interface as itf
+
+    (s_head, s_pack), *_ = _templates()
+    n = len(itf.STATE_LABELS)
+    payloads = [s_head + s_pack.pack(*([float(k)] * n)) for k in range(1000)]
+    work = Path(tempfile.mkdtemp(prefix="bench-writer-"))
+
+    def library(path: Path) -> float:
+        with open(path, "wb") as stream:
+            writer = Writer(stream, chunk_size=256 * 1024, compression=CompressionType.ZSTD,
+                            index_types=IndexType.ALL)
+            writer.start(profile="ros2", library="bench")
+            schema = writer.register_schema(itf.FLOAT64_MULTI_ARRAY, "ros2msg", b"")
+            channel = writer.register_channel(itf.STATE_TOPIC, "cdr", schema, {})
+            add = writer.add_message
+            start = time.perf_counter()
+            for k in range(messages):
+                add(channel, k, payloads[k % 1000], k, k)
+            writer.finish()
+            return time.perf_counter() - start
+
+    def ours(path: Path) -> float:
+        with BagWriter(path) as writer:
+            writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
+            write = writer.write
+            topic = itf.STATE_TOPIC
+            start = time.perf_counter()
+            for k in range(messages):
+                write(topic, k, payloads[k % 1000], k)
+        return time.perf_counter() - start
+
+    best = {"library": float("inf"), "ours": float("inf")}
+    for r in range(rounds):
+        for name, run in (("library", library), ("ours", ours)):
+            path = work / f"{name}{r}"
+            best[name] = min(best[name], run(path) / messages * 1e6)
+            shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink()
+    shutil.rmtree(work, ignore_errors=True)
+    print(f"4. writer cost per message ({len(payloads[0])} B state messages, zstd chunks of "
+          f"256 KiB, best of {rounds} x {messages:,})")
+    print(f"   BagWriter.write {best['ours']:.2f} us; mcap.writer.Writer.add_message alone "
+          f"(baseline) {best['library']:.2f} us; ratio {best['ours'] / best['library']:.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps, a shorter run")
-    parser.add_argument("--only", choices=("ceiling", "rig", "report"))
+    parser.add_argument("--only", choices=("ceiling", "rig", "report", "writer"))
     parser.add_argument("--minutes", type=float, nargs="+", help="report run lengths")
     options = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
@@ -333,6 +386,8 @@ def main() -> None:
         rig_under_load(5.0 if options.quick else 10.0)
     if options.only in (None, "report"):
         report_streaming(options.minutes or ([1.0] if options.quick else [1.0, 10.0]))
+    if options.only in (None, "writer"):
+        writer_cost(50_000 if options.quick else 200_000)
     print(f"load average at the end {os.getloadavg()[0]:.1f}; child CPU "
           f"{resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime:.0f} s")
 

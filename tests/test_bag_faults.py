@@ -610,6 +610,7 @@ def test_property_a_full_disk_anywhere_leaves_a_bag_every_reader_agrees_on(
                                          steal_reserve=small_disk / "stolen" if steal
                                          else None)
     assert error is not None and error.disk_full
+    assert steal or writer.chunks_dropped == 0     # the reserve held room for the tail
     assert sorted(p.name for p in (small_disk / "bag").iterdir() if not p.name.endswith(
         ".mcap")) == ["metadata.yaml"]
     kept = _check_every_reader(small_disk / "bag", writer, accepted)

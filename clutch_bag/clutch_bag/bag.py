@@ -412,6 +412,93 @@ class _ChunkedFile:
         self.sink.add_metadata(out.end(), name)
 
 
+class _LibraryStream:
+    """What ``mcap.writer.Writer`` writes to: a chunk record is held until its message
+    indexes follow and then goes to the sink with them as one unit; a metadata record is
+    indexed; anything else goes to the file at once."""
+
+    def __init__(self, sink: _Sink) -> None:
+        self.sink = sink
+        self._chunk: bytes | None = None
+
+    def tell(self) -> int:
+        return self.sink.offset + (len(self._chunk) if self._chunk is not None else 0)
+
+    def flush(self) -> None:
+        pass
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        data = bytes(data)
+        if not data:
+            return 0
+        if self._chunk is not None:
+            chunk, self._chunk = self._chunk, None
+            indexes = _index_records(data) if data[0] == Opcode.MESSAGE_INDEX else []
+            start, end, size, _crc, compression, data_at = _chunk_fields(chunk, len(chunk) - 9)
+            self.sink.add_chunk(chunk, indexes, ChunkIndex(
+                message_start_time=start, message_end_time=end, chunk_start_offset=0,
+                chunk_length=0, message_index_offsets={}, message_index_length=0,
+                compression=compression, compressed_size=len(chunk) - data_at,
+                uncompressed_size=size),
+                {channel: (len(record) - 15) // 16 for channel, record in indexes})
+            if indexes:
+                return len(data)
+        if data[0] == Opcode.CHUNK:
+            self._chunk = data
+        elif data[0] == Opcode.METADATA:
+            (n,) = struct.unpack_from("<I", data, 9)
+            self.sink.add_metadata(data, data[13:13 + n].decode())
+        else:
+            self.sink.write(data)
+        return len(data)
+
+
+def _index_records(data: bytes) -> list[tuple[int, bytes]]:
+    """(channel, record) of each message index record in ``data``."""
+    out, p = [], 0
+    while p < len(data):
+        _opcode, length, channel = struct.unpack_from("<BQH", data, p)
+        out.append((channel, data[p:p + 9 + length]))
+        p += 9 + length
+    return out
+
+
+class _LibraryFile:
+    """The data section of one MCAP file written by ``mcap.writer.Writer`` itself (its
+    chunks, message indexes and records), into the sink through ``_LibraryStream``; the
+    summary is the sink's (of what reached the disk), so ``finish`` is never called."""
+
+    def __init__(self, sink: _Sink, *, chunk_size: int, compression: str) -> None:
+        from mcap.writer import CompressionType, IndexType, Writer
+
+        self.sink = sink
+        kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}[compression]
+        self._mcap = Writer(_LibraryStream(sink), chunk_size=chunk_size, compression=kind,
+                            index_types=IndexType.ALL)
+        self._mcap.start(profile="ros2", library="clutch_bag (mcap.writer)")
+
+    def add(self, record: Schema | Channel) -> None:
+        if isinstance(record, Schema):
+            given = self._mcap.register_schema(record.name, record.encoding, record.data)
+        else:
+            given = self._mcap.register_channel(record.topic, record.message_encoding,
+                                                record.schema_id, record.metadata)
+        if given != record.id:
+            raise RuntimeError(f"mcap writer numbered {record} as {given}")
+
+    def add_message(self, channel_id: int, sequence: int, log_time: int,
+                    publish_time: int, data: bytes) -> None:
+        self._mcap.add_message(channel_id, log_time, data, publish_time,
+                               sequence & 0xFFFFFFFF)
+
+    def flush(self) -> None:
+        self._mcap.flush()
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._mcap.add_metadata(name, dict(data))
+
+
 FinalMetadata = Mapping[str, Mapping[str, str]]
 
 
@@ -440,6 +527,8 @@ class BagWriter:
     raises it again. ``close`` still finalises what is on disk (see the module doc);
     ``counts_on_disk()`` and ``lost_counts()`` then say what the bag holds and what it lost.
     """
+
+    data_section = _ChunkedFile
 
     def __init__(self, path: str | Path, *, chunk_size: int = 256 * 1024,
                  compression: str = "zstd", split_size: int = 0,
@@ -574,8 +663,8 @@ class BagWriter:
         name = f"{self.file_stem}_{len(self.files)}.mcap"
         sink = _Sink(self.path / name)
         try:
-            writer = _ChunkedFile(sink, chunk_size=self.chunk_size,
-                                  compression=self.compression)
+            writer = self.data_section(sink, chunk_size=self.chunk_size,
+                                       compression=self.compression)
         except BagWriteError:   # not even its header fits: no file
             sink.close()
             with contextlib.suppress(OSError):
