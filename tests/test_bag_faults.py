@@ -618,6 +618,36 @@ def test_property_a_full_disk_anywhere_leaves_a_bag_every_reader_agrees_on(
         str(accepted - kept)
 
 
+def test_chunks_without_message_indexes_are_said_and_reindex_adds_them(tmp_path):
+    """A file whose chunks have no message indexes (mcap's IndexType.CHUNK; our former
+    writer left one such chunk after a full disk): rosbags' reader skips those chunks, ours
+    reads them and says so; the reindexed bag reads the same in both."""
+    from mcap.writer import CompressionType, IndexType, Writer
+    from rosbags.highlevel import AnyReader
+
+    source = tmp_path / "unindexed.mcap"
+    with open(source, "wb") as stream:
+        writer = Writer(stream, chunk_size=4096, compression=CompressionType.ZSTD,
+                        index_types=IndexType.CHUNK)
+        writer.start(profile="ros2", library="test")
+        msgdef, _ = typestore().generate_msgdef(itf.FLOAT64, ros_version=2)
+        schema = writer.register_schema(itf.FLOAT64, "ros2msg", msgdef.encode())
+        channel = writer.register_channel("/x", "cdr", schema, {
+            "offered_qos_profiles": yaml.safe_dump([qos_dict()]), "topic_type_hash": ""})
+        for k in range(1000):
+            writer.add_message(channel, k * 1000, serialize_message(Float64(data=k)), k * 1000)
+        writer.finish()
+    reader = BagReader(source)
+    assert len(list(reader.messages())) == 1000
+    assert any("1,000 messages in chunks without message indexes: rosbags' reader skips "
+               "them" in p for p in reader.problems), reader.problems
+    out = _tool("clutch_bag.reindex", source, "-o", tmp_path / "fixed")
+    assert out.returncode == 0, out.stderr
+    with AnyReader([tmp_path / "fixed"], default_typestore=typestore()) as bag:
+        assert [t for _, t, _ in bag.messages()] == [k * 1000 for k in range(1000)]
+    assert not read_bag(tmp_path / "fixed").problems
+
+
 def test_our_chunks_equal_the_mcap_librarys(tmp_path):
     """The data section we write record by record equals mcap.writer.Writer's for the same
     schemas, channels and messages (checked through the library's own stream reader)."""

@@ -7,11 +7,18 @@ messages ``cdr``, channel metadata ``offered_qos_profiles`` and ``topic_type_has
 rules), zstd chunks with CRCs. Chunks, message indexes and records are built by the ``mcap``
 library; message definitions and type hashes come from ``rosbags``' type store.
 
-Writing: every record goes to the file as soon as the ``mcap`` writer emits it (a finished
-chunk is on disk), so after SIGKILL every finished chunk is readable. A write error (disk
-full, file size limit, I/O error) raises ``BagWriteError`` once; ``close`` then cuts the file
-back to its last whole record, adds the summary of what is on disk if there is room, and
-writes ``metadata.yaml`` (atomically) if there is room.
+Writing: every record goes to the file as soon as it is whole (a finished chunk is on disk),
+so after SIGKILL every finished chunk is readable. A chunk goes together with its message
+indexes, in one write: a failed write cuts the file back to its last whole record, so the
+file never holds a chunk without its indexes (rosbags skips such a chunk, mcap and our
+reader would not) and a finished file's summary indexes exactly the whole chunks on it. A
+write error (disk full, file size limit, I/O error) raises ``BagWriteError`` once; ``close``
+then writes the tail (metadata records, summary, footer) and ``metadata.yaml`` into the room
+a reserve file held back from the start. Where they still do not fit (another process took
+that room, a file size limit), the last chunks are cut off again until they do (a split
+file left without any goes) and their messages count as lost (``lost_counts``): every
+finished bag reads the same in our reader, rosbags' AnyReader, mcap's readers and mcap_ros2
+(property tests over the failure point in tests/test_bag_faults.py).
 
 Reading (``BagReader``) streams: one chunk in memory at a time, messages in log-time order,
 each exactly once. Every chunk's CRC is checked; a damaged chunk is skipped and reported
@@ -1373,6 +1380,7 @@ class BagReader:
             start = summary.statistics.message_start_time
             self.start_ns = start if self.start_ns is None else min(self.start_ns, start)
         seen: set[int] = set()
+        unindexed = 0    # messages in chunks the summary lists without message indexes
         for index in sorted(summary.chunks, key=lambda c: (c.message_start_time,
                                                            c.chunk_start_offset)):
             if index.chunk_start_offset in seen:
@@ -1380,6 +1388,7 @@ class BagReader:
             seen.add(index.chunk_start_offset)
             stream.seek(index.chunk_start_offset)
             raw = stream.read(index.chunk_length)
+            before = self._density[0]
             try:
                 if len(raw) != index.chunk_length or raw[0] != Opcode.CHUNK:
                     raise _Damaged("not a chunk record")
@@ -1390,7 +1399,14 @@ class BagReader:
                     st.name, index.chunk_start_offset, index.chunk_length,
                     index.message_start_time, index.message_end_time, count, exact, str(exc)))
                 continue
+            if self._density[0] > before and not index.message_index_offsets:
+                unindexed += self._density[0] - before
             yield index.message_start_time, messages
+        if unindexed:
+            self.problems.append(
+                f"{st.name}: {unindexed:,} messages in chunks without message indexes: "
+                "rosbags' reader skips them (clutch-bag-reindex rewrites the bag with "
+                "indexes)")
 
     def _indexed_count(self, stream, index: ChunkIndex) -> tuple[int, bool]:
         """Messages a damaged chunk held, from its message index records when they read."""

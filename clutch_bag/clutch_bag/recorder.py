@@ -25,8 +25,10 @@ The recorder raises its own scheduling priority where permitted (``--priority``:
 value, or ``fifo:N`` for SCHED_FIFO) and says in its log and on ``/diagnostics`` what it got.
 
 A write error (disk full, file size limit, I/O error) stops the recording with one line on
-stderr ("clutch-record: recording stopped: disk full at t = ..."), keeps every whole chunk
-on disk with its index where there is room, and exits with code 3. SIGINT/SIGTERM finish the
+stderr ("clutch-record: recording stopped: disk full at t = ...; the bag keeps N messages
+..., M received messages lost"), keeps every whole chunk on disk, indexed (see
+``clutch_bag.bag``), states the messages lost in the bag's ``clutch_rig/recorder`` record
+(``stopped``, ``messages_lost_writing``) and exits with code 3. SIGINT/SIGTERM finish the
 file and write ``metadata.yaml``; after SIGKILL the finished chunks are on disk (see
 ``clutch-bag-reindex``).
 """
