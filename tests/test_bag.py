@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from bag_readers import every_reader
 from conftest import Processes, fresh_domain
 
 from clutch_bag.bag import BagWriter, qos_dict, read_bag, typestore
@@ -456,13 +457,20 @@ def test_rig_ends_the_run_when_the_disk_is_full(full_disk_run):
 
 
 def test_a_full_disk_leaves_a_whole_bag(full_disk_run):
-    from rosbags.highlevel import AnyReader
-
+    """Every reader returns the same messages of the bag the recorder finished after
+    ENOSPC; its record counts what it received and could not keep."""
     _, bag_dir, names = full_disk_run
     assert names == ["bag_0.mcap", "metadata.yaml"]      # no reserve or temporary left
     bag = read_bag(bag_dir, topics=())
     assert not bag.truncated and not bag.problems and bag.counts[itf.STATE_TOPIC] > 500
-    assert bag.metadata["clutch_rig/recorder"]["stopped"].startswith(
-        "recording stopped: disk full at t = ")
-    with AnyReader([bag_dir], default_typestore=typestore()) as reader:
-        assert sum(1 for _ in reader.messages()) == sum(bag.counts.values())
+    assert {t: n for t, n in bag.metadata_counts.items() if n} == bag.counts
+    record = bag.metadata["clutch_rig/recorder"]
+    lost = int(record["messages_lost_writing"])
+    assert int(record["messages_received"]) - lost == sum(bag.counts.values())
+    assert re.fullmatch(r"recording stopped: disk full at t = \d+\.\d{3} s; "
+                        rf"{lost:,} received messages lost \(.*\)", record["stopped"])
+    got = every_reader(bag_dir)
+    assert len(got["ours"]) == sum(bag.counts.values())
+    for name in ("rosbags", "mcap", "mcap_stream"):
+        assert got[name] == got["ours"], name
+    assert [m[:2] for m in got["mcap_ros2"]] == [m[:2] for m in got["ours"]]

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from bag_readers import data_field, every_reader
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import serialize_message
@@ -457,42 +458,15 @@ def test_report_of_a_read_only_bag_goes_to_the_working_folder(small_bag, small_d
 
 
 # ------------------------------------------------------------------ every failure point
-def _every_reader(bag: Path) -> dict[str, list]:
-    """(topic, log time, CDR bytes) of every message, sorted, as each reader returns it:
-    ours, rosbags' AnyReader, mcap's indexed reader and mcap's record-by-record stream
-    reader (what the files hold, index or not); mcap_ros2 decodes them: (topic, log time,
-    the decoded ``data`` field)."""
-    from mcap.reader import NonSeekingReader, make_reader
-    from mcap_ros2.reader import read_ros2_messages
-    from rosbags.highlevel import AnyReader
-
-    files = [bag / f for f in yaml.safe_load((bag / "metadata.yaml").read_text())
-             ["rosbag2_bagfile_information"]["relative_file_paths"]]
-    out: dict[str, list] = {"ours": [(m.topic, m.log_time_ns, m.data)
-                                     for m in read_bag(bag).messages]}
-    with AnyReader([bag], default_typestore=typestore()) as reader:
-        out["rosbags"] = [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
-    out["mcap"], out["mcap_stream"], out["mcap_ros2"] = [], [], []
-    for file in files:
-        with open(file, "rb") as stream:
-            out["mcap"] += [(c.topic, m.log_time, m.data)
-                            for _, c, m in make_reader(stream).iter_messages()]
-        with open(file, "rb") as stream:
-            out["mcap_stream"] += [(c.topic, m.log_time, m.data)
-                                   for _, c, m in NonSeekingReader(stream).iter_messages()]
-        out["mcap_ros2"] += [(m.channel.topic, m.log_time_ns, tuple(np.atleast_1d(
-            m.ros_msg.data))) for m in read_ros2_messages(str(file))]
-    return {name: sorted(messages) for name, messages in out.items()}
-
-
 def _check_every_reader(bag: Path, writer: BagWriter, accepted: int) -> int:
     """Every reader returns the same messages, which are those the writer says are on
     disk; with the ones it counts as lost they make up every accepted message."""
-    got = _every_reader(bag)
+    got = every_reader(bag)
     ours = got.pop("ours")
     bag_read = read_bag(bag, topics=())
-    decoded = sorted((topic, t, tuple(np.atleast_1d(typestore().deserialize_cdr(
-        data, bag_read.topics[topic]).data))) for topic, t, data in ours)
+    decoded = sorted(((topic, t, data_field(typestore().deserialize_cdr(
+        data, bag_read.topics[topic]))) for topic, t, data in ours),
+        key=lambda m: (m[0], m[1], repr(m[2])))
     assert got.pop("mcap_ros2") == decoded
     for name, messages in got.items():
         assert messages == ours, name
