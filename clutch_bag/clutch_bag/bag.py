@@ -940,8 +940,17 @@ class BagWriter:
         self.closed = True
         self._finish_chunks()    # the open chunk still outside the reserve
         self._release_reserve()
-        if self._sink is not None:   # None: a split failed before the next file's header
-            self._seal(self._sink, metadata)
+        sink = self._sink
+        if sink is None and self._sinks:   # a split failed before the next file's header:
+            sink = self._sinks[-1]         # the last file takes the final records
+            try:
+                sink.reopen()
+                if sink.tail_at is not None:
+                    sink.cut(sink.tail_at)
+            except (OSError, BagError):
+                sink = None
+        if sink is not None:
+            self._seal(sink, metadata)
         self._sink = self._writer = None
         while not self._write_metadata_yaml():
             if not (_room_would_help(self.error_yaml) and self._give_back_room(metadata)):
