@@ -2,8 +2,10 @@
 
 1. Recorder zero-loss ceiling: two publisher processes send Float64 on 10 topics at stepped
    total rates for 5 s each; the recorder (a separate process, as on the rig) records them.
-   Baseline: a bare rclpy subscriber on the same EventsExecutor that only counts. The
-   ceiling is the highest offered rate at which every message arrived.
+   Baseline: a bare rclpy subscriber on the same EventsExecutor that only counts; and the
+   recorder with ``mcap.writer.Writer`` writing its data section (``_LibraryFile``), the
+   reason the writer packs message records itself. The ceiling is the highest offered rate
+   at which every message arrived.
 2. Recorder at rig rate under load: the real-time rig (plant, controller, recorder) for
    10 s, quiet, then with a CPU hog on each core and a `clutch-param set` every second:
    state samples lost (seq gaps) and samples lost before the recorder (DDS sequence gaps).
@@ -88,6 +90,9 @@ while not stop:
 print(count[0], flush=True)
 '''
 
+LIBRARY_RECORDER = ("import clutch_bag.bag as bag; bag.BagWriter.data_section = "
+                    "bag._LibraryFile; from clutch_bag.recorder import main; main()")
+
 HOG = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end: pass\n"
 
 
@@ -105,10 +110,12 @@ def ceiling_step(mode: str, rate: float, topics: int = 10, publishers: int = 2,
 
     env = _env()
     work = Path(tempfile.mkdtemp(prefix="bench-bag-"))
-    if mode == "recorder":
-        receiver = subprocess.Popen([*find_executable("clutch_bag", "recorder"), "-o",
-                                     str(work / "bag"), "--regex", "^/bench/"], env=env,
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    if mode.startswith("recorder"):
+        command = ([sys.executable, "-c", LIBRARY_RECORDER] if mode == "recorder-library"
+                   else find_executable("clutch_bag", "recorder"))
+        receiver = subprocess.Popen([*command, "-o", str(work / "bag"), "--regex", "^/bench/"],
+                                    env=env, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.DEVNULL)
     else:
         receiver = subprocess.Popen([sys.executable, "-c", COUNTER, str(topics)], env=env,
                                     stdout=subprocess.PIPE, text=True)
@@ -121,7 +128,7 @@ def ceiling_step(mode: str, rate: float, topics: int = 10, publishers: int = 2,
     sent = sum(int(r[0]) for r in results)
     elapsed = max(float(r[1]) for r in results)
     receiver.send_signal(signal.SIGINT)
-    if mode == "recorder":
+    if mode.startswith("recorder"):
         receiver.wait(60)
         received = sum(read_bag(work / "bag", topics=()).counts.values())
     else:
@@ -132,13 +139,13 @@ def ceiling_step(mode: str, rate: float, topics: int = 10, publishers: int = 2,
 
 def recorder_ceiling(rates: list[float]) -> None:
     print("1. zero-loss ceiling (2 publisher processes, 10 topics, 5 s per step)")
-    best = {"bare": 0.0, "recorder": 0.0}
-    for mode in ("bare", "recorder"):
+    best = {"bare": 0.0, "recorder": 0.0, "recorder-library": 0.0}
+    for mode in best:
         misses = 0
         for rate in rates:
             sent, offered, received = ceiling_step(mode, rate)
             lost = sent - received
-            print(f"   {mode:8} offered {offered:7.0f} msg/s: received {received}/{sent}, "
+            print(f"   {mode:16} offered {offered:7.0f} msg/s: received {received}/{sent}, "
                   f"lost {lost}", flush=True)
             if lost == 0:
                 best[mode] = max(best[mode], offered)
@@ -149,7 +156,8 @@ def recorder_ceiling(rates: list[float]) -> None:
                     break
     ratio = best["recorder"] / best["bare"] if best["bare"] else float("nan")
     print(f"   ceiling: recorder {best['recorder']:.0f} msg/s, bare subscriber (baseline) "
-          f"{best['bare']:.0f} msg/s, ratio {ratio:.2f}")
+          f"{best['bare']:.0f} msg/s, ratio {ratio:.2f}; recorder with mcap.writer.Writer "
+          f"{best['recorder-library']:.0f} msg/s")
 
 
 def rig_under_load(seconds: float = 10.0) -> None:

@@ -49,10 +49,11 @@ def _state(k: int, t: float) -> bytes:
 
 def write_run(path: Path, samples: int = 3000, *, drop: set[int] = frozenset(),
               chunk_size: int = 256 * 1024, log_time=lambda k: k * 1_000_000,
-              command_drop: set[int] = frozenset(), compression: str = "zstd") -> Path:
+              command_drop: set[int] = frozenset(), compression: str = "zstd",
+              writer_class: type[BagWriter] = BagWriter) -> Path:
     """A synthetic 1 kHz run: state (labelled), command answering each seq, one signal
     topic every 10th sample, one declared topic that never gets a message."""
-    with BagWriter(path, chunk_size=chunk_size, compression=compression) as writer:
+    with writer_class(path, chunk_size=chunk_size, compression=compression) as writer:
         writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
         writer.add_topic(itf.COMMAND_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
         writer.add_topic("/clutch_rig/engine_speed", itf.FLOAT64, [qos_dict(depth=1000)])
@@ -664,3 +665,27 @@ def test_our_chunks_equal_the_mcap_librarys(tmp_path):
     library, mine = data_section(tmp_path / "library.mcap"), data_section(tmp_path / "ours.mcap")
     assert len(mine) == len(library) > 3000
     assert mine == library
+
+
+def test_the_library_written_data_section_equals_ours(tmp_path):
+    """BagWriter with mcap.writer.Writer writing its data section (the benchmark's baseline)
+    writes the same records as with our packed message records, and the same summary."""
+    from mcap.records import Channel, Message, MessageIndex, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    from clutch_bag.bag import _LibraryFile
+
+    class LibraryWriter(BagWriter):
+        data_section = _LibraryFile
+
+    for cls, name in ((BagWriter, "ours"), (LibraryWriter, "library")):
+        write_run(tmp_path / name, samples=1500, chunk_size=8192, writer_class=cls)
+
+    def records(bag: Path) -> list:
+        return [r for r in StreamReader(str(_file(bag)), validate_crcs=True).records
+                if isinstance(r, Message | Schema | Channel | MessageIndex | Metadata)
+                and not (isinstance(r, Metadata) and r.name == "rosbag2")]
+
+    ours, library = records(tmp_path / "ours"), records(tmp_path / "library")
+    assert len(ours) > 3150 and ours == library     # 3,150 messages, indexes, records
+    assert _chunks(_file(tmp_path / "ours"))[0] == _chunks(_file(tmp_path / "library"))[0]
