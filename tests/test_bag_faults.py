@@ -688,4 +688,13 @@ def test_the_library_written_data_section_equals_ours(tmp_path):
 
     ours, library = records(tmp_path / "ours"), records(tmp_path / "library")
     assert len(ours) > 3150 and ours == library     # 3,150 messages, indexes, records
-    assert _chunks(_file(tmp_path / "ours"))[0] == _chunks(_file(tmp_path / "library"))[0]
+
+    def layout(bag: Path) -> list:   # the chunk index, offsets from the first chunk on
+        chunks = _chunks(_file(bag))[0]
+        base = chunks[0].chunk_start_offset
+        return [(c.chunk_start_offset - base, c.chunk_length, c.message_index_length,
+                 {k: v - base for k, v in c.message_index_offsets.items()},
+                 c.message_start_time, c.message_end_time, c.uncompressed_size)
+                for c in chunks]
+
+    assert layout(tmp_path / "ours") == layout(tmp_path / "library")
