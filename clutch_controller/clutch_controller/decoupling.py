@@ -81,8 +81,10 @@ LOCK_REFERENCE_FACTOR = 10.0
 ENGINE_RATE_FILTER = 0.02  # s, low-pass on the engine acceleration the stall guard uses
 STALL_GUARD_GAIN = 0.1     # fraction of the torque deficit taken off per control step
 
-CONTROL_LAWS = ("decoupling",)
-LAW_DECOUPLING = 0
+CONTROL_LAWS = ("decoupling", "disturbance_observer")
+LAW_DECOUPLING, LAW_DISTURBANCE_OBSERVER = range(len(CONTROL_LAWS))
+REFERENCE_SHAPES = ("exponential", "smooth")
+SHAPE_EXPONENTIAL, SHAPE_SMOOTH = range(len(REFERENCE_SHAPES))
 
 # ---------------------------------------------------------------- parameters, one row per rig
 # the controller's model of the rig (SI units)
@@ -115,7 +117,20 @@ LAW_DECOUPLING = 0
  ) = range(25)
 C_ENGINE_GAINS = 25                        # pid gain block of the engine-speed loop
 C_SLIP_GAINS = C_ENGINE_GAINS + N_GAINS    # pid gain block of the slip loop
-N_CONTROL_PARAMS = C_SLIP_GAINS + N_GAINS
+# appended for the disturbance-observer law (and the reference / lock settings both use)
+(C_CLUTCH_SIDE_WEIGHT,        # (J_c + J_g) / J_1: share of the disc in the clutch side's momentum
+ C_OBSERVER_ENGINE_BANDWIDTH,  # rad/s, engine-side observer (0: the disturbance is not estimated)
+ C_OBSERVER_CLUTCH_BANDWIDTH,  # rad/s, clutch-side observer (0: not estimated)
+ C_OBSERVER_DAMPING,          # 1, damping ratio of both observers' error dynamics
+ C_SLIP_UNDERSHOOT,           # rad/s, the slip reference decays towards -undershoot
+ C_LOCK_DWELL,                # s the slip must stay inside the lock band before lock-up
+ C_OBSERVER_SLIP_FILTER,      # s, low-pass on the disc's deviation from the momentum speed
+ C_CLUTCH_COMMAND_FILTER,     # s, time constant of each of two low-pass stages on T_cl
+ C_REFERENCE_SHAPE,           # index into REFERENCE_SHAPES
+ C_OBSERVER_ENGINE_LAG,       # s, engine torque lag the observers assume
+ C_OBSERVER_CLUTCH_LAG,       # s, clutch actuator lag the observers assume
+ ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 11)
+N_CONTROL_PARAMS = C_OBSERVER_CLUTCH_LAG + 1
 
 # vehicle fields of the model columns, in column order (``ratio`` / ``reflected_inertia``
 # are VehicleParams properties)
@@ -139,10 +154,26 @@ MODEL_FIELDS = ("engine_inertia", "reflected_inertia", "engine_damping", "ratio"
  ) = range(11)
 X_ENGINE_PID = 11                          # pid state block of the engine-speed loop
 X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
-N_CONTROL_STATE = X_SLIP_PID + N_PID_STATE
+# appended for the disturbance-observer law
+(X_OBS_ENGINE_SPEED,        # rad/s, estimated engine speed
+ X_OBS_ENGINE_DISTURBANCE,  # N*m, estimated lumped engine-side torque error d_e
+ X_OBS_CLUTCH_SPEED,        # rad/s, estimated clutch-side (momentum-weighted) speed
+ X_OBS_CLUTCH_DISTURBANCE,  # N*m, estimated lumped clutch-side torque error d_c
+ X_OBS_ENGINE_INPUT,        # N*m, produced engine torque as the observers model it
+ X_OBS_CLUTCH_INPUT,        # N*m, applied clutch capacity as the observers model it
+ X_OBS_READY,               # flag: the observers have been started
+ X_LOCK_TIMER,              # s the slip has stayed inside the lock band
+ X_NO_KILL_LIMIT,           # code: why the engine is below engine_speed_min (NO_KILL_*)
+ X_CLUTCH_FILTER_1,         # N*m, first low-pass stage of the clutch command
+ X_CLUTCH_FILTER_2,         # N*m, second stage: the command sent
+ X_REF_CLOCK,               # s, the reference's clock (runs at the governor's rate)
+ X_SLIP_START,              # rad/s, slip when the engagement started
+ X_LOCK_SLIP,               # rad/s, low-passed disc slip estimate (lock-up detection)
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 14)
+N_CONTROL_STATE = X_LOCK_SLIP + 1
 
 # ---------------------------------------------------------------- command, one row per rig
-N_CONTROL_OUT = 8
+N_CONTROL_OUT = 11
 (U_ENGINE_TORQUE,   # N*m, saturated engine torque command
  U_CLUTCH_TORQUE,   # N*m, clutch capacity command >= 0
  U_SLIP_REF,        # rad/s
@@ -151,7 +182,21 @@ N_CONTROL_OUT = 8
  U_V2,              # rad/s^2, slip-loop virtual input (0 after lock-up)
  U_LOCKED,          # flag
  U_STALL_GUARD,     # flag
+ U_ENGINE_DISTURBANCE,  # N*m, estimated engine-side torque error (0 without observer)
+ U_CLUTCH_DISTURBANCE,  # N*m, estimated clutch-side torque error (0 without observer)
+ U_NO_KILL_LIMIT,   # code (NO_KILL_*): why the engine is below engine_speed_min, 0 if not
  ) = range(N_CONTROL_OUT)
+
+# why the engine runs below engine_speed_min during an engagement (U_NO_KILL_LIMIT)
+NO_KILL_REASONS = (
+    "",  # not below
+    "engine torque at its maximum: the engine cannot carry the clutch torque",
+    "clutch commanded open: the engine cannot hold its minimum even unloaded",
+    "no-kill guard backing the clutch off (limited by clutch_rate and actuator lag)",
+    "no-kill guard off (stall_guard_horizon = 0)",
+)
+NO_KILL_NONE, NO_KILL_ENGINE_LIMIT, NO_KILL_CLUTCH_OPEN, NO_KILL_RECOVERING, NO_KILL_OFF = \
+    range(len(NO_KILL_REASONS))
 
 # ---------------------------------------------------------------- measured speeds (batch step)
 N_MEASURED = 3
@@ -178,6 +223,8 @@ def control_reset(x, u):
     slip. The refused/ignored counters stay."""
     for i in range(X_REJECTED):
         x[i] = 0.0
+    for i in range(X_OBS_ENGINE_SPEED, N_CONTROL_STATE):
+        x[i] = 0.0
     x[X_REFERENCE_RATE] = 1.0
     pid_reset(x, X_ENGINE_PID)
     pid_reset(x, X_SLIP_PID)
@@ -194,6 +241,12 @@ def _stall_guard(c, x, engine_speed, dt, enabled):
         x[X_ENGINE_RATE] = x[X_ENGINE_RATE] + (dt / (ENGINE_RATE_FILTER + dt)) * (
             raw - x[X_ENGINE_RATE])
     x[X_PREV_ENGINE_SPEED] = engine_speed
+    return _guard_deficit(c, x, engine_speed, enabled)
+
+
+@kernel
+def _guard_deficit(c, x, engine_speed, enabled):
+    """The guard's decision from the engine speed and ``x[X_ENGINE_RATE]`` (rad/s, rad/s^2)."""
     horizon = c[C_STALL_GUARD_HORIZON]
     rate = x[X_ENGINE_RATE]
     speed_min = c[C_ENGINE_SPEED_MIN]
@@ -260,16 +313,9 @@ def _governor(x, v2, v2_applied, slipping):
 def _decoupling_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     enabled = c[C_ENABLED] > 0.5
     slip = engine_speed - clutch_speed
-    gamma = c[C_GAMMA]
-    slip_ref = x[X_SLIP_REF] * math.exp(-gamma * x[X_REFERENCE_RATE] * dt)
-    slip_ref_slope = -gamma * slip_ref if c[C_FEEDFORWARD] > 0.5 else 0.0
+    slip_ref, slip_ref_slope = _slip_reference(c, x, dt)
     engine_ref = max(c[C_ENGINE_SPEED_REFERENCE], c[C_ENGINE_SPEED_MIN])
-    # lock-up: slip inside the band at the end of the reference (a light disc touching the
-    # engine speed early while the driveline winds up is not a lock-up)
-    threshold = c[C_LOCK_SLIP_THRESHOLD]
-    if enabled and abs(slip) < threshold and abs(slip_ref) < LOCK_REFERENCE_FACTOR * threshold:
-        x[X_LOCKED] = 1.0
-    locked = x[X_LOCKED] > 0.5
+    locked = _lock_up(c, x, slip, slip_ref, dt, enabled)
 
     v1 = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_speed, dt, 0.0)
     v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref - slip, dt, slip_ref_slope)
@@ -301,6 +347,215 @@ def _decoupling_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     u[U_V2] = v2
     u[U_LOCKED] = x[X_LOCKED]
     u[U_STALL_GUARD] = x[X_STALL_GUARD]
+    _no_kill_report(c, x, u, engine_speed, enabled)
+
+
+@kernel
+def _slip_reference(c, x, dt):
+    """The slip reference (rad/s) after ``dt`` and its slope (rad/s^2, 0 without
+    feed-forward): (w_sl0 + delta) exp(-gamma t) - delta, delta = ``C_SLIP_UNDERSHOOT``
+    (0: the paper's w_sl0 exp(-gamma t)), its clock at the governor's rate."""
+    undershoot = c[C_SLIP_UNDERSHOOT]
+    gamma = c[C_GAMMA]
+    if c[C_REFERENCE_SHAPE] == SHAPE_SMOOTH:
+        # the step response of three equal first-order lags: slope and curvature start at 0
+        # (the clutch torque rises without a step of its rate), the tail decays as
+        # (gamma t)^2 exp(-gamma t) (the clutch torque settles slowly onto T_L)
+        x[X_REF_CLOCK] += x[X_REFERENCE_RATE] * dt
+        phase = gamma * x[X_REF_CLOCK]
+        decay = math.exp(-phase)
+        span = x[X_SLIP_START] + undershoot
+        slip_ref = span * decay * (1.0 + phase + 0.5 * phase * phase) - undershoot
+        slope = -span * gamma * 0.5 * phase * phase * decay
+        return slip_ref, slope if c[C_FEEDFORWARD] > 0.5 else 0.0
+    slip_ref = (x[X_SLIP_REF] + undershoot) * math.exp(-gamma * x[X_REFERENCE_RATE] * dt) \
+        - undershoot
+    slope = -gamma * (slip_ref + undershoot) if c[C_FEEDFORWARD] > 0.5 else 0.0
+    return slip_ref, slope
+
+
+@kernel
+def _lock_up(c, x, slip, slip_ref, dt, enabled):
+    """Lock-up, latched: the slip (rad/s) has stayed inside the band for ``C_LOCK_DWELL``
+    s at the end of the reference (a light disc touching the engine speed early while the
+    driveline winds up is not a lock-up): the reference below LOCK_REFERENCE_FACTOR
+    thresholds, or, with an undershoot, past zero. Returns whether the clutch is locked."""
+    threshold = c[C_LOCK_SLIP_THRESHOLD]
+    if c[C_SLIP_UNDERSHOOT] > 0.0:
+        at_end = slip_ref < 0.0
+    else:
+        at_end = abs(slip_ref) < LOCK_REFERENCE_FACTOR * threshold
+    inside = enabled and abs(slip) < threshold and at_end
+    x[X_LOCK_TIMER] = x[X_LOCK_TIMER] + dt if inside else 0.0
+    if inside and x[X_LOCK_TIMER] >= c[C_LOCK_DWELL]:
+        x[X_LOCKED] = 1.0
+    return x[X_LOCKED] > 0.5
+
+
+@kernel
+def _no_kill_report(c, x, u, engine_speed, enabled):
+    """Why the engine (speed in rad/s) runs below engine_speed_min while engaging
+    (``U_NO_KILL_LIMIT``, ``NO_KILL_*``); 0 when it does not."""
+    code = NO_KILL_NONE
+    if enabled and x[X_LOCKED] < 0.5 and engine_speed < c[C_ENGINE_SPEED_MIN]:
+        if u[U_ENGINE_TORQUE] >= c[C_ENGINE_TORQUE_MAX]:
+            code = NO_KILL_ENGINE_LIMIT
+        elif u[U_CLUTCH_TORQUE] <= 0.0:
+            code = NO_KILL_CLUTCH_OPEN
+        elif c[C_STALL_GUARD_HORIZON] <= 0.0:
+            code = NO_KILL_OFF
+        else:
+            code = NO_KILL_RECOVERING
+    x[X_NO_KILL_LIMIT] = code
+    u[U_NO_KILL_LIMIT] = code
+
+
+@kernel
+def _observer_step(x, speed_slot, disturbance_slot, torque, inertia, bandwidth, damping,
+                   measured, dt, estimate_disturbance):
+    """One step of the speed / disturbance observer of J dw/dt = u + d (rad/s, N*m): the
+    model predicts the speed over ``dt`` from the model torque u (``torque``) and the
+    estimate of d; the prediction error corrects both, with the error dynamics
+    s^2 + 2 zeta w_o s + w_o^2 (w_o = ``bandwidth``)."""
+    predicted = x[speed_slot] + dt * (torque + x[disturbance_slot]) / inertia
+    error = measured - predicted
+    x[speed_slot] = predicted + 2.0 * damping * bandwidth * dt * error
+    if estimate_disturbance:
+        x[disturbance_slot] += inertia * bandwidth * bandwidth * dt * error
+
+
+@kernel
+def _lagged(value, command, lag, dt):
+    """A first-order lag of ``lag`` s after ``dt`` s of a held ``command`` (exact)."""
+    if lag <= 0.0:
+        return command
+    return command + (value - command) * math.exp(-dt / lag)
+
+
+@kernel
+def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
+    """The decoupling law on observer estimates (module docstring, "Disturbance observer")."""
+    enabled = c[C_ENABLED] > 0.5
+    je, j1 = c[C_ENGINE_INERTIA], c[C_REFLECTED_INERTIA]
+    ratio = c[C_RATIO]
+    weight = c[C_CLUTCH_SIDE_WEIGHT]
+    engine_bw, clutch_bw = c[C_OBSERVER_ENGINE_BANDWIDTH], c[C_OBSERVER_CLUTCH_BANDWIDTH]
+    zeta = c[C_OBSERVER_DAMPING]
+    drag_gain = c[C_ENGINE_DAMPING]
+    # the clutch side's momentum over J_1: the driveline's internal spring torques cancel in
+    # it, so it obeys the rigid model J_1 dw/dt = T_cl - T_L through the first mode
+    side_speed = weight * clutch_speed + (1.0 - weight) * ratio * wheel_speed
+    locked_before = x[X_LOCKED] > 0.5
+    starting = x[X_OBS_READY] < 0.5
+    if starting:  # first sample of an engagement (or of this law)
+        x[X_OBS_READY] = 1.0
+        x[X_OBS_ENGINE_SPEED] = engine_speed
+        x[X_OBS_CLUTCH_SPEED] = side_speed
+        x[X_OBS_ENGINE_DISTURBANCE] = 0.0
+        x[X_OBS_CLUTCH_DISTURBANCE] = 0.0
+        x[X_LOCK_SLIP] = engine_speed - clutch_speed
+        x[X_OBS_ENGINE_INPUT] = u[U_ENGINE_TORQUE]
+        x[X_OBS_CLUTCH_INPUT] = u[U_CLUTCH_TORQUE]
+    elif dt > 0.0:
+        # the actuators as the model has them: the commands held over the last period,
+        # through the assumed lags; the mean torque of the period drives the prediction
+        engine_before, clutch_before = x[X_OBS_ENGINE_INPUT], x[X_OBS_CLUTCH_INPUT]
+        x[X_OBS_ENGINE_INPUT] = _lagged(engine_before, u[U_ENGINE_TORQUE],
+                                        c[C_OBSERVER_ENGINE_LAG], dt)
+        x[X_OBS_CLUTCH_INPUT] = _lagged(clutch_before, u[U_CLUTCH_TORQUE],
+                                        c[C_OBSERVER_CLUTCH_LAG], dt)
+        engine_mean = 0.5 * (engine_before + x[X_OBS_ENGINE_INPUT])
+        clutch_mean = 0.5 * (clutch_before + x[X_OBS_CLUTCH_INPUT])
+        load_before = _load_torque(c, x[X_OBS_CLUTCH_SPEED] / ratio)
+        drag_before = drag_gain * x[X_OBS_ENGINE_SPEED]
+        if locked_before:  # one rigid inertia; its disturbance estimate is kept
+            _observer_step(x, X_OBS_ENGINE_SPEED, X_OBS_ENGINE_DISTURBANCE,
+                           engine_mean - drag_before - load_before, je + j1, engine_bw, zeta,
+                           engine_speed, dt, False)
+        else:
+            _observer_step(x, X_OBS_ENGINE_SPEED, X_OBS_ENGINE_DISTURBANCE,
+                           engine_mean - drag_before - clutch_mean, je, engine_bw, zeta,
+                           engine_speed, dt, True)
+            _observer_step(x, X_OBS_CLUTCH_SPEED, X_OBS_CLUTCH_DISTURBANCE,
+                           clutch_mean - load_before, j1, clutch_bw, zeta, side_speed, dt,
+                           True)
+        share = dt / (c[C_OBSERVER_SLIP_FILTER] + dt)
+        x[X_LOCK_SLIP] += share * (x[X_OBS_ENGINE_SPEED] - clutch_speed - x[X_LOCK_SLIP])
+    if engine_bw <= 0.0:  # observer off: the measurement, no estimate
+        x[X_OBS_ENGINE_SPEED] = engine_speed
+        x[X_OBS_ENGINE_DISTURBANCE] = 0.0
+    if clutch_bw <= 0.0:
+        x[X_OBS_CLUTCH_SPEED] = clutch_speed
+        x[X_OBS_CLUTCH_DISTURBANCE] = 0.0
+    engine_est = x[X_OBS_ENGINE_SPEED]
+    side_est = x[X_OBS_CLUTCH_SPEED]
+    # the loop closes on the rigid slip (engine against the momentum speed: the first mode
+    # is not fed back); lock-up is judged on the disc's slip (X_LOCK_SLIP), which sticks
+    slip = engine_est - side_est
+
+    slip_ref, slip_ref_slope = _slip_reference(c, x, dt)
+    engine_ref = max(c[C_ENGINE_SPEED_REFERENCE], c[C_ENGINE_SPEED_MIN])
+    locked = _lock_up(c, x, x[X_LOCK_SLIP], slip_ref, dt, enabled)
+    if locked and not locked_before:  # the two estimates become one of the rigid driveline
+        x[X_OBS_ENGINE_DISTURBANCE] += x[X_OBS_CLUTCH_DISTURBANCE]
+        x[X_OBS_CLUTCH_DISTURBANCE] = 0.0
+
+    v1 = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_est, dt, 0.0)
+    v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref - slip, dt, slip_ref_slope)
+    if locked:
+        v2 = 0.0
+    load = _load_torque(c, side_est / ratio)
+    drag = drag_gain * engine_est if c[C_ENGINE_DRAG_COMPENSATION] > 0.5 else 0.0
+    # the estimated torque errors enter where the model's torques do
+    load_eff = load - x[X_OBS_CLUTCH_DISTURBANCE]
+    drag_eff = drag - x[X_OBS_ENGINE_DISTURBANCE]
+
+    # no-kill guard on the estimated engine speed and acceleration (no differentiation)
+    if locked_before:
+        x[X_ENGINE_RATE] = (x[X_OBS_ENGINE_INPUT] - drag_gain * engine_est - load
+                            + x[X_OBS_ENGINE_DISTURBANCE]) / (je + j1)
+    else:
+        x[X_ENGINE_RATE] = (x[X_OBS_ENGINE_INPUT] - drag_gain * engine_est
+                            - x[X_OBS_CLUTCH_INPUT] + x[X_OBS_ENGINE_DISTURBANCE]) / je
+    x[X_PREV_ENGINE_SPEED] = engine_speed
+    deficit = _guard_deficit(c, x, engine_est, enabled)
+    limited = _clutch_limits(c, x, load_eff + j1 * (v1 - v2), v1, drag_eff, deficit, dt,
+                             enabled)
+    # two low-pass stages: no step of the command reaches the light disc (J_c on the damper)
+    if starting or not dt > 0.0:
+        x[X_CLUTCH_FILTER_1] = limited
+        x[X_CLUTCH_FILTER_2] = limited
+    else:
+        share = dt / (c[C_CLUTCH_COMMAND_FILTER] + dt)
+        x[X_CLUTCH_FILTER_1] += share * (limited - x[X_CLUTCH_FILTER_1])
+        x[X_CLUTCH_FILTER_2] += share * (x[X_CLUTCH_FILTER_1] - x[X_CLUTCH_FILTER_2])
+    clutch_torque = x[X_CLUTCH_FILTER_2] if enabled else 0.0
+    engine_torque, v1_applied = _engine_torque(c, x, clutch_torque, load_eff, v1, drag_eff)
+
+    # anti-windup and governor on what the limits left (the filter is a delay, not a limit)
+    slipping = enabled and not locked
+    demand = load_eff + j1 * (v1 - v2)
+    v2_applied = v1_applied - (limited - load_eff) / j1
+    pid_track(c, C_ENGINE_GAINS, x, X_ENGINE_PID, v1_applied)
+    if slipping:
+        pid_track(c, C_SLIP_GAINS, x, X_SLIP_PID, v2_applied)
+    if slipping and abs(limited - demand) > 1e-9 and abs(v2) > 1e-9:
+        x[X_REFERENCE_RATE] = min(max(v2_applied / v2, 0.0), 1.0)
+    else:
+        x[X_REFERENCE_RATE] = 1.0
+    x[X_SLIP_REF] = slip_ref
+
+    u[U_ENGINE_TORQUE] = engine_torque
+    u[U_CLUTCH_TORQUE] = clutch_torque
+    u[U_SLIP_REF] = slip_ref
+    u[U_ENGINE_REF] = engine_ref
+    u[U_V1] = v1
+    u[U_V2] = v2
+    u[U_LOCKED] = x[X_LOCKED]
+    u[U_STALL_GUARD] = x[X_STALL_GUARD]
+    u[U_ENGINE_DISTURBANCE] = x[X_OBS_ENGINE_DISTURBANCE]
+    u[U_CLUTCH_DISTURBANCE] = x[X_OBS_CLUTCH_DISTURBANCE]
+    _no_kill_report(c, x, u, engine_est, enabled)
 
 
 @kernel
@@ -316,6 +571,7 @@ def control_rig(time, engine_speed, clutch_speed, wheel_speed, c, x, u):
         x[X_STARTED] = 1.0
         x[X_PREV_TIME] = time
         x[X_SLIP_REF] = engine_speed - clutch_speed
+        x[X_SLIP_START] = engine_speed - clutch_speed
         x[X_PREV_ENGINE_SPEED] = engine_speed
         dt = 0.0
     else:
@@ -324,7 +580,10 @@ def control_rig(time, engine_speed, clutch_speed, wheel_speed, c, x, u):
             x[X_IGNORED] += 1.0
             return False
     x[X_PREV_TIME] = time
-    if c[C_LAW] == LAW_DECOUPLING:
+    if c[C_LAW] == LAW_DISTURBANCE_OBSERVER:
+        _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed)
+    else:
+        x[X_OBS_READY] = 0.0  # a later switch to the observer law starts it afresh
         _decoupling_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed)
     return True
 
@@ -358,10 +617,29 @@ class Settings:
     stall_guard_horizon: Any = 0.1        # s, 0: off
     enabled: Any = True
     law: Any = "decoupling"               # one of CONTROL_LAWS
+    undershoot: Any = 0.0                 # rad/s, the slip reference decays towards -this
+    lock_dwell: Any = 0.0                 # s inside the lock band before lock-up
+    observer_engine_bandwidth: Any = 20.0  # rad/s (disturbance_observer law)
+    observer_clutch_bandwidth: Any = 8.0   # rad/s
+    observer_damping: Any = 0.7           # 1
+    observer_slip_filter: Any = 0.01      # s
+    clutch_command_filter: Any = 0.0      # s
+    reference_shape: Any = "exponential"  # one of REFERENCE_SHAPES
+    observer_engine_lag: Any = 0.0        # s
+    observer_clutch_lag: Any = 0.0        # s
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> Settings:
-        keys = {"gamma": "slip_reference.gamma", "feedforward": "slip_reference.feedforward"}
+        keys = {"gamma": "slip_reference.gamma", "feedforward": "slip_reference.feedforward",
+                "undershoot": "slip_reference.undershoot",
+                "observer_engine_bandwidth": "observer.engine_bandwidth",
+                "observer_clutch_bandwidth": "observer.clutch_bandwidth",
+                "observer_damping": "observer.damping",
+                "observer_slip_filter": "observer.slip_filter",
+                "clutch_command_filter": "observer.clutch_command_filter",
+                "reference_shape": "slip_reference.shape",
+                "observer_engine_lag": "observer.engine_lag",
+                "observer_clutch_lag": "observer.clutch_lag"}
         kwargs = {}
         for name in cls.__dataclass_fields__:
             key = keys.get(name, name)
@@ -371,10 +649,12 @@ class Settings:
 
     def validate(self) -> str | None:
         """Why these settings are unusable, or None when they are fine."""
-        laws = [self.law] if isinstance(self.law, str) else list(np.ravel(self.law))
-        unknown = [law for law in laws if law not in CONTROL_LAWS]
-        if unknown:
-            return f"law must be one of {', '.join(CONTROL_LAWS)}, got {unknown[0]!r}"
+        for name, choices in _CHOICES.items():
+            value = getattr(self, name)
+            given = [value] if isinstance(value, str) else list(np.ravel(value))
+            unknown = [v for v in given if v not in choices]
+            if unknown:
+                return f"{name} must be one of {', '.join(choices)}, got {unknown[0]!r}"
         return None
 
     def as_columns(self, size: int) -> dict[int, np.ndarray]:
@@ -382,21 +662,28 @@ class Settings:
         out = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "law":
-                laws = [value] if isinstance(value, str) else list(np.ravel(value))
-                value = [CONTROL_LAWS.index(law) for law in laws]
+            if f.name in _CHOICES:
+                names = [value] if isinstance(value, str) else list(np.ravel(value))
+                value = [_CHOICES[f.name].index(name) for name in names]
             out[_SETTING_COLUMNS[f.name]] = np.broadcast_to(
                 np.asarray(value, dtype=float), (size,))
         return out
 
 
+_CHOICES = {"law": CONTROL_LAWS, "reference_shape": REFERENCE_SHAPES}
 _SETTING_COLUMNS = {
     "gamma": C_GAMMA, "feedforward": C_FEEDFORWARD,
     "engine_speed_reference": C_ENGINE_SPEED_REFERENCE, "engine_speed_min": C_ENGINE_SPEED_MIN,
     "engine_drag_compensation": C_ENGINE_DRAG_COMPENSATION,
     "lock_slip_threshold": C_LOCK_SLIP_THRESHOLD, "clamp_rate": C_CLAMP_RATE,
     "clutch_rate_max": C_CLUTCH_RATE_MAX, "stall_guard_horizon": C_STALL_GUARD_HORIZON,
-    "enabled": C_ENABLED, "law": C_LAW,
+    "enabled": C_ENABLED, "law": C_LAW, "undershoot": C_SLIP_UNDERSHOOT,
+    "lock_dwell": C_LOCK_DWELL, "observer_engine_bandwidth": C_OBSERVER_ENGINE_BANDWIDTH,
+    "observer_clutch_bandwidth": C_OBSERVER_CLUTCH_BANDWIDTH,
+    "observer_damping": C_OBSERVER_DAMPING, "observer_slip_filter": C_OBSERVER_SLIP_FILTER,
+    "clutch_command_filter": C_CLUTCH_COMMAND_FILTER, "reference_shape": C_REFERENCE_SHAPE,
+    "observer_engine_lag": C_OBSERVER_ENGINE_LAG,
+    "observer_clutch_lag": C_OBSERVER_CLUTCH_LAG,
 }
 
 
@@ -411,6 +698,9 @@ class Command:
     v1: np.ndarray                 # rad/s^2
     v2: np.ndarray                 # rad/s^2
     locked: np.ndarray             # bool
+    engine_disturbance: np.ndarray  # N*m, estimated engine-side torque error (observer law)
+    clutch_disturbance: np.ndarray  # N*m, estimated clutch-side torque error (observer law)
+    no_kill_limit: np.ndarray      # int code into NO_KILL_REASONS (0: engine not below min)
 
 
 class DecouplingController:
@@ -437,6 +727,8 @@ class DecouplingController:
         self._speeds = np.zeros((n, N_MEASURED))
         for column, name in enumerate(MODEL_FIELDS):
             self.params[:, column] = stacked(vehicles, name)
+        self.params[:, C_CLUTCH_SIDE_WEIGHT] = [
+            (v.clutch_inertia + v.gearbox_inertia) / v.reflected_inertia for v in vehicles]
         self._road = {name: stacked(vehicles, name) for name in ROAD_FIELDS}
         self.settings = settings
         self.engine_pid = Pid(engine_gains, self.shape,
@@ -490,7 +782,10 @@ class DecouplingController:
         self.last = Command(
             engine_torque=u[U_ENGINE_TORQUE], clutch_torque=u[U_CLUTCH_TORQUE],
             slip_speed_ref=u[U_SLIP_REF], engine_speed_ref=u[U_ENGINE_REF], v1=u[U_V1],
-            v2=u[U_V2], locked=u[U_LOCKED] > 0.5)
+            v2=u[U_V2], locked=u[U_LOCKED] > 0.5,
+            engine_disturbance=u[U_ENGINE_DISTURBANCE],
+            clutch_disturbance=u[U_CLUTCH_DISTURBANCE],
+            no_kill_limit=u[U_NO_KILL_LIMIT].astype(int))
         return self.last
 
     def _flag(self, column: int) -> np.ndarray:

@@ -290,6 +290,44 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "plant reports torque on a slipping clutch, count as stale feedback (a frozen "
           "sensor; 0: off)", "s", min=0.0, max=10.0),
     _spec("enabled", True, "false: command the clutch open and the engine to hold"),
+    _spec("law", "disturbance_observer", "control law: decoupling (the paper's, on the "
+          "measured speeds and the model torques) or disturbance_observer (the same "
+          "decoupling on observer estimates of the speeds and of the engine- and clutch-side "
+          "torque errors); a change acts at the next sample, a switch to the observer law "
+          "starts its observers from the measured speeds",
+          choices=("decoupling", "disturbance_observer")),
+    _spec("observer.engine_bandwidth", 20.0, "disturbance_observer: bandwidth w_o of the "
+          "engine-side observer (speed and lumped torque error d_e; 0: off, the measured "
+          "speed is used)", "rad/s", min=0.0, max=200.0),
+    _spec("observer.clutch_bandwidth", 8.0, "disturbance_observer: bandwidth of the "
+          "clutch-side observer on the driveline's momentum speed (lumped torque error d_c; "
+          "0: off, the measured disc speed is used)", "rad/s", min=0.0, max=200.0),
+    _spec("observer.damping", 0.7, "disturbance_observer: damping ratio of both observers' "
+          "error dynamics", "1", min=0.1, max=5.0),
+    _spec("observer.slip_filter", 0.02, "disturbance_observer: time constant of the "
+          "low-pass on the disc slip (estimated engine speed minus measured disc speed) that "
+          "lock-up is judged on", "s", min=0.0, max=1.0),
+    _spec("observer.engine_lag", 0.0, "disturbance_observer: first-order lag from the engine "
+          "torque command to the produced torque that the observers assume", "s", min=0.0,
+          max=1.0),
+    _spec("observer.clutch_lag", 0.0, "disturbance_observer: first-order lag from the clutch "
+          "command to the applied capacity that the observers assume", "s", min=0.0,
+          max=1.0),
+    _spec("observer.clutch_command_filter", 0.0, "disturbance_observer: time constant of "
+          "each of two low-pass stages on the clutch capacity command (0: none)", "s",
+          min=0.0, max=0.2),
+    _spec("slip_reference.shape", "exponential", "exponential: the paper's (slip0 + "
+          "undershoot) exp(-gamma t) - undershoot; smooth: (slip0 + undershoot) exp(-gamma t) "
+          "(1 + gamma t + (gamma t)^2 / 2) - undershoot, the step response of three equal "
+          "lags (slope and curvature 0 at the start, no step of the clutch torque's rate)",
+          choices=("exponential", "smooth")),
+    _spec("slip_reference.undershoot", 0.0, "the slip reference decays towards -undershoot, "
+          "(slip0 + undershoot) exp(-gamma t) - undershoot, so it reaches 0 in finite time "
+          "with the slope -gamma * undershoot (0: the paper's slip0 exp(-gamma t))", "rad/s",
+          min=0.0, max=50.0),
+    _spec("lock_dwell", 0.0, "the slip must stay below lock_slip_threshold this long before "
+          "the controller declares lock-up and clamps the clutch (0: at once)", "s",
+          min=0.0, max=1.0),
     _spec("open_loop.enabled", False, "answer every sample with the fixed torques below "
           "instead of the decoupling controller (paper VI.2 open-loop runs)"),
     _spec("open_loop.engine_torque", 60.0, "fixed engine torque in open loop", "N*m",
