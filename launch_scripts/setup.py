@@ -26,7 +26,8 @@ setup(
             'clutch-sim = launch_scripts.simulate:main',
             'clutch-sweep = launch_scripts.sweep:main',
             'clutch-param = launch_scripts.param:main',
-            'clutch-paper-figures = launch_scripts.paper:main'
+            'clutch-paper-figures = launch_scripts.paper:main',
+            'clutch-robustness = launch_scripts.robustness:main'
         ],
     },
 )

@@ -120,7 +120,7 @@ C_SLIP_GAINS = C_ENGINE_GAINS + N_GAINS    # pid gain block of the slip loop
 # appended for the disturbance-observer law (and the reference / lock settings both use)
 (C_CLUTCH_SIDE_WEIGHT,        # (J_c + J_g) / J_1: share of the disc in the clutch side's momentum
  C_OBSERVER_ENGINE_BANDWIDTH,  # rad/s, engine-side observer (0: the disturbance is not estimated)
- C_OBSERVER_CLUTCH_BANDWIDTH,  # rad/s, clutch-side observer (0: not estimated)
+ C_OBSERVER_DRIVELINE_BANDWIDTH,  # rad/s, whole-driveline observer (0: not estimated)
  C_OBSERVER_DAMPING,          # 1, damping ratio of both observers' error dynamics
  C_SLIP_UNDERSHOOT,           # rad/s, the slip reference decays towards -undershoot
  C_LOCK_DWELL,                # s the slip must stay inside the lock band before lock-up
@@ -129,8 +129,9 @@ C_SLIP_GAINS = C_ENGINE_GAINS + N_GAINS    # pid gain block of the slip loop
  C_REFERENCE_SHAPE,           # index into REFERENCE_SHAPES
  C_OBSERVER_ENGINE_LAG,       # s, engine torque lag the observers assume
  C_OBSERVER_CLUTCH_LAG,       # s, clutch actuator lag the observers assume
- ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 11)
-N_CONTROL_PARAMS = C_OBSERVER_CLUTCH_LAG + 1
+ C_OBSERVER_RAMP,             # flag: the observers also estimate the disturbances' rates
+ ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 12)
+N_CONTROL_PARAMS = C_OBSERVER_RAMP + 1
 
 # vehicle fields of the model columns, in column order (``ratio`` / ``reflected_inertia``
 # are VehicleParams properties)
@@ -157,8 +158,8 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
 # appended for the disturbance-observer law
 (X_OBS_ENGINE_SPEED,        # rad/s, estimated engine speed
  X_OBS_ENGINE_DISTURBANCE,  # N*m, estimated lumped engine-side torque error d_e
- X_OBS_CLUTCH_SPEED,        # rad/s, estimated clutch-side (momentum-weighted) speed
- X_OBS_CLUTCH_DISTURBANCE,  # N*m, estimated lumped clutch-side torque error d_c
+ X_OBS_DRIVELINE_SPEED,     # rad/s, estimated speed of the driveline's momentum
+ X_OBS_DRIVELINE_DISTURBANCE,  # N*m, estimated torque error S of the whole driveline
  X_OBS_ENGINE_INPUT,        # N*m, produced engine torque as the observers model it
  X_OBS_CLUTCH_INPUT,        # N*m, applied clutch capacity as the observers model it
  X_OBS_READY,               # flag: the observers have been started
@@ -169,8 +170,9 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_REF_CLOCK,               # s, the reference's clock (runs at the governor's rate)
  X_SLIP_START,              # rad/s, slip when the engagement started
  X_LOCK_SLIP,               # rad/s, low-passed disc slip estimate (lock-up detection)
- ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 14)
-N_CONTROL_STATE = X_LOCK_SLIP + 1
+ X_OBS_ENGINE_DRIFT,        # N*m/s, estimated rate of d_e (ramp model)
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 15)
+N_CONTROL_STATE = X_OBS_ENGINE_DRIFT + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -411,17 +413,26 @@ def _no_kill_report(c, x, u, engine_speed, enabled):
 
 
 @kernel
-def _observer_step(x, speed_slot, disturbance_slot, torque, inertia, bandwidth, damping,
-                   measured, dt, estimate_disturbance):
+def _observer_step(x, speed_slot, disturbance_slot, drift_slot, torque, inertia, bandwidth,
+                   damping, ramp, measured, dt, estimate_disturbance):
     """One step of the speed / disturbance observer of J dw/dt = u + d (rad/s, N*m): the
     model predicts the speed over ``dt`` from the model torque u (``torque``) and the
-    estimate of d; the prediction error corrects both, with the error dynamics
-    s^2 + 2 zeta w_o s + w_o^2 (w_o = ``bandwidth``)."""
+    estimate of d; the prediction error corrects them. Constant-d model: error dynamics
+    s^2 + 2 zeta w_o s + w_o^2; ramp model (d and its rate estimated, a ramp is tracked
+    without lag): (s + w_o)(s^2 + 2 zeta w_o s + w_o^2) (w_o = ``bandwidth``)."""
     predicted = x[speed_slot] + dt * (torque + x[disturbance_slot]) / inertia
     error = measured - predicted
-    x[speed_slot] = predicted + 2.0 * damping * bandwidth * dt * error
-    if estimate_disturbance:
-        x[disturbance_slot] += inertia * bandwidth * bandwidth * dt * error
+    w = bandwidth
+    if ramp:
+        gain = 1.0 + 2.0 * damping
+        x[speed_slot] = predicted + gain * w * dt * error
+        if estimate_disturbance:
+            x[disturbance_slot] += dt * (x[drift_slot] + inertia * gain * w * w * error)
+            x[drift_slot] += inertia * w * w * w * dt * error
+    else:
+        x[speed_slot] = predicted + 2.0 * damping * w * dt * error
+        if estimate_disturbance:
+            x[disturbance_slot] += inertia * w * w * dt * error
 
 
 @kernel
@@ -437,28 +448,32 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     """The decoupling law on observer estimates (module docstring, "Disturbance observer")."""
     enabled = c[C_ENABLED] > 0.5
     je, j1 = c[C_ENGINE_INERTIA], c[C_REFLECTED_INERTIA]
+    jt = je + j1
     ratio = c[C_RATIO]
     weight = c[C_CLUTCH_SIDE_WEIGHT]
-    engine_bw, clutch_bw = c[C_OBSERVER_ENGINE_BANDWIDTH], c[C_OBSERVER_CLUTCH_BANDWIDTH]
+    engine_bw, driveline_bw = c[C_OBSERVER_ENGINE_BANDWIDTH], c[C_OBSERVER_DRIVELINE_BANDWIDTH]
     zeta = c[C_OBSERVER_DAMPING]
     drag_gain = c[C_ENGINE_DAMPING]
-    # the clutch side's momentum over J_1: the driveline's internal spring torques cancel in
-    # it, so it obeys the rigid model J_1 dw/dt = T_cl - T_L through the first mode
+    # the clutch side's momentum over J_1, and the whole driveline's over J_e + J_1: the
+    # internal spring torques cancel in both, so they obey the rigid models through the
+    # driveline's modes (the driveline's also through lock-up: the clutch torque cancels)
     side_speed = weight * clutch_speed + (1.0 - weight) * ratio * wheel_speed
+    driveline_speed = (je * engine_speed + j1 * side_speed) / jt
     locked_before = x[X_LOCKED] > 0.5
     starting = x[X_OBS_READY] < 0.5
     if starting:  # first sample of an engagement (or of this law)
         x[X_OBS_READY] = 1.0
         x[X_OBS_ENGINE_SPEED] = engine_speed
-        x[X_OBS_CLUTCH_SPEED] = side_speed
+        x[X_OBS_DRIVELINE_SPEED] = driveline_speed
         x[X_OBS_ENGINE_DISTURBANCE] = 0.0
-        x[X_OBS_CLUTCH_DISTURBANCE] = 0.0
+        x[X_OBS_DRIVELINE_DISTURBANCE] = 0.0
+        x[X_OBS_ENGINE_DRIFT] = 0.0
         x[X_LOCK_SLIP] = engine_speed - clutch_speed
         x[X_OBS_ENGINE_INPUT] = u[U_ENGINE_TORQUE]
         x[X_OBS_CLUTCH_INPUT] = u[U_CLUTCH_TORQUE]
     elif dt > 0.0:
         # the actuators as the model has them: the commands held over the last period,
-        # through the assumed lags; the mean torque of the period drives the prediction
+        # through the assumed lags; the mean torque of the period drives the predictions
         engine_before, clutch_before = x[X_OBS_ENGINE_INPUT], x[X_OBS_CLUTCH_INPUT]
         x[X_OBS_ENGINE_INPUT] = _lagged(engine_before, u[U_ENGINE_TORQUE],
                                         c[C_OBSERVER_ENGINE_LAG], dt)
@@ -466,29 +481,34 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
                                         c[C_OBSERVER_CLUTCH_LAG], dt)
         engine_mean = 0.5 * (engine_before + x[X_OBS_ENGINE_INPUT])
         clutch_mean = 0.5 * (clutch_before + x[X_OBS_CLUTCH_INPUT])
-        load_before = _load_torque(c, x[X_OBS_CLUTCH_SPEED] / ratio)
+        side_before = (jt * x[X_OBS_DRIVELINE_SPEED] - je * x[X_OBS_ENGINE_SPEED]) / j1
+        load_before = _load_torque(c, (x[X_OBS_DRIVELINE_SPEED] if locked_before
+                                       else side_before) / ratio)
         drag_before = drag_gain * x[X_OBS_ENGINE_SPEED]
-        if locked_before:  # one rigid inertia; its disturbance estimate is kept
-            _observer_step(x, X_OBS_ENGINE_SPEED, X_OBS_ENGINE_DISTURBANCE,
-                           engine_mean - drag_before - load_before, je + j1, engine_bw, zeta,
-                           engine_speed, dt, False)
+        _observer_step(x, X_OBS_DRIVELINE_SPEED, X_OBS_DRIVELINE_DISTURBANCE,
+                       X_OBS_DRIVELINE_DISTURBANCE, engine_mean - drag_before - load_before,
+                       jt, driveline_bw, zeta, False, driveline_speed, dt, True)
+        if locked_before:  # the engine is the rigid driveline now
+            x[X_OBS_ENGINE_SPEED] = x[X_OBS_DRIVELINE_SPEED]
         else:
             _observer_step(x, X_OBS_ENGINE_SPEED, X_OBS_ENGINE_DISTURBANCE,
-                           engine_mean - drag_before - clutch_mean, je, engine_bw, zeta,
-                           engine_speed, dt, True)
-            _observer_step(x, X_OBS_CLUTCH_SPEED, X_OBS_CLUTCH_DISTURBANCE,
-                           clutch_mean - load_before, j1, clutch_bw, zeta, side_speed, dt,
-                           True)
-        share = dt / (c[C_OBSERVER_SLIP_FILTER] + dt)
-        x[X_LOCK_SLIP] += share * (x[X_OBS_ENGINE_SPEED] - clutch_speed - x[X_LOCK_SLIP])
+                           X_OBS_ENGINE_DRIFT, engine_mean - drag_before - clutch_mean, je,
+                           engine_bw, zeta, c[C_OBSERVER_RAMP] > 0.5, engine_speed, dt, True)
+        x[X_LOCK_SLIP] += dt / (c[C_OBSERVER_SLIP_FILTER] + dt) * (
+            x[X_OBS_ENGINE_SPEED] - clutch_speed - x[X_LOCK_SLIP])
     if engine_bw <= 0.0:  # observer off: the measurement, no estimate
         x[X_OBS_ENGINE_SPEED] = engine_speed
         x[X_OBS_ENGINE_DISTURBANCE] = 0.0
-    if clutch_bw <= 0.0:
-        x[X_OBS_CLUTCH_SPEED] = clutch_speed
-        x[X_OBS_CLUTCH_DISTURBANCE] = 0.0
+        x[X_OBS_ENGINE_DRIFT] = 0.0
+    if driveline_bw <= 0.0:
+        x[X_OBS_DRIVELINE_SPEED] = driveline_speed
+        x[X_OBS_DRIVELINE_DISTURBANCE] = 0.0
     engine_est = x[X_OBS_ENGINE_SPEED]
-    side_est = x[X_OBS_CLUTCH_SPEED]
+    side_est = (jt * x[X_OBS_DRIVELINE_SPEED] - je * engine_est) / j1
+    # the torque errors: d_e on the engine (a clutch torque error is seen here first: it is
+    # the same torque), d_c = S - d_e on the clutch side, S on the whole driveline
+    engine_error = x[X_OBS_ENGINE_DISTURBANCE]
+    clutch_error = x[X_OBS_DRIVELINE_DISTURBANCE] - engine_error
     # the loop closes on the rigid slip (engine against the momentum speed: the first mode
     # is not fed back); lock-up is judged on the disc's slip (X_LOCK_SLIP), which sticks
     slip = engine_est - side_est
@@ -496,31 +516,39 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     slip_ref, slip_ref_slope = _slip_reference(c, x, dt)
     engine_ref = max(c[C_ENGINE_SPEED_REFERENCE], c[C_ENGINE_SPEED_MIN])
     locked = _lock_up(c, x, x[X_LOCK_SLIP], slip_ref, dt, enabled)
-    if locked and not locked_before:  # the two estimates become one of the rigid driveline
-        x[X_OBS_ENGINE_DISTURBANCE] += x[X_OBS_CLUTCH_DISTURBANCE]
-        x[X_OBS_CLUTCH_DISTURBANCE] = 0.0
+    if locked:  # one rigid driveline: its speed and its torque error
+        engine_est = x[X_OBS_DRIVELINE_SPEED]
+        engine_error = x[X_OBS_DRIVELINE_DISTURBANCE]
+        clutch_error = 0.0
 
     v1 = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_est, dt, 0.0)
     v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref - slip, dt, slip_ref_slope)
     if locked:
         v2 = 0.0
-    load = _load_torque(c, side_est / ratio)
+    load = _load_torque(c, (engine_est if locked else side_est) / ratio)
     drag = drag_gain * engine_est if c[C_ENGINE_DRAG_COMPENSATION] > 0.5 else 0.0
     # the estimated torque errors enter where the model's torques do
-    load_eff = load - x[X_OBS_CLUTCH_DISTURBANCE]
-    drag_eff = drag - x[X_OBS_ENGINE_DISTURBANCE]
+    load_eff = load - clutch_error
+    drag_eff = drag - engine_error
 
     # no-kill guard on the estimated engine speed and acceleration (no differentiation)
     if locked_before:
         x[X_ENGINE_RATE] = (x[X_OBS_ENGINE_INPUT] - drag_gain * engine_est - load
-                            + x[X_OBS_ENGINE_DISTURBANCE]) / (je + j1)
+                            + x[X_OBS_DRIVELINE_DISTURBANCE]) / jt
     else:
         x[X_ENGINE_RATE] = (x[X_OBS_ENGINE_INPUT] - drag_gain * engine_est
-                            - x[X_OBS_CLUTCH_INPUT] + x[X_OBS_ENGINE_DISTURBANCE]) / je
+                            - x[X_OBS_CLUTCH_INPUT] + engine_error) / je
     x[X_PREV_ENGINE_SPEED] = engine_speed
     deficit = _guard_deficit(c, x, engine_est, enabled)
-    limited = _clutch_limits(c, x, load_eff + j1 * (v1 - v2), v1, drag_eff, deficit, dt,
-                             enabled)
+    # engine priority at its minimum torque too: an engine stronger than it is told (at its
+    # minimum and still too fast) is held by the clutch, which then closes the slip
+    demand = max(load_eff + j1 * (v1 - v2),
+                 c[C_ENGINE_TORQUE_MIN] - drag_eff - je * v1)
+    limited = _clutch_limits(c, x, demand, v1, drag_eff, deficit, dt, enabled)
+    if limited <= 0.0 and enabled and not locked and not x[X_STALL_GUARD] > 0.5:
+        # the clutch at its floor transmits more than asked (a clutch stronger than it is
+        # told): the engine follows the clutch side so that the slip still closes as v2 asks
+        v1 = max(v1, v2 + (limited - load_eff) / j1)
     # two low-pass stages: no step of the command reaches the light disc (J_c on the damper)
     if starting or not dt > 0.0:
         x[X_CLUTCH_FILTER_1] = limited
@@ -534,7 +562,6 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
 
     # anti-windup and governor on what the limits left (the filter is a delay, not a limit)
     slipping = enabled and not locked
-    demand = load_eff + j1 * (v1 - v2)
     v2_applied = v1_applied - (limited - load_eff) / j1
     pid_track(c, C_ENGINE_GAINS, x, X_ENGINE_PID, v1_applied)
     if slipping:
@@ -553,8 +580,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     u[U_V2] = v2
     u[U_LOCKED] = x[X_LOCKED]
     u[U_STALL_GUARD] = x[X_STALL_GUARD]
-    u[U_ENGINE_DISTURBANCE] = x[X_OBS_ENGINE_DISTURBANCE]
-    u[U_CLUTCH_DISTURBANCE] = x[X_OBS_CLUTCH_DISTURBANCE]
+    u[U_ENGINE_DISTURBANCE] = engine_error
+    u[U_CLUTCH_DISTURBANCE] = clutch_error
     _no_kill_report(c, x, u, engine_est, enabled)
 
 
@@ -620,26 +647,28 @@ class Settings:
     undershoot: Any = 0.0                 # rad/s, the slip reference decays towards -this
     lock_dwell: Any = 0.0                 # s inside the lock band before lock-up
     observer_engine_bandwidth: Any = 20.0  # rad/s (disturbance_observer law)
-    observer_clutch_bandwidth: Any = 8.0   # rad/s
+    observer_driveline_bandwidth: Any = 5.0  # rad/s
     observer_damping: Any = 0.7           # 1
     observer_slip_filter: Any = 0.01      # s
     clutch_command_filter: Any = 0.0      # s
     reference_shape: Any = "exponential"  # one of REFERENCE_SHAPES
     observer_engine_lag: Any = 0.0        # s
     observer_clutch_lag: Any = 0.0        # s
+    observer_ramp: Any = False            # estimate the disturbances' rates too
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> Settings:
         keys = {"gamma": "slip_reference.gamma", "feedforward": "slip_reference.feedforward",
                 "undershoot": "slip_reference.undershoot",
                 "observer_engine_bandwidth": "observer.engine_bandwidth",
-                "observer_clutch_bandwidth": "observer.clutch_bandwidth",
+                "observer_driveline_bandwidth": "observer.driveline_bandwidth",
                 "observer_damping": "observer.damping",
                 "observer_slip_filter": "observer.slip_filter",
                 "clutch_command_filter": "observer.clutch_command_filter",
                 "reference_shape": "slip_reference.shape",
                 "observer_engine_lag": "observer.engine_lag",
-                "observer_clutch_lag": "observer.clutch_lag"}
+                "observer_clutch_lag": "observer.clutch_lag",
+                "observer_ramp": "observer.ramp"}
         kwargs = {}
         for name in cls.__dataclass_fields__:
             key = keys.get(name, name)
@@ -679,11 +708,11 @@ _SETTING_COLUMNS = {
     "clutch_rate_max": C_CLUTCH_RATE_MAX, "stall_guard_horizon": C_STALL_GUARD_HORIZON,
     "enabled": C_ENABLED, "law": C_LAW, "undershoot": C_SLIP_UNDERSHOOT,
     "lock_dwell": C_LOCK_DWELL, "observer_engine_bandwidth": C_OBSERVER_ENGINE_BANDWIDTH,
-    "observer_clutch_bandwidth": C_OBSERVER_CLUTCH_BANDWIDTH,
+    "observer_driveline_bandwidth": C_OBSERVER_DRIVELINE_BANDWIDTH,
     "observer_damping": C_OBSERVER_DAMPING, "observer_slip_filter": C_OBSERVER_SLIP_FILTER,
     "clutch_command_filter": C_CLUTCH_COMMAND_FILTER, "reference_shape": C_REFERENCE_SHAPE,
     "observer_engine_lag": C_OBSERVER_ENGINE_LAG,
-    "observer_clutch_lag": C_OBSERVER_CLUTCH_LAG,
+    "observer_clutch_lag": C_OBSERVER_CLUTCH_LAG, "observer_ramp": C_OBSERVER_RAMP,
 }
 
 

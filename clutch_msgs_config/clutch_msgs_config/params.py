@@ -299,9 +299,9 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("observer.engine_bandwidth", 20.0, "disturbance_observer: bandwidth w_o of the "
           "engine-side observer (speed and lumped torque error d_e; 0: off, the measured "
           "speed is used)", "rad/s", min=0.0, max=200.0),
-    _spec("observer.clutch_bandwidth", 8.0, "disturbance_observer: bandwidth of the "
-          "clutch-side observer on the driveline's momentum speed (lumped torque error d_c; "
-          "0: off, the measured disc speed is used)", "rad/s", min=0.0, max=200.0),
+    _spec("observer.driveline_bandwidth", 5.0, "disturbance_observer: bandwidth of the "
+          "observer of the whole driveline's momentum speed (its lumped torque error S; the "
+          "clutch side's is S - d_e; 0: off, S = 0)", "rad/s", min=0.0, max=200.0),
     _spec("observer.damping", 0.7, "disturbance_observer: damping ratio of both observers' "
           "error dynamics", "1", min=0.1, max=5.0),
     _spec("observer.slip_filter", 0.02, "disturbance_observer: time constant of the "
@@ -313,6 +313,9 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("observer.clutch_lag", 0.0, "disturbance_observer: first-order lag from the clutch "
           "command to the applied capacity that the observers assume", "s", min=0.0,
           max=1.0),
+    _spec("observer.ramp", False, "disturbance_observer: model the engine-side torque error "
+          "as a ramp (its rate is estimated too, so an error that grows with the clutch "
+          "torque, a friction error, is tracked without lag) instead of a constant"),
     _spec("observer.clutch_command_filter", 0.0, "disturbance_observer: time constant of "
           "each of two low-pass stages on the clutch capacity command (0: none)", "s",
           min=0.0, max=0.2),

@@ -1,0 +1,342 @@
+"""``clutch-robustness``: Monte-Carlo launches over the errors a real rig has, per controller.
+
+    clutch-robustness                              # 200 launches, default and paper controllers
+    clutch-robustness --runs 500 --seed 7 --out runs/robustness
+    clutch-robustness --corners                    # also the 32 corners of the box
+    clutch-robustness --controller mine=my_gains.yaml --controller paper
+
+Each launch is the standard launch (standing start in first gear, SPEC §4b) on a plant with
+errors drawn uniformly and independently from the box of issue 9 (``BOX``): engine torque
+error (``faults.actuator_offset.engine``) ±10 N·m, clutch torque offset
+(``faults.actuator_offset.clutch``) ±10 N·m, friction error (``faults.friction_error``, actual
+over believed μ minus 1) ±30 %, actuator lag (``faults.actuator_lag``, on both actuators)
+0-50 ms, speed-sensor noise σ 0-0.5 rad/s on the engine and clutch speeds and σ/4 on the
+wheel speed (the ratio of the suite's fault levels, 0.2 and 0.05; in first gear σ/4 on the
+wheel is 3.4 σ referred to the clutch side). Case k draws from ``numpy.random.default_rng``
+seeded with (seed, k) and seeds its sensor noise with k: the set is the same on every machine
+and every run, and a case is the same alone or in a batch.
+
+Every controller runs the same cases through the offline simulator (the plant kernel and
+the controller kernel of the nodes). Per controller: the share of launches locked within
+``LOCK_WITHIN`` s, the engine minimum, stalls, the lurch of ``clutch_bag.metrics`` against
+its bound, the dissipated energy and the peak plate temperature; one table (stdout,
+``robustness.md``, ``robustness.csv`` with every case) and one figure (``robustness.png``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import sys
+import time as wall
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clutch_bag import progress
+from clutch_bag.metrics import LaunchMetrics, launch_metrics
+from clutch_msgs_config.config import (
+    ConfigError,
+    config_dir,
+    default_param_files,
+    load_scenario,
+)
+from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+from clutch_msgs_config.vehicle import VehicleParams
+from launch_scripts.closed_loop import simulate_batch
+
+# (name, low, high): the Monte-Carlo box, uniform on each axis
+BOX: tuple[tuple[str, float, float], ...] = (
+    ("engine_torque_error", -10.0, 10.0),   # N*m
+    ("clutch_torque_offset", -10.0, 10.0),  # N*m
+    ("friction_error", -0.3, 0.3),          # 1
+    ("actuator_lag", 0.0, 0.05),            # s
+    ("speed_noise", 0.0, 0.5),              # rad/s (engine, clutch; wheel a quarter)
+)
+WHEEL_NOISE_SHARE = 0.25
+LOCK_WITHIN = 3.0       # s: the target's lock-up time
+DURATION = 4.0          # s simulated per launch: a lock-up must last to the end to count
+ENGINE_SPEED_BOUND = 90.0  # rad/s, SPEC §3 no-kill bound
+SCENARIO = "standard_launch"
+CONTROLLERS = {"default": None, "paper": "paper.yaml"}  # name -> parameter file (None: none)
+SIGNALS = ("time", "engine_speed", "clutch_speed", "wheel_speed", "clutch_torque",
+           "wheel_torque", "clutch_stuck", "engine_stalled", "slip_rate_at_lock",
+           "plate_temperature")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One launch's errors (units as in ``BOX``) and its sensor-noise seed."""
+
+    index: int
+    engine_torque_error: float
+    clutch_torque_offset: float
+    friction_error: float
+    actuator_lag: float
+    speed_noise: float
+
+    def plant_overrides(self) -> dict[str, Any]:
+        """The plant-node parameters that put these errors on the rig."""
+        return {
+            "faults.actuator_offset.engine": self.engine_torque_error,
+            "faults.actuator_offset.clutch": self.clutch_torque_offset,
+            "faults.friction_error": self.friction_error,
+            "faults.actuator_lag": self.actuator_lag,
+            "faults.noise.engine_speed": self.speed_noise,
+            "faults.noise.clutch_speed": self.speed_noise,
+            "faults.noise.wheel_speed": WHEEL_NOISE_SHARE * self.speed_noise,
+            "faults.seed": self.index,
+        }
+
+    def values(self) -> dict[str, float]:
+        return {name: getattr(self, name) for name, _, _ in BOX}
+
+
+def draw_cases(count: int, seed: int = 0) -> list[Case]:
+    """``count`` cases drawn uniformly from ``BOX``; case k from the generator (seed, k)."""
+    cases = []
+    for k in range(count):
+        rng = np.random.default_rng([seed, k])
+        cases.append(Case(k, *(float(rng.uniform(lo, hi)) for _, lo, hi in BOX)))
+    return cases
+
+
+def corner_cases(start: int = 0) -> list[Case]:
+    """The 2^5 corners of ``BOX`` (indices from ``start``)."""
+    return [Case(start + k, *values) for k, values in enumerate(
+        itertools.product(*((lo, hi) for _, lo, hi in BOX)))]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    case: Case
+    metrics: LaunchMetrics
+
+    @property
+    def locked_in_time(self) -> bool:
+        return self.metrics.t_lock is not None and self.metrics.t_lock <= LOCK_WITHIN
+
+    @property
+    def lurch_ok(self) -> bool:
+        return bool(self.metrics.no_lurch)
+
+
+def controller_file(spec: str) -> tuple[str, Path | None]:
+    """``name=path``, a preset name (``paper``: config/paper.yaml) or ``default``."""
+    name, eq, path = spec.partition("=")
+    if eq:
+        return name, Path(path)
+    if name == "default":
+        return name, None
+    preset = config_dir() / f"{name}.yaml"
+    if not preset.is_file():
+        raise ConfigError(f"unknown controller {name!r}: not a preset in {config_dir()} "
+                          "(give name=path for a parameter file)")
+    return name, preset
+
+
+def run_cases(cases: Sequence[Case], params_file: Path | None = None, *,
+              duration: float = DURATION, batch: int = 100,
+              show_progress: bool = True) -> list[Outcome]:
+    """Launch every case with the controller of the default parameter files plus
+    ``params_file``; batches of ``batch`` rigs through the offline simulator."""
+    scenario = load_scenario(SCENARIO)
+    files = [*default_param_files(), *([params_file] if params_file else [])]
+    controller_values = scenario.params(CONTROLLER_NODE, files)
+    outcomes: list[Outcome] = []
+    chunks = [cases[i:i + batch] for i in range(0, len(cases), batch)]
+    for chunk in (progress.track(chunks, desc="launches", unit="batch")
+                  if show_progress else chunks):
+        plant_values = [scenario.params(PLANT_NODE, files, case.plant_overrides())
+                        for case in chunk]
+        trace = simulate_batch(plant_values, [controller_values] * len(chunk), duration,
+                               signals=SIGNALS)
+        for r, case in enumerate(chunk):
+            rig = {k: (v if v.ndim == 1 else v[r]) for k, v in trace.items()}
+            metrics = launch_metrics(rig, VehicleParams.from_values(plant_values[r]),
+                                     engine_speed_min=float(
+                                         controller_values["engine_speed_min"]))
+            outcomes.append(Outcome(case, metrics))
+    return outcomes
+
+
+def summary(outcomes: Sequence[Outcome]) -> dict[str, Any]:
+    """The figures of one controller over its cases (SI units)."""
+    m = [o.metrics for o in outcomes]
+    lurch = np.array([x.lurch if x.lurch is not None else np.nan for x in m])
+    engine = np.array([x.engine_speed_min for x in m])
+    energy = np.array([x.dissipated_energy for x in m])
+    plate = np.array([x.peak_plate_temperature for x in m])
+    t_lock = np.array([x.t_lock if x.t_lock is not None else np.nan for x in m])
+    return {
+        "launches": len(m),
+        "locked_within_3s": sum(o.locked_in_time for o in outcomes) / len(m),
+        "t_lock_max": float(np.nanmax(t_lock)) if np.any(np.isfinite(t_lock)) else None,
+        "engine_min": float(engine.min()),
+        "below_90": int(np.sum(engine < ENGINE_SPEED_BOUND)),
+        "stalls": sum(x.stalled for x in m),
+        "lurch_median": float(np.nanmedian(lurch)) if np.any(np.isfinite(lurch)) else None,
+        "lurch_max": float(np.nanmax(lurch)) if np.any(np.isfinite(lurch)) else None,
+        "lurch_bound": m[0].lurch_bound,
+        "lurch_ok": sum(o.lurch_ok for o in outcomes) / len(m),
+        "energy_median": float(np.median(energy)),
+        "energy_max": float(energy.max()),
+        "plate_max": float(np.max(plate)),
+    }
+
+
+COLUMNS = (
+    ("controller", "controller", "{}"),
+    ("launches", "launches", "{}"),
+    ("locked_within_3s", "locked ≤ 3 s", "{:.1%}"),
+    ("t_lock_max", "t_lock max [s]", "{:.3f}"),
+    ("engine_min", "engine min [rad/s]", "{:.2f}"),
+    ("below_90", "below 90 rad/s", "{}"),
+    ("stalls", "stalls", "{}"),
+    ("lurch_median", "lurch median [rad/s²]", "{:.2f}"),
+    ("lurch_max", "lurch max [rad/s²]", "{:.2f}"),
+    ("lurch_ok", "lurch ≤ bound", "{:.1%}"),
+    ("energy_median", "energy median [J]", "{:.0f}"),
+    ("energy_max", "energy max [J]", "{:.0f}"),
+    ("plate_max", "plate peak [°C]", "{:.1f}"),
+)
+
+
+def markdown_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
+    """One row per controller (``summary`` dicts)."""
+    lines = ["| " + " | ".join(title for _, title, _ in COLUMNS) + " |",
+             "|" + "---|" * len(COLUMNS)]
+    for name, row in rows.items():
+        cells = []
+        for key, _, fmt in COLUMNS:
+            value = name if key == "controller" else row[key]
+            cells.append("n/a" if value is None else fmt.format(value))
+        lines.append("| " + " | ".join(cells) + " |")
+    bound = next(iter(rows.values()))["lurch_bound"]
+    lines.append("")
+    lines.append(f"Lurch bound C = {bound:.3g} rad/s² (clutch_bag.metrics: 0.063 m/s² · i / r_w).")
+    return "\n".join(lines)
+
+
+def write_csv(path: Path, results: Mapping[str, Sequence[Outcome]]) -> None:
+    names = [n for n, _, _ in BOX]
+    fields = ("t_lock", "engine_speed_min", "stalled", "slip_rate_at_lock", "lurch",
+              "no_lurch", "dissipated_energy", "peak_plate_temperature", "jerk_at_lock")
+    with path.open("w", newline="") as stream:
+        out = csv.writer(stream)
+        out.writerow(["controller", "case", *names, *fields])
+        for controller, outcomes in results.items():
+            for o in outcomes:
+                d = o.metrics.as_dict()
+                out.writerow([controller, o.case.index, *(f"{getattr(o.case, n):.6g}"
+                                                          for n in names),
+                              *("" if d[f] is None else d[f] for f in fields)])
+
+
+def plot(path: Path, results: Mapping[str, Sequence[Outcome]]) -> None:
+    """One column per controller: lock-up time, engine minimum and lurch against the
+    case's speed noise, clutch error and engine error."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(results)
+    fig, axes = plt.subplots(3, len(names), figsize=(5.2 * len(names), 10.5), squeeze=False)
+    for j, name in enumerate(names):
+        outcomes = results[name]
+        noise = np.array([o.case.speed_noise for o in outcomes])
+        t_lock = np.array([o.metrics.t_lock if o.metrics.t_lock is not None else np.nan
+                           for o in outcomes])
+        unlocked = ~np.isfinite(t_lock)
+        engine = np.array([o.metrics.engine_speed_min for o in outcomes])
+        lurch = np.array([o.metrics.lurch if o.metrics.lurch is not None else np.nan
+                          for o in outcomes])
+        offset = np.array([o.case.clutch_torque_offset for o in outcomes])
+        engine_err = np.array([o.case.engine_torque_error for o in outcomes])
+        ax = axes[0, j]
+        ax.scatter(offset[~unlocked], t_lock[~unlocked], s=10, c=engine_err[~unlocked],
+                   cmap="coolwarm", vmin=-10, vmax=10)
+        if unlocked.any():
+            ax.scatter(offset[unlocked], np.full(unlocked.sum(), DURATION), marker="x",
+                       color="k", s=14, label="not locked")
+            ax.legend(loc="upper right", fontsize=8)
+        ax.axhline(LOCK_WITHIN, color="r", lw=1, ls="--")
+        ax.set(title=f"{name}: lock-up time", xlabel="clutch torque offset [N·m]",
+               ylabel="t_lock [s] (colour: engine torque error)", ylim=(0, DURATION + 0.2))
+        ax = axes[1, j]
+        ax.scatter(engine_err, engine, s=10, c=offset, cmap="coolwarm", vmin=-10, vmax=10)
+        ax.axhline(ENGINE_SPEED_BOUND, color="r", lw=1, ls="--")
+        ax.set(title=f"{name}: engine minimum", xlabel="engine torque error [N·m]",
+               ylabel="min engine speed [rad/s] (colour: clutch offset)")
+        ax = axes[2, j]
+        ax.scatter(noise, lurch, s=10, c=[o.case.actuator_lag * 1e3 for o in outcomes],
+                   cmap="viridis", vmin=0, vmax=50)
+        bound = outcomes[0].metrics.lurch_bound
+        if bound:
+            ax.axhline(bound, color="r", lw=1, ls="--")
+        ax.set(title=f"{name}: lurch at lock-up", xlabel="speed noise σ [rad/s]",
+               ylabel="lurch Δ [rad/s²] (colour: actuator lag, ms)", yscale="log")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="clutch-robustness",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--runs", type=int, default=200, help="Monte-Carlo launches")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the set of cases")
+    parser.add_argument("--corners", action="store_true",
+                        help="also run the 32 corners of the box (their own table)")
+    parser.add_argument("--controller", action="append", metavar="NAME[=FILE]",
+                        help="a controller: default, a preset (paper) or name=parameter "
+                             "file on top of the defaults (default: default and paper)")
+    parser.add_argument("--out", default="runs/robustness",
+                        help="folder for robustness.md, robustness.csv and robustness.png")
+    parser.add_argument("--duration", type=float, default=DURATION,
+                        help="seconds simulated per launch")
+    return parser
+
+
+def main(args: list[str] | None = None) -> int:
+    options = build_parser().parse_args(args)
+    if options.runs < 1 or options.duration <= LOCK_WITHIN:
+        print(f"clutch-robustness: --runs must be at least 1 and --duration above "
+              f"{LOCK_WITHIN} s", file=sys.stderr)
+        return 2
+    try:
+        controllers = dict(controller_file(s) for s in (options.controller or CONTROLLERS))
+    except ConfigError as exc:
+        print(f"clutch-robustness: {exc}", file=sys.stderr)
+        return 2
+    sets = {"Monte Carlo": draw_cases(options.runs, options.seed)}
+    if options.corners:
+        sets["corners"] = corner_cases(options.runs)
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = [f"# clutch-robustness: {options.runs} launches (seed {options.seed})", ""]
+    started = wall.perf_counter()
+    for title, cases in sets.items():
+        try:
+            results = {name: run_cases(cases, path, duration=options.duration)
+                       for name, path in controllers.items()}
+        except ConfigError as exc:
+            print(f"clutch-robustness: configuration error: {exc}", file=sys.stderr)
+            return 2
+        table = markdown_table({name: summary(o) for name, o in results.items()})
+        print(f"{title} ({len(cases)} launches per controller)\n{table}\n")
+        report += [f"## {title} ({len(cases)} launches per controller)", "", table, ""]
+        tag = "" if title == "Monte Carlo" else "_corners"
+        write_csv(out / f"robustness{tag}.csv", results)
+        plot(out / f"robustness{tag}.png", results)
+    (out / "robustness.md").write_text("\n".join(report) + "\n", encoding="utf-8")
+    print(f"written: {out}/robustness.md, .csv, .png ({wall.perf_counter() - started:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
