@@ -130,8 +130,12 @@ C_SLIP_GAINS = C_ENGINE_GAINS + N_GAINS    # pid gain block of the slip loop
  C_OBSERVER_ENGINE_LAG,       # s, engine torque lag the observers assume
  C_OBSERVER_CLUTCH_LAG,       # s, clutch actuator lag the observers assume
  C_OBSERVER_RAMP,             # flag: the observers also estimate the disturbances' rates
- ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 12)
-N_CONTROL_PARAMS = C_OBSERVER_RAMP + 1
+ C_DRIVE_AWAY_ACCELERATION,   # rad/s^2, engine acceleration the reference reaches at lock-up
+ C_TERMINAL_SLIP,             # rad/s, slip reference below which the terminal phase begins
+ C_TERMINAL_FACTOR,           # 1, observer bandwidths times this at the end (filter over it)
+ C_TWIST_COMPLIANCE,          # rad/(N*m): disc speed - momentum speed per N*m/s of T_cl rate
+ ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 16)
+N_CONTROL_PARAMS = C_TWIST_COMPLIANCE + 1
 
 # vehicle fields of the model columns, in column order (``ratio`` / ``reflected_inertia``
 # are VehicleParams properties)
@@ -171,8 +175,11 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_SLIP_START,              # rad/s, slip when the engagement started
  X_LOCK_SLIP,               # rad/s, low-passed disc slip estimate (lock-up detection)
  X_OBS_ENGINE_DRIFT,        # N*m/s, estimated rate of d_e (ramp model)
- ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 15)
-N_CONTROL_STATE = X_OBS_ENGINE_DRIFT + 1
+ X_ENGINE_REF,              # rad/s, engine speed reference (drive-away ramp)
+ X_PLAN_SIDE_ACCEL,         # rad/s^2, planned clutch-side acceleration (last step)
+ X_PLAN_TORQUE_RATE,        # N*m/s, planned rate of the clutch torque
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 18)
+N_CONTROL_STATE = X_PLAN_TORQUE_RATE + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -317,7 +324,8 @@ def _decoupling_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     slip = engine_speed - clutch_speed
     slip_ref, slip_ref_slope = _slip_reference(c, x, dt)
     engine_ref = max(c[C_ENGINE_SPEED_REFERENCE], c[C_ENGINE_SPEED_MIN])
-    locked = _lock_up(c, x, slip, slip_ref, dt, enabled)
+    at_end = abs(slip_ref) < LOCK_REFERENCE_FACTOR * c[C_LOCK_SLIP_THRESHOLD]
+    locked = _lock_up(c, x, slip, at_end, dt, enabled)
 
     v1 = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_speed, dt, 0.0)
     v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref - slip, dt, slip_ref_slope)
@@ -377,16 +385,12 @@ def _slip_reference(c, x, dt):
 
 
 @kernel
-def _lock_up(c, x, slip, slip_ref, dt, enabled):
+def _lock_up(c, x, slip, at_end, dt, enabled):
     """Lock-up, latched: the slip (rad/s) has stayed inside the band for ``C_LOCK_DWELL``
-    s at the end of the reference (a light disc touching the engine speed early while the
-    driveline winds up is not a lock-up): the reference below LOCK_REFERENCE_FACTOR
-    thresholds, or, with an undershoot, past zero. Returns whether the clutch is locked."""
+    s while ``at_end`` (the paper's law: at the end of the reference; a light disc touching
+    the engine speed early while the driveline winds up is not a lock-up there). Returns
+    whether the clutch is locked."""
     threshold = c[C_LOCK_SLIP_THRESHOLD]
-    if c[C_SLIP_UNDERSHOOT] > 0.0:
-        at_end = slip_ref < 0.0
-    else:
-        at_end = abs(slip_ref) < LOCK_REFERENCE_FACTOR * threshold
     inside = enabled and abs(slip) < threshold and at_end
     x[X_LOCK_TIMER] = x[X_LOCK_TIMER] + dt if inside else 0.0
     if inside and x[X_LOCK_TIMER] >= c[C_LOCK_DWELL]:
@@ -444,6 +448,12 @@ def _lagged(value, command, lag, dt):
 
 
 @kernel
+def starting_sample(x):
+    """The observer law has not taken a sample of this engagement yet."""
+    return x[X_OBS_READY] < 0.5
+
+
+@kernel
 def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     """The decoupling law on observer estimates (module docstring, "Disturbance observer")."""
     enabled = c[C_ENABLED] > 0.5
@@ -451,7 +461,17 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     jt = je + j1
     ratio = c[C_RATIO]
     weight = c[C_CLUTCH_SIDE_WEIGHT]
-    engine_bw, driveline_bw = c[C_OBSERVER_ENGINE_BANDWIDTH], c[C_OBSERVER_DRIVELINE_BANDWIDTH]
+    # terminal phase: as the slip reference closes below C_TERMINAL_SLIP the observers slow
+    # down and the command filter lengthens (the errors change slowly there, and what the
+    # sensors' noise does to the clutch torque at lock-up is the lurch)
+    closing = 0.0
+    if c[C_TERMINAL_SLIP] > 0.0 and not starting_sample(x):
+        closing = min(max(1.0 - x[X_SLIP_REF] / c[C_TERMINAL_SLIP], 0.0), 1.0)
+    if x[X_LOCKED] > 0.5:
+        closing = 1.0
+    terminal = 1.0 + (c[C_TERMINAL_FACTOR] - 1.0) * closing
+    engine_bw = c[C_OBSERVER_ENGINE_BANDWIDTH] * terminal
+    driveline_bw = c[C_OBSERVER_DRIVELINE_BANDWIDTH]
     zeta = c[C_OBSERVER_DAMPING]
     drag_gain = c[C_ENGINE_DAMPING]
     # the clutch side's momentum over J_1, and the whole driveline's over J_e + J_1: the
@@ -514,15 +534,45 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     slip = engine_est - side_est
 
     slip_ref, slip_ref_slope = _slip_reference(c, x, dt)
-    engine_ref = max(c[C_ENGINE_SPEED_REFERENCE], c[C_ENGINE_SPEED_MIN])
-    locked = _lock_up(c, x, x[X_LOCK_SLIP], slip_ref, dt, enabled)
+    hold = max(c[C_ENGINE_SPEED_REFERENCE], c[C_ENGINE_SPEED_MIN])
+    drive_away = c[C_DRIVE_AWAY_ACCELERATION]
+    if starting:
+        x[X_ENGINE_REF] = hold
+    # a disc that stays on the engine speed for the dwell has stuck, whatever the
+    # reference says (errors may close the slip early: then lock-up is early, not undone)
+    locked = _lock_up(c, x, x[X_LOCK_SLIP], True, dt, enabled)
     if locked:  # one rigid driveline: its speed and its torque error
         engine_est = x[X_OBS_DRIVELINE_SPEED]
         engine_error = x[X_OBS_DRIVELINE_DISTURBANCE]
         clutch_error = 0.0
+        if not locked_before:  # drive-away: the engine loop starts afresh at this speed
+            x[X_ENGINE_REF] = max(engine_est, hold)
+            pid_reset(x, X_ENGINE_PID)
+        x[X_ENGINE_REF] += drive_away * dt
+        engine_ref_rate = drive_away
+        closing = 1.0
+    else:
+        # terminal phase: the reference follows the engine, which follows the clutch side
+        x[X_ENGINE_REF] = hold + closing * max(engine_est - hold, 0.0)
+        engine_ref_rate = 0.0
+    engine_ref = x[X_ENGINE_REF]
 
-    v1 = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_est, dt, 0.0)
-    v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref - slip, dt, slip_ref_slope)
+    # the plan's clutch torque rate (from the references alone: no noise, no loop): the disc
+    # runs ahead of the momentum speed by C_TWIST_COMPLIANCE times it, so the rigid slip
+    # must stay that much above the slip the disc is to have
+    follow_plan = 0.0 if locked else closing
+    plan = (1.0 - follow_plan) * -slip_ref_slope + follow_plan * drive_away
+    if dt > 0.0 and not starting:
+        rate = j1 * (plan - x[X_PLAN_SIDE_ACCEL]) / dt
+        x[X_PLAN_TORQUE_RATE] += dt / (c[C_CLUTCH_COMMAND_FILTER] + dt) * (
+            rate - x[X_PLAN_TORQUE_RATE])
+    x[X_PLAN_SIDE_ACCEL] = plan
+    twist = c[C_TWIST_COMPLIANCE] * x[X_PLAN_TORQUE_RATE]
+
+    v1_loop = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_est, dt,
+                       engine_ref_rate)
+    v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref + twist - slip, dt,
+                  slip_ref_slope)
     if locked:
         v2 = 0.0
     load = _load_torque(c, (engine_est if locked else side_est) / ratio)
@@ -540,30 +590,46 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
                             - x[X_OBS_CLUTCH_INPUT] + engine_error) / je
     x[X_PREV_ENGINE_SPEED] = engine_speed
     deficit = _guard_deficit(c, x, engine_est, enabled)
+    guarded = x[X_STALL_GUARD] > 0.5
+    # who closes the slip: the clutch (decoupling, v1 from the engine loop) in the main
+    # phase; in the terminal phase the clutch torque settles onto T_L + J_1 * drive_away
+    # and the engine follows the clutch side's acceleration plus v2. The engine loop keeps
+    # priority near its minimum and while the guard acts.
+    margin = min(max((engine_est - c[C_ENGINE_SPEED_MIN]) / max(hold - c[C_ENGINE_SPEED_MIN],
+                                                                  1e-9), 0.0), 1.0)
+    follow = 0.0 if (locked or guarded or not enabled) else closing * margin
+    demand = load_eff + j1 * ((1.0 - follow) * (v1_loop - v2) + follow * drive_away)
     # engine priority at its minimum torque too: an engine stronger than it is told (at its
     # minimum and still too fast) is held by the clutch, which then closes the slip
-    demand = max(load_eff + j1 * (v1 - v2),
-                 c[C_ENGINE_TORQUE_MIN] - drag_eff - je * v1)
-    limited = _clutch_limits(c, x, demand, v1, drag_eff, deficit, dt, enabled)
-    if limited <= 0.0 and enabled and not locked and not x[X_STALL_GUARD] > 0.5:
-        # the clutch at its floor transmits more than asked (a clutch stronger than it is
-        # told): the engine follows the clutch side so that the slip still closes as v2 asks
-        v1 = max(v1, v2 + (limited - load_eff) / j1)
+    demand = max(demand, c[C_ENGINE_TORQUE_MIN] - drag_eff - je * v1_loop)
+    if x[X_LOCK_TIMER] > 0.0 and not locked:  # stuck, it seems: do not let it break free
+        demand = max(demand, x[X_CAPACITY])
+    limited = _clutch_limits(c, x, demand, v1_loop, drag_eff, deficit, dt, enabled)
     # two low-pass stages: no step of the command reaches the light disc (J_c on the damper)
     if starting or not dt > 0.0:
         x[X_CLUTCH_FILTER_1] = limited
         x[X_CLUTCH_FILTER_2] = limited
     else:
-        share = dt / (c[C_CLUTCH_COMMAND_FILTER] + dt)
+        share = dt / (c[C_CLUTCH_COMMAND_FILTER] / terminal + dt)
         x[X_CLUTCH_FILTER_1] += share * (limited - x[X_CLUTCH_FILTER_1])
         x[X_CLUTCH_FILTER_2] += share * (x[X_CLUTCH_FILTER_1] - x[X_CLUTCH_FILTER_2])
     clutch_torque = x[X_CLUTCH_FILTER_2] if enabled else 0.0
+    # the clutch side is asked for (1 - f)(v1_loop - v2) + f drive_away, so the engine's
+    # acceleration that keeps d(slip)/dt = v2 is (1 - f) v1_loop + f (drive_away + v2)
+    side_rate = (1.0 - follow) * (v1_loop - v2) + follow * drive_away
+    if limited <= 0.0 and enabled and not locked and not guarded:
+        # the clutch at its floor transmits more than asked (a clutch stronger than it is
+        # told): the engine follows the clutch side so that the slip still closes as v2 asks
+        follow = margin
+        side_rate = (clutch_torque - load_eff) / j1
+    v1 = (1.0 - follow) * v1_loop + follow * (v2 + side_rate)
     engine_torque, v1_applied = _engine_torque(c, x, clutch_torque, load_eff, v1, drag_eff)
 
     # anti-windup and governor on what the limits left (the filter is a delay, not a limit)
     slipping = enabled and not locked
-    v2_applied = v1_applied - (limited - load_eff) / j1
-    pid_track(c, C_ENGINE_GAINS, x, X_ENGINE_PID, v1_applied)
+    v2_applied = v1_applied - ((1.0 - follow) * (limited - load_eff) / j1 + follow * side_rate)
+    if follow < 1e-12:
+        pid_track(c, C_ENGINE_GAINS, x, X_ENGINE_PID, v1_applied)
     if slipping:
         pid_track(c, C_SLIP_GAINS, x, X_SLIP_PID, v2_applied)
     if slipping and abs(limited - demand) > 1e-9 and abs(v2) > 1e-9:
@@ -629,6 +695,17 @@ def control_reset_batch(x, u):
         control_reset(x[r], u[r])
 
 
+def twist_compliance(vehicle: VehicleParams) -> float:
+    """How far the disc runs ahead of the clutch side's momentum speed per N*m/s of clutch
+    torque rate, rad/(N*m), below the first mode: the damper and the driveshaft in series
+    (1/k_1 + i^2/k_2) wind up by the torque they carry, which is T_cl but for the share
+    accelerating the light disc and gearbox, (1 - w) with w = (J_c + J_g)/J_1, and the
+    momentum speed weighs the disc's side with 1 - w again."""
+    share = 1.0 - (vehicle.clutch_inertia + vehicle.gearbox_inertia) / vehicle.reflected_inertia
+    return share * share * (1.0 / vehicle.damper_stiffness
+                            + vehicle.ratio ** 2 / vehicle.driveshaft_stiffness)
+
+
 @dataclass(frozen=True)
 class Settings:
     """Reference and limit settings (fields may be (N,) arrays for a batch)."""
@@ -655,6 +732,9 @@ class Settings:
     observer_engine_lag: Any = 0.0        # s
     observer_clutch_lag: Any = 0.0        # s
     observer_ramp: Any = False            # estimate the disturbances' rates too
+    drive_away_acceleration: Any = 0.0    # rad/s^2
+    terminal_slip: Any = 0.0              # rad/s (0: no terminal phase)
+    terminal_factor: Any = 1.0            # 1
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> Settings:
@@ -668,7 +748,9 @@ class Settings:
                 "reference_shape": "slip_reference.shape",
                 "observer_engine_lag": "observer.engine_lag",
                 "observer_clutch_lag": "observer.clutch_lag",
-                "observer_ramp": "observer.ramp"}
+                "observer_ramp": "observer.ramp",
+                "terminal_slip": "observer.terminal_slip",
+                "terminal_factor": "observer.terminal_factor"}
         kwargs = {}
         for name in cls.__dataclass_fields__:
             key = keys.get(name, name)
@@ -713,6 +795,8 @@ _SETTING_COLUMNS = {
     "clutch_command_filter": C_CLUTCH_COMMAND_FILTER, "reference_shape": C_REFERENCE_SHAPE,
     "observer_engine_lag": C_OBSERVER_ENGINE_LAG,
     "observer_clutch_lag": C_OBSERVER_CLUTCH_LAG, "observer_ramp": C_OBSERVER_RAMP,
+    "drive_away_acceleration": C_DRIVE_AWAY_ACCELERATION, "terminal_slip": C_TERMINAL_SLIP,
+    "terminal_factor": C_TERMINAL_FACTOR,
 }
 
 
@@ -758,6 +842,7 @@ class DecouplingController:
             self.params[:, column] = stacked(vehicles, name)
         self.params[:, C_CLUTCH_SIDE_WEIGHT] = [
             (v.clutch_inertia + v.gearbox_inertia) / v.reflected_inertia for v in vehicles]
+        self.params[:, C_TWIST_COMPLIANCE] = [twist_compliance(v) for v in vehicles]
         self._road = {name: stacked(vehicles, name) for name in ROAD_FIELDS}
         self.settings = settings
         self.engine_pid = Pid(engine_gains, self.shape,

@@ -273,6 +273,10 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "rad/s", min=0.0, max=1000.0),
     _spec("engine_speed_min", 90.0, "lower limit of the engine-speed command (no-kill)",
           "rad/s", min=0.0, max=1000.0),
+    _spec("drive_away_acceleration", 0.0, "disturbance_observer: the engine speed reference "
+          "rises as the slip closes, at this rate when the slip reference reaches 0 and after "
+          "lock-up (the engine and the car accelerate together through lock-up; 0: hold "
+          "engine_speed_reference, as the paper)", "rad/s^2", min=0.0, max=200.0),
     _spec("engine_drag_compensation", True, "add the model's engine friction b_e*omega_e "
           "to T_e"),
     _spec("lock_slip_threshold", 0.3, "|slip| below which the controller treats the clutch as "
@@ -316,6 +320,13 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("observer.ramp", False, "disturbance_observer: model the engine-side torque error "
           "as a ramp (its rate is estimated too, so an error that grows with the clutch "
           "torque, a friction error, is tracked without lag) instead of a constant"),
+    _spec("observer.terminal_slip", 0.0, "disturbance_observer: below this slip reference "
+          "the terminal phase begins: the observer bandwidths move linearly (in the slip "
+          "reference) to terminal_factor times their values at 0 slip and the command filter "
+          "to its time constant over terminal_factor (0: no terminal phase)", "rad/s",
+          min=0.0, max=1000.0),
+    _spec("observer.terminal_factor", 1.0, "disturbance_observer: bandwidth factor of the "
+          "terminal phase", "1", min=0.05, max=1.0),
     _spec("observer.clutch_command_filter", 0.0, "disturbance_observer: time constant of "
           "each of two low-pass stages on the clutch capacity command (0: none)", "s",
           min=0.0, max=0.2),
