@@ -80,6 +80,7 @@ from clutch_msgs_config.vehicle import GRAVITY, ROAD_FIELDS, VehicleParams, road
 LOCK_REFERENCE_FACTOR = 10.0
 ENGINE_RATE_FILTER = 0.02  # s, low-pass on the engine acceleration the stall guard uses
 STALL_GUARD_GAIN = 0.1     # fraction of the torque deficit taken off per control step
+HOLD_ADAPT = 0.1           # s, how fast the terminal hold takes over what the engine cannot
 
 CONTROL_LAWS = ("decoupling", "disturbance_observer")
 LAW_DECOUPLING, LAW_DISTURBANCE_OBSERVER = range(len(CONTROL_LAWS))
@@ -133,9 +134,9 @@ C_SLIP_GAINS = C_ENGINE_GAINS + N_GAINS    # pid gain block of the slip loop
  C_DRIVE_AWAY_ACCELERATION,   # rad/s^2, engine acceleration the reference reaches at lock-up
  C_TERMINAL_SLIP,             # rad/s, slip reference below which the terminal phase begins
  C_TERMINAL_FACTOR,           # 1, observer bandwidths times this at the end (filter over it)
- C_TWIST_COMPLIANCE,          # rad/(N*m): disc speed - momentum speed per N*m/s of T_cl rate
+ C_MODE_PERIOD,               # s, period of the slipping driveline's first mode (the model's)
  ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 16)
-N_CONTROL_PARAMS = C_TWIST_COMPLIANCE + 1
+N_CONTROL_PARAMS = C_MODE_PERIOD + 1
 
 # vehicle fields of the model columns, in column order (``ratio`` / ``reflected_inertia``
 # are VehicleParams properties)
@@ -176,10 +177,16 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_LOCK_SLIP,               # rad/s, low-passed disc slip estimate (lock-up detection)
  X_OBS_ENGINE_DRIFT,        # N*m/s, estimated rate of d_e (ramp model)
  X_ENGINE_REF,              # rad/s, engine speed reference (drive-away ramp)
- X_PLAN_SIDE_ACCEL,         # rad/s^2, planned clutch-side acceleration (last step)
- X_PLAN_TORQUE_RATE,        # N*m/s, planned rate of the clutch torque
- ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 18)
-N_CONTROL_STATE = X_PLAN_TORQUE_RATE + 1
+ X_TERMINAL,                # flag: the terminal phase (clutch holds, engine closes the slip)
+ X_HOLD_TORQUE,             # N*m, clutch torque the terminal phase holds
+ X_HOLD_ACCEL,              # rad/s^2, clutch-side acceleration it gives (and the drive-away)
+ X_HOLD_START,              # N*m, clutch torque when the terminal phase began
+ X_HOLD_RATE,               # N*m/s, its rate then
+ X_HOLD_LOAD,               # N*m, T_L - d_c then
+ X_TERMINAL_TIME,           # s since the terminal phase began
+ X_TERMINAL_GAMMA,          # 1/s, decay rate of the terminal phase's exponential reference
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 24)
+N_CONTROL_STATE = X_TERMINAL_GAMMA + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -367,7 +374,9 @@ def _slip_reference(c, x, dt):
     (0: the paper's w_sl0 exp(-gamma t)), its clock at the governor's rate."""
     undershoot = c[C_SLIP_UNDERSHOOT]
     gamma = c[C_GAMMA]
-    if c[C_REFERENCE_SHAPE] == SHAPE_SMOOTH:
+    if x[X_TERMINAL] > 0.5:  # the terminal phase closes the slip exponentially, gently
+        gamma = x[X_TERMINAL_GAMMA]
+    elif c[C_REFERENCE_SHAPE] == SHAPE_SMOOTH:
         # the step response of three equal first-order lags: slope and curvature start at 0
         # (the clutch torque rises without a step of its rate), the tail decays as
         # (gamma t)^2 exp(-gamma t) (the clutch torque settles slowly onto T_L)
@@ -448,6 +457,20 @@ def _lagged(value, command, lag, dt):
 
 
 @kernel
+def _terminal_torque(c, x):
+    """The terminal phase's clutch torque (N*m) at ``X_TERMINAL_TIME``: from the start value
+    and rate to ``X_HOLD_TORQUE`` in one mode period (cubic Hermite; with the default hold,
+    T0 + R Tm / 2, the rate falls linearly), then the hold value."""
+    period = c[C_MODE_PERIOD]
+    if not period > 0.0 or x[X_TERMINAL_TIME] >= period:
+        return x[X_HOLD_TORQUE]
+    s = x[X_TERMINAL_TIME] / period
+    return ((2.0 * s ** 3 - 3.0 * s ** 2 + 1.0) * x[X_HOLD_START]
+            + (s ** 3 - 2.0 * s ** 2 + s) * period * x[X_HOLD_RATE]
+            + (3.0 * s ** 2 - 2.0 * s ** 3) * x[X_HOLD_TORQUE])
+
+
+@kernel
 def starting_sample(x):
     """The observer law has not taken a sample of this engagement yet."""
     return x[X_OBS_READY] < 0.5
@@ -467,10 +490,7 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     closing = 0.0
     if c[C_TERMINAL_SLIP] > 0.0 and not starting_sample(x):
         closing = min(max(1.0 - x[X_SLIP_REF] / c[C_TERMINAL_SLIP], 0.0), 1.0)
-    if x[X_LOCKED] > 0.5:
-        closing = 1.0
-    terminal = 1.0 + (c[C_TERMINAL_FACTOR] - 1.0) * closing
-    engine_bw = c[C_OBSERVER_ENGINE_BANDWIDTH] * terminal
+    engine_bw = c[C_OBSERVER_ENGINE_BANDWIDTH]
     driveline_bw = c[C_OBSERVER_DRIVELINE_BANDWIDTH]
     zeta = c[C_OBSERVER_DAMPING]
     drag_gain = c[C_ENGINE_DAMPING]
@@ -535,7 +555,6 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
 
     slip_ref, slip_ref_slope = _slip_reference(c, x, dt)
     hold = max(c[C_ENGINE_SPEED_REFERENCE], c[C_ENGINE_SPEED_MIN])
-    drive_away = c[C_DRIVE_AWAY_ACCELERATION]
     if starting:
         x[X_ENGINE_REF] = hold
     # a disc that stays on the engine speed for the dwell has stuck, whatever the
@@ -548,31 +567,20 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         if not locked_before:  # drive-away: the engine loop starts afresh at this speed
             x[X_ENGINE_REF] = max(engine_est, hold)
             pid_reset(x, X_ENGINE_PID)
-        x[X_ENGINE_REF] += drive_away * dt
-        engine_ref_rate = drive_away
-        closing = 1.0
+        x[X_ENGINE_REF] += x[X_HOLD_ACCEL] * dt
+        engine_ref_rate = x[X_HOLD_ACCEL]
     else:
-        # terminal phase: the reference follows the engine, which follows the clutch side
-        x[X_ENGINE_REF] = hold + closing * max(engine_est - hold, 0.0)
         engine_ref_rate = 0.0
     engine_ref = x[X_ENGINE_REF]
+    terminal = x[X_TERMINAL] > 0.5 and not locked
+    # the slip the loop closes: the rigid slip (mode-free) while the clutch closes it; the
+    # disc's own, measured, once the engine does (the engine cannot excite the disc)
+    if terminal:
+        slip = (1.0 - closing) * slip + closing * x[X_LOCK_SLIP]
 
-    # the plan's clutch torque rate (from the references alone: no noise, no loop): the disc
-    # runs ahead of the momentum speed by C_TWIST_COMPLIANCE times it, so the rigid slip
-    # must stay that much above the slip the disc is to have
-    follow_plan = 0.0 if locked else closing
-    plan = (1.0 - follow_plan) * -slip_ref_slope + follow_plan * drive_away
-    if dt > 0.0 and not starting:
-        rate = j1 * (plan - x[X_PLAN_SIDE_ACCEL]) / dt
-        x[X_PLAN_TORQUE_RATE] += dt / (c[C_CLUTCH_COMMAND_FILTER] + dt) * (
-            rate - x[X_PLAN_TORQUE_RATE])
-    x[X_PLAN_SIDE_ACCEL] = plan
-    twist = c[C_TWIST_COMPLIANCE] * x[X_PLAN_TORQUE_RATE]
-
-    v1_loop = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_est, dt,
-                       engine_ref_rate)
-    v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref + twist - slip, dt,
-                  slip_ref_slope)
+    v1 = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_est, dt,
+                  engine_ref_rate)
+    v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref - slip, dt, slip_ref_slope)
     if locked:
         v2 = 0.0
     load = _load_torque(c, (engine_est if locked else side_est) / ratio)
@@ -590,49 +598,78 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
                             - x[X_OBS_CLUTCH_INPUT] + engine_error) / je
     x[X_PREV_ENGINE_SPEED] = engine_speed
     deficit = _guard_deficit(c, x, engine_est, enabled)
-    guarded = x[X_STALL_GUARD] > 0.5
-    # who closes the slip: the clutch (decoupling, v1 from the engine loop) in the main
-    # phase; in the terminal phase the clutch torque settles onto T_L + J_1 * drive_away
-    # and the engine follows the clutch side's acceleration plus v2. The engine loop keeps
-    # priority near its minimum and while the guard acts.
-    margin = min(max((engine_est - c[C_ENGINE_SPEED_MIN]) / max(hold - c[C_ENGINE_SPEED_MIN],
-                                                                  1e-9), 0.0), 1.0)
-    follow = 0.0 if (locked or guarded or not enabled) else closing * margin
-    demand = load_eff + j1 * ((1.0 - follow) * (v1_loop - v2) + follow * drive_away)
-    # engine priority at its minimum torque too: an engine stronger than it is told (at its
-    # minimum and still too fast) is held by the clutch, which then closes the slip
-    demand = max(demand, c[C_ENGINE_TORQUE_MIN] - drag_eff - je * v1_loop)
+    if terminal:
+        # the clutch's torque goes from its value and rate at the start of the terminal
+        # phase to the hold value with a rate falling linearly over one period of the first
+        # driveline mode (that ramp of the rate does not excite the mode), then holds (the
+        # no-kill guard still cuts it in _clutch_limits)
+        x[X_TERMINAL_TIME] += dt
+        demand = _terminal_torque(c, x)
+    else:
+        demand = load_eff + j1 * (v1 - v2)
+        # engine priority at its minimum torque too: an engine stronger than it is told
+        # (at its minimum and still too fast) is held by the clutch, which closes the slip
+        demand = max(demand, c[C_ENGINE_TORQUE_MIN] - drag_eff - je * v1)
     if x[X_LOCK_TIMER] > 0.0 and not locked:  # stuck, it seems: do not let it break free
         demand = max(demand, x[X_CAPACITY])
-    limited = _clutch_limits(c, x, demand, v1_loop, drag_eff, deficit, dt, enabled)
-    # two low-pass stages: no step of the command reaches the light disc (J_c on the damper)
-    if starting or not dt > 0.0:
+    limited = _clutch_limits(c, x, demand, v1, drag_eff, deficit, dt, enabled)
+    at_floor = (demand < 0.0 and x[X_SLIP_REF] < 0.5 * x[X_SLIP_START]
+                and x[X_LOCK_TIMER] <= 0.0)
+    if (enabled and not locked and not x[X_TERMINAL] > 0.5 and dt > 0.0
+            and (x[X_SLIP_REF] < c[C_TERMINAL_SLIP] or at_floor)):
+        # the terminal phase begins (also early, at the clutch's floor once the slip is
+        # half closed: a clutch stronger than it is told cannot close the slip gently): the
+        # clutch settles and holds, at least at T_L + J_1 drive_away; the engine closes the
+        # slip
+        x[X_TERMINAL] = 1.0
+        x[X_TERMINAL_TIME] = 0.0
+        x[X_HOLD_START] = x[X_CLUTCH_FILTER_2]
+        x[X_HOLD_RATE] = (x[X_CLUTCH_FILTER_1] - x[X_CLUTCH_FILTER_2]) / max(
+            c[C_CLUTCH_COMMAND_FILTER], dt)
+        x[X_HOLD_LOAD] = load_eff
+        x[X_HOLD_TORQUE] = max(x[X_HOLD_START] + 0.5 * x[X_HOLD_RATE] * c[C_MODE_PERIOD],
+                               load_eff + j1 * c[C_DRIVE_AWAY_ACCELERATION], 0.0)
+        x[X_HOLD_ACCEL] = (x[X_HOLD_TORQUE] - load_eff) / j1
+        # from here the reference is (s + delta) exp(-gamma_t t) - delta with the rate
+        # gamma_t that continues its slope (at most gamma)
+        x[X_TERMINAL_GAMMA] = min(max(-slip_ref_slope / max(slip_ref + c[C_SLIP_UNDERSHOOT],
+                                                            1e-6), 0.1), c[C_GAMMA])
+        limited = _terminal_torque(c, x)
+        x[X_CAPACITY] = limited
+    # two low-pass stages: no step of the command reaches the light disc (J_c on the damper);
+    # the terminal phase's torque is smooth by construction and goes out as it is
+    if starting or not dt > 0.0 or (x[X_TERMINAL] > 0.5 and not locked):
         x[X_CLUTCH_FILTER_1] = limited
         x[X_CLUTCH_FILTER_2] = limited
     else:
-        share = dt / (c[C_CLUTCH_COMMAND_FILTER] / terminal + dt)
+        share = dt / (c[C_CLUTCH_COMMAND_FILTER] + dt)
         x[X_CLUTCH_FILTER_1] += share * (limited - x[X_CLUTCH_FILTER_1])
         x[X_CLUTCH_FILTER_2] += share * (x[X_CLUTCH_FILTER_1] - x[X_CLUTCH_FILTER_2])
     clutch_torque = x[X_CLUTCH_FILTER_2] if enabled else 0.0
-    # the clutch side is asked for (1 - f)(v1_loop - v2) + f drive_away, so the engine's
-    # acceleration that keeps d(slip)/dt = v2 is (1 - f) v1_loop + f (drive_away + v2)
-    side_rate = (1.0 - follow) * (v1_loop - v2) + follow * drive_away
-    if limited <= 0.0 and enabled and not locked and not guarded:
-        # the clutch at its floor transmits more than asked (a clutch stronger than it is
-        # told): the engine follows the clutch side so that the slip still closes as v2 asks
-        follow = margin
-        side_rate = (clutch_torque - load_eff) / j1
-    v1 = (1.0 - follow) * v1_loop + follow * (v2 + side_rate)
+    # the engine's acceleration: its own loop's (v1), or, in the terminal phase, the clutch
+    # side's (as planned: no noise) plus v2, so that d(slip)/dt = v2
+    terminal = x[X_TERMINAL] > 0.5 and not locked and enabled
+    if terminal:
+        side_rate = (clutch_torque - x[X_HOLD_LOAD]) / j1
+        v1 = v2 + side_rate
+    else:
+        side_rate = (limited - load_eff) / j1
     engine_torque, v1_applied = _engine_torque(c, x, clutch_torque, load_eff, v1, drag_eff)
+    if terminal and abs(v1_applied - v1) > 1e-9:
+        # the engine at a torque limit cannot close the slip alone: the clutch's hold
+        # moves (time constant HOLD_ADAPT) by the torque that makes up the missing slip rate
+        reduced = je * j1 / jt
+        x[X_HOLD_TORQUE] += dt / HOLD_ADAPT * reduced * (v1_applied - v1)
+        x[X_HOLD_TORQUE] = max(x[X_HOLD_TORQUE], 0.0)
 
     # anti-windup and governor on what the limits left (the filter is a delay, not a limit)
     slipping = enabled and not locked
-    v2_applied = v1_applied - ((1.0 - follow) * (limited - load_eff) / j1 + follow * side_rate)
-    if follow < 1e-12:
+    v2_applied = v1_applied - side_rate
+    if not terminal:
         pid_track(c, C_ENGINE_GAINS, x, X_ENGINE_PID, v1_applied)
     if slipping:
         pid_track(c, C_SLIP_GAINS, x, X_SLIP_PID, v2_applied)
-    if slipping and abs(limited - demand) > 1e-9 and abs(v2) > 1e-9:
+    if slipping and not terminal and abs(limited - demand) > 1e-9 and abs(v2) > 1e-9:
         x[X_REFERENCE_RATE] = min(max(v2_applied / v2, 0.0), 1.0)
     else:
         x[X_REFERENCE_RATE] = 1.0
@@ -695,15 +732,24 @@ def control_reset_batch(x, u):
         control_reset(x[r], u[r])
 
 
-def twist_compliance(vehicle: VehicleParams) -> float:
-    """How far the disc runs ahead of the clutch side's momentum speed per N*m/s of clutch
-    torque rate, rad/(N*m), below the first mode: the damper and the driveshaft in series
-    (1/k_1 + i^2/k_2) wind up by the torque they carry, which is T_cl but for the share
-    accelerating the light disc and gearbox, (1 - w) with w = (J_c + J_g)/J_1, and the
-    momentum speed weighs the disc's side with 1 - w again."""
-    share = 1.0 - (vehicle.clutch_inertia + vehicle.gearbox_inertia) / vehicle.reflected_inertia
-    return share * share * (1.0 / vehicle.damper_stiffness
-                            + vehicle.ratio ** 2 / vehicle.driveshaft_stiffness)
+def first_mode_period(vehicle: VehicleParams) -> float:
+    """Period (s) of the first mode of the slipping driveline of SPEC §2 (the clutch side:
+    disc, damper, gearbox, driveshaft, wheels; the clutch torque an input), from the
+    eigenvalues of its linearisation (7.38 Hz, 0.136 s with the defaults)."""
+    v = vehicle
+    jw = v.mass * v.wheel_radius ** 2 + v.wheel_inertia
+    jc, jg, k1, c1, k2, c2, i = (v.clutch_inertia, v.gearbox_inertia, v.damper_stiffness,
+                                 v.damper_damping, v.driveshaft_stiffness,
+                                 v.driveshaft_damping, v.ratio)
+    # states: disc speed, damper twist, gearbox speed, driveshaft twist, wheel speed
+    a = np.array([
+        [-c1 / jc, -k1 / jc, c1 / jc, 0.0, 0.0],
+        [1.0, 0.0, -1.0, 0.0, 0.0],
+        [c1 / jg, k1 / jg, -(c1 + c2 / i ** 2) / jg, -k2 / (i * jg), c2 / (i * jg)],
+        [0.0, 0.0, 1.0 / i, 0.0, -1.0],
+        [0.0, 0.0, c2 / (i * jw), k2 / jw, -c2 / jw]])
+    modes = [abs(e.imag) for e in np.linalg.eigvals(a) if abs(e.imag) > 1e-9]
+    return float(2.0 * np.pi / min(modes)) if modes else 0.0
 
 
 @dataclass(frozen=True)
@@ -842,7 +888,7 @@ class DecouplingController:
             self.params[:, column] = stacked(vehicles, name)
         self.params[:, C_CLUTCH_SIDE_WEIGHT] = [
             (v.clutch_inertia + v.gearbox_inertia) / v.reflected_inertia for v in vehicles]
-        self.params[:, C_TWIST_COMPLIANCE] = [twist_compliance(v) for v in vehicles]
+        self.params[:, C_MODE_PERIOD] = [first_mode_period(v) for v in vehicles]
         self._road = {name: stacked(vehicles, name) for name in ROAD_FIELDS}
         self.settings = settings
         self.engine_pid = Pid(engine_gains, self.shape,
