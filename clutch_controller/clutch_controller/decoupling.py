@@ -615,8 +615,9 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     limited = _clutch_limits(c, x, demand, v1, drag_eff, deficit, dt, enabled)
     at_floor = (demand < 0.0 and x[X_SLIP_REF] < 0.5 * x[X_SLIP_START]
                 and x[X_LOCK_TIMER] <= 0.0)
+    closing_fast = x[X_LOCK_SLIP] < c[C_TERMINAL_SLIP] and x[X_SLIP_REF] < 0.5 * x[X_SLIP_START]
     if (enabled and not locked and not x[X_TERMINAL] > 0.5 and dt > 0.0
-            and (x[X_SLIP_REF] < c[C_TERMINAL_SLIP] or at_floor)):
+            and (x[X_SLIP_REF] < c[C_TERMINAL_SLIP] or closing_fast or at_floor)):
         # the terminal phase begins (also early, at the clutch's floor once the slip is
         # half closed: a clutch stronger than it is told cannot close the slip gently): the
         # clutch settles and holds, at least at T_L + J_1 drive_away; the engine closes the
@@ -669,7 +670,9 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         pid_track(c, C_ENGINE_GAINS, x, X_ENGINE_PID, v1_applied)
     if slipping:
         pid_track(c, C_SLIP_GAINS, x, X_SLIP_PID, v2_applied)
-    if slipping and not terminal and abs(limited - demand) > 1e-9 and abs(v2) > 1e-9:
+    # the reference waits only for a clutch held back (rise rate, engine priority, guard):
+    # a clutch at its floor closes the slip faster than asked, not slower
+    if slipping and not terminal and demand - limited > 1e-9 and v2 < -1e-9:
         x[X_REFERENCE_RATE] = min(max(v2_applied / v2, 0.0), 1.0)
     else:
         x[X_REFERENCE_RATE] = 1.0
