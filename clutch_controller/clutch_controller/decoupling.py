@@ -81,6 +81,7 @@ LOCK_REFERENCE_FACTOR = 10.0
 ENGINE_RATE_FILTER = 0.02  # s, low-pass on the engine acceleration the stall guard uses
 STALL_GUARD_GAIN = 0.1     # fraction of the torque deficit taken off per control step
 HOLD_ADAPT = 0.1           # s, how fast the terminal hold takes over what the engine cannot
+TERMINAL_LOOKAHEAD = 0.3   # s: the terminal phase begins when the disc's slip would be in range
 
 CONTROL_LAWS = ("decoupling", "disturbance_observer")
 LAW_DECOUPLING, LAW_DISTURBANCE_OBSERVER = range(len(CONTROL_LAWS))
@@ -185,8 +186,9 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_HOLD_LOAD,               # N*m, T_L - d_c then
  X_TERMINAL_TIME,           # s since the terminal phase began
  X_TERMINAL_GAMMA,          # 1/s, decay rate of the terminal phase's exponential reference
- ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 24)
-N_CONTROL_STATE = X_TERMINAL_GAMMA + 1
+ X_LOCK_SLIP_RATE,          # rad/s^2, low-passed rate of X_LOCK_SLIP
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 25)
+N_CONTROL_STATE = X_LOCK_SLIP_RATE + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -534,8 +536,11 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
             _observer_step(x, X_OBS_ENGINE_SPEED, X_OBS_ENGINE_DISTURBANCE,
                            X_OBS_ENGINE_DRIFT, engine_mean - drag_before - clutch_mean, je,
                            engine_bw, zeta, c[C_OBSERVER_RAMP] > 0.5, engine_speed, dt, True)
+        before = x[X_LOCK_SLIP]
         x[X_LOCK_SLIP] += dt / (c[C_OBSERVER_SLIP_FILTER] + dt) * (
             x[X_OBS_ENGINE_SPEED] - clutch_speed - x[X_LOCK_SLIP])
+        x[X_LOCK_SLIP_RATE] += dt / (TERMINAL_LOOKAHEAD + dt) * (
+            (x[X_LOCK_SLIP] - before) / dt - x[X_LOCK_SLIP_RATE])
     if engine_bw <= 0.0:  # observer off: the measurement, no estimate
         x[X_OBS_ENGINE_SPEED] = engine_speed
         x[X_OBS_ENGINE_DISTURBANCE] = 0.0
@@ -615,7 +620,9 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     limited = _clutch_limits(c, x, demand, v1, drag_eff, deficit, dt, enabled)
     at_floor = (demand < 0.0 and x[X_SLIP_REF] < 0.5 * x[X_SLIP_START]
                 and x[X_LOCK_TIMER] <= 0.0)
-    closing_fast = x[X_LOCK_SLIP] < c[C_TERMINAL_SLIP] and x[X_SLIP_REF] < 0.5 * x[X_SLIP_START]
+    # the disc's slip (measured) would be inside the terminal range soon: it runs ahead
+    closing_fast = (x[X_LOCK_SLIP] + TERMINAL_LOOKAHEAD * min(x[X_LOCK_SLIP_RATE], 0.0)
+                    < c[C_TERMINAL_SLIP] and x[X_SLIP_REF] < 0.5 * x[X_SLIP_START])
     if (enabled and not locked and not x[X_TERMINAL] > 0.5 and dt > 0.0
             and (x[X_SLIP_REF] < c[C_TERMINAL_SLIP] or closing_fast or at_floor)):
         # the terminal phase begins (also early, at the clutch's floor once the slip is
@@ -628,8 +635,13 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         x[X_HOLD_RATE] = (x[X_CLUTCH_FILTER_1] - x[X_CLUTCH_FILTER_2]) / max(
             c[C_CLUTCH_COMMAND_FILTER], dt)
         x[X_HOLD_LOAD] = load_eff
-        x[X_HOLD_TORQUE] = max(x[X_HOLD_START] + 0.5 * x[X_HOLD_RATE] * c[C_MODE_PERIOD],
-                               load_eff + j1 * c[C_DRIVE_AWAY_ACCELERATION], 0.0)
+        # the hold: where the torque's rate, falling linearly over the mode period, ends,
+        # kept to a clutch-side acceleration within [1/2, 2] drive_away (the engine and the
+        # car go on at it after lock-up)
+        drive_away = c[C_DRIVE_AWAY_ACCELERATION]
+        x[X_HOLD_TORQUE] = max(min(x[X_HOLD_START] + 0.5 * x[X_HOLD_RATE] * c[C_MODE_PERIOD],
+                                   load_eff + 5.0 * j1 * drive_away),
+                               load_eff + 0.5 * j1 * drive_away, 0.0)
         x[X_HOLD_ACCEL] = (x[X_HOLD_TORQUE] - load_eff) / j1
         # from here the reference is (s + delta) exp(-gamma_t t) - delta with the rate
         # gamma_t that continues its slope (at most gamma)

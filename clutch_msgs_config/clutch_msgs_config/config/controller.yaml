@@ -4,16 +4,16 @@
 clutch_controller:
   ros__parameters:
     law: disturbance_observer
-    engine_pid: {p: 5.0, i: 9.0, d: 0.0, i_clamp_min: -200.0, i_clamp_max: 200.0,
+    engine_pid: {p: 8.0, i: 16.0, d: 0.0, i_clamp_min: -200.0, i_clamp_max: 200.0,
                  u_clamp_min: -1000.0, u_clamp_max: 1000.0,
                  antiwindup_strategy: conditional_integration,
                  tracking_time_constant: 0.05, d_filter_time_constant: 0.005}
-    slip_pid: {p: 6.0, i: 9.0, d: 0.0, i_clamp_min: -500.0, i_clamp_max: 500.0,
+    slip_pid: {p: 9.0, i: 16.0, d: 0.0, i_clamp_min: -500.0, i_clamp_max: 500.0,
                u_clamp_min: -2000.0, u_clamp_max: 2000.0,
                antiwindup_strategy: conditional_integration,
                tracking_time_constant: 0.05, d_filter_time_constant: 0.005}
     observer:
-      engine_bandwidth: 20.0       # rad/s
+      engine_bandwidth: 40.0       # rad/s
       driveline_bandwidth: 5.0     # rad/s
       damping: 0.7
       ramp: true
@@ -22,12 +22,11 @@ clutch_controller:
       clutch_command_filter: 0.01  # s, each of two stages
       slip_filter: 0.02            # s
       terminal_slip: 5.0           # rad/s
-      terminal_factor: 0.2
     slip_reference: {shape: smooth, gamma: 6.4, undershoot: 0.5, feedforward: true}
     engine_speed_reference: 100.0  # rad/s
     engine_speed_min: 90.0         # rad/s
     engine_drag_compensation: true
-    drive_away_acceleration: 10.0  # rad/s^2
+    drive_away_acceleration: 20.0  # rad/s^2
     lock_slip_threshold: 0.15      # rad/s
     lock_dwell: 0.05               # s
     clutch_rate_max: 300.0         # N*m/s
