@@ -82,6 +82,8 @@ ENGINE_RATE_FILTER = 0.02  # s, low-pass on the engine acceleration the stall gu
 STALL_GUARD_GAIN = 0.1     # fraction of the torque deficit taken off per control step
 HOLD_ADAPT = 0.1           # s, how fast the terminal hold takes over what the engine cannot
 TERMINAL_LOOKAHEAD = 0.3   # s: the terminal phase begins when the disc's slip would be in range
+HOLD_ACCEL_MIN, HOLD_ACCEL_MAX = 0.5, 5.0  # the terminal hold's clutch-side acceleration range
+DRIVE_AWAY_FADE = 1.0      # s, after lock-up the drive-away acceleration fades with this
 
 CONTROL_LAWS = ("decoupling", "disturbance_observer")
 LAW_DECOUPLING, LAW_DISTURBANCE_OBSERVER = range(len(CONTROL_LAWS))
@@ -119,24 +121,25 @@ SHAPE_EXPONENTIAL, SHAPE_SMOOTH = range(len(REFERENCE_SHAPES))
  ) = range(25)
 C_ENGINE_GAINS = 25                        # pid gain block of the engine-speed loop
 C_SLIP_GAINS = C_ENGINE_GAINS + N_GAINS    # pid gain block of the slip loop
-# appended for the disturbance-observer law (and the reference / lock settings both use)
-(C_CLUTCH_SIDE_WEIGHT,        # (J_c + J_g) / J_1: share of the disc in the clutch side's momentum
- C_OBSERVER_ENGINE_BANDWIDTH,  # rad/s, engine-side observer (0: the disturbance is not estimated)
- C_OBSERVER_DRIVELINE_BANDWIDTH,  # rad/s, whole-driveline observer (0: not estimated)
- C_OBSERVER_DAMPING,          # 1, damping ratio of both observers' error dynamics
- C_SLIP_UNDERSHOOT,           # rad/s, the slip reference decays towards -undershoot
+# appended: the settings of the disturbance-observer law (the slip reference's shape and
+# undershoot and the lock-up dwell are the paper law's too; their defaults keep it as it was)
+(C_SLIP_UNDERSHOOT,           # rad/s, the slip reference decays towards -undershoot
  C_LOCK_DWELL,                # s the slip must stay inside the lock band before lock-up
- C_OBSERVER_SLIP_FILTER,      # s, low-pass on the disc's deviation from the momentum speed
- C_CLUTCH_COMMAND_FILTER,     # s, time constant of each of two low-pass stages on T_cl
  C_REFERENCE_SHAPE,           # index into REFERENCE_SHAPES
+ C_OBSERVER_ENGINE_BANDWIDTH,  # rad/s, engine observer (0: off)
+ C_OBSERVER_DRIVELINE_BANDWIDTH,  # rad/s, whole-driveline observer (0: off)
+ C_OBSERVER_DAMPING,          # 1, damping ratio of the observers' error dynamics
+ C_OBSERVER_RAMP,             # flag: the engine observer also estimates its error's rate
  C_OBSERVER_ENGINE_LAG,       # s, engine torque lag the observers assume
  C_OBSERVER_CLUTCH_LAG,       # s, clutch actuator lag the observers assume
- C_OBSERVER_RAMP,             # flag: the observers also estimate the disturbances' rates
- C_DRIVE_AWAY_ACCELERATION,   # rad/s^2, engine acceleration the reference reaches at lock-up
- C_TERMINAL_SLIP,             # rad/s, slip reference below which the terminal phase begins
- C_TERMINAL_FACTOR,           # 1, observer bandwidths times this at the end (filter over it)
- C_MODE_PERIOD,               # s, period of the slipping driveline's first mode (the model's)
- ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 16)
+ C_CLUTCH_COMMAND_FILTER,     # s, time constant of each of two low-pass stages on T_cl
+ C_OBSERVER_SLIP_FILTER,      # s, low-pass on the measured disc slip (lock-up, terminal phase)
+ C_TERMINAL_SLIP,             # rad/s, slip below which the terminal phase begins (0: never)
+ C_DRIVE_AWAY_ACCELERATION,   # rad/s^2, clutch-side acceleration the terminal hold aims at
+ # the controller's model, derived from the vehicle (not settings)
+ C_CLUTCH_SIDE_WEIGHT,        # 1, (J_c + J_g) / J_1: the disc's share of the clutch side
+ C_MODE_PERIOD,               # s, period of the slipping driveline's first mode
+ ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 15)
 N_CONTROL_PARAMS = C_MODE_PERIOD + 1
 
 # vehicle fields of the model columns, in column order (``ratio`` / ``reflected_inertia``
@@ -161,34 +164,35 @@ MODEL_FIELDS = ("engine_inertia", "reflected_inertia", "engine_damping", "ratio"
  ) = range(11)
 X_ENGINE_PID = 11                          # pid state block of the engine-speed loop
 X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
-# appended for the disturbance-observer law
-(X_OBS_ENGINE_SPEED,        # rad/s, estimated engine speed
- X_OBS_ENGINE_DISTURBANCE,  # N*m, estimated lumped engine-side torque error d_e
- X_OBS_DRIVELINE_SPEED,     # rad/s, estimated speed of the driveline's momentum
+# appended: the disturbance-observer law's state (X_LOCK_TIMER, X_NO_KILL_LIMIT,
+# X_REF_CLOCK and X_SLIP_START serve the paper law too)
+(X_LOCK_TIMER,              # s the slip has stayed inside the lock band
+ X_NO_KILL_LIMIT,           # code: why the engine is below engine_speed_min (NO_KILL_*)
+ X_REF_CLOCK,               # s, the reference's clock (runs at the governor's rate)
+ X_SLIP_START,              # rad/s, slip when the engagement started
+ X_OBS_READY,               # flag: the observers have been started
+ X_OBS_ENGINE_SPEED,        # rad/s, estimated engine speed
+ X_OBS_ENGINE_DISTURBANCE,  # N*m, estimated engine-side torque error d_e
+ X_OBS_ENGINE_DRIFT,        # N*m/s, estimated rate of d_e (ramp model)
+ X_OBS_DRIVELINE_SPEED,     # rad/s, estimated momentum speed of the whole driveline
  X_OBS_DRIVELINE_DISTURBANCE,  # N*m, estimated torque error S of the whole driveline
  X_OBS_ENGINE_INPUT,        # N*m, produced engine torque as the observers model it
  X_OBS_CLUTCH_INPUT,        # N*m, applied clutch capacity as the observers model it
- X_OBS_READY,               # flag: the observers have been started
- X_LOCK_TIMER,              # s the slip has stayed inside the lock band
- X_NO_KILL_LIMIT,           # code: why the engine is below engine_speed_min (NO_KILL_*)
  X_CLUTCH_FILTER_1,         # N*m, first low-pass stage of the clutch command
  X_CLUTCH_FILTER_2,         # N*m, second stage: the command sent
- X_REF_CLOCK,               # s, the reference's clock (runs at the governor's rate)
- X_SLIP_START,              # rad/s, slip when the engagement started
- X_LOCK_SLIP,               # rad/s, low-passed disc slip estimate (lock-up detection)
- X_OBS_ENGINE_DRIFT,        # N*m/s, estimated rate of d_e (ramp model)
- X_ENGINE_REF,              # rad/s, engine speed reference (drive-away ramp)
+ X_LOCK_SLIP,               # rad/s, low-passed measured disc slip
+ X_LOCK_SLIP_RATE,          # rad/s^2, low-passed rate of X_LOCK_SLIP
+ X_ENGINE_REF,              # rad/s, engine speed reference (drive-away after lock-up)
  X_TERMINAL,                # flag: the terminal phase (clutch holds, engine closes the slip)
- X_HOLD_TORQUE,             # N*m, clutch torque the terminal phase holds
- X_HOLD_ACCEL,              # rad/s^2, clutch-side acceleration it gives (and the drive-away)
+ X_TERMINAL_TIME,           # s since the terminal phase began
+ X_TERMINAL_GAMMA,          # 1/s, decay rate of the terminal phase's exponential reference
  X_HOLD_START,              # N*m, clutch torque when the terminal phase began
  X_HOLD_RATE,               # N*m/s, its rate then
  X_HOLD_LOAD,               # N*m, T_L - d_c then
- X_TERMINAL_TIME,           # s since the terminal phase began
- X_TERMINAL_GAMMA,          # 1/s, decay rate of the terminal phase's exponential reference
- X_LOCK_SLIP_RATE,          # rad/s^2, low-passed rate of X_LOCK_SLIP
+ X_HOLD_TORQUE,             # N*m, clutch torque the terminal phase holds
+ X_HOLD_ACCEL,              # rad/s^2, clutch-side acceleration it gives (and the drive-away)
  ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 25)
-N_CONTROL_STATE = X_LOCK_SLIP_RATE + 1
+N_CONTROL_STATE = X_HOLD_ACCEL + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -241,7 +245,7 @@ def control_reset(x, u):
     slip. The refused/ignored counters stay."""
     for i in range(X_REJECTED):
         x[i] = 0.0
-    for i in range(X_OBS_ENGINE_SPEED, N_CONTROL_STATE):
+    for i in range(X_LOCK_TIMER, N_CONTROL_STATE):
         x[i] = 0.0
     x[X_REFERENCE_RATE] = 1.0
     pid_reset(x, X_ENGINE_PID)
@@ -572,6 +576,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         if not locked_before:  # drive-away: the engine loop starts afresh at this speed
             x[X_ENGINE_REF] = max(engine_est, hold)
             pid_reset(x, X_ENGINE_PID)
+        # the drive-away: the acceleration of lock-up, fading (the engine speed then holds)
+        x[X_HOLD_ACCEL] *= math.exp(-dt / DRIVE_AWAY_FADE)
         x[X_ENGINE_REF] += x[X_HOLD_ACCEL] * dt
         engine_ref_rate = x[X_HOLD_ACCEL]
     else:
@@ -636,12 +642,12 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
             c[C_CLUTCH_COMMAND_FILTER], dt)
         x[X_HOLD_LOAD] = load_eff
         # the hold: where the torque's rate, falling linearly over the mode period, ends,
-        # kept to a clutch-side acceleration within [1/2, 2] drive_away (the engine and the
-        # car go on at it after lock-up)
+        # kept to a clutch-side acceleration within [HOLD_ACCEL_MIN, HOLD_ACCEL_MAX] times
+        # drive_away (the engine and the car go on at it after lock-up, fading)
         drive_away = c[C_DRIVE_AWAY_ACCELERATION]
         x[X_HOLD_TORQUE] = max(min(x[X_HOLD_START] + 0.5 * x[X_HOLD_RATE] * c[C_MODE_PERIOD],
-                                   load_eff + 5.0 * j1 * drive_away),
-                               load_eff + 0.5 * j1 * drive_away, 0.0)
+                                   load_eff + HOLD_ACCEL_MAX * j1 * drive_away),
+                               load_eff + HOLD_ACCEL_MIN * j1 * drive_away, 0.0)
         x[X_HOLD_ACCEL] = (x[X_HOLD_TORQUE] - load_eff) / j1
         # from here the reference is (s + delta) exp(-gamma_t t) - delta with the rate
         # gamma_t that continues its slope (at most gamma)
@@ -795,7 +801,6 @@ class Settings:
     observer_ramp: Any = False            # estimate the disturbances' rates too
     drive_away_acceleration: Any = 0.0    # rad/s^2
     terminal_slip: Any = 0.0              # rad/s (0: no terminal phase)
-    terminal_factor: Any = 1.0            # 1
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> Settings:
@@ -810,8 +815,7 @@ class Settings:
                 "observer_engine_lag": "observer.engine_lag",
                 "observer_clutch_lag": "observer.clutch_lag",
                 "observer_ramp": "observer.ramp",
-                "terminal_slip": "observer.terminal_slip",
-                "terminal_factor": "observer.terminal_factor"}
+                "terminal_slip": "observer.terminal_slip"}
         kwargs = {}
         for name in cls.__dataclass_fields__:
             key = keys.get(name, name)
@@ -857,7 +861,6 @@ _SETTING_COLUMNS = {
     "observer_engine_lag": C_OBSERVER_ENGINE_LAG,
     "observer_clutch_lag": C_OBSERVER_CLUTCH_LAG, "observer_ramp": C_OBSERVER_RAMP,
     "drive_away_acceleration": C_DRIVE_AWAY_ACCELERATION, "terminal_slip": C_TERMINAL_SLIP,
-    "terminal_factor": C_TERMINAL_FACTOR,
 }
 
 

@@ -262,86 +262,89 @@ def _pid_specs(prefix: str, p: float, i: float, d: float, u_max: float,
     )
 
 
-# Gains: paper section V (engine 0.875/0.012/0.017, slip 1.52/0.0085/0.018).
+# Defaults: the disturbance-observer law of docs/robustness.md (config/controller.yaml says
+# the same). The paper's controller (section V: engine 0.875/0.012/0.017, slip
+# 1.52/0.0085/0.018, gamma 5) is the preset config/paper.yaml.
+OBSERVER_LAW = "disturbance_observer: "
 CONTROLLER: tuple[ParamSpec, ...] = (
-    *_pid_specs("engine_pid", 0.875, 0.012, 0.017, 1000.0, 200.0, "engine-speed loop v1"),
-    *_pid_specs("slip_pid", 1.52, 0.0085, 0.018, 2000.0, 500.0, "slip-speed loop v2"),
-    _spec("slip_reference.gamma", 5.0, "decay rate of the slip reference "
-          "slip0*exp(-gamma*t)", "1/s", min=0.01, max=100.0),
+    _spec("law", "disturbance_observer", "control law: decoupling (the paper's, on the "
+          "measured speeds and the model torques) or disturbance_observer (the same "
+          "decoupling on observer estimates of the speeds and of the engine-side and "
+          "whole-driveline torque errors, with a terminal phase in which the engine closes "
+          "the slip); acts at the next sample, a switch to the observer law starts its "
+          "observers from the measured speeds", choices=("decoupling", "disturbance_observer")),
+    *_pid_specs("engine_pid", 8.0, 16.0, 0.0, 1000.0, 200.0, "engine-speed loop v1"),
+    *_pid_specs("slip_pid", 9.0, 16.0, 0.0, 2000.0, 500.0, "slip-speed loop v2"),
+    _spec("slip_reference.shape", "smooth", "exponential: the paper's (slip0 + undershoot) "
+          "exp(-gamma t) - undershoot; smooth: (slip0 + undershoot) exp(-gamma t) (1 + gamma t "
+          "+ (gamma t)^2/2) - undershoot, the step response of three equal lags (its slope and "
+          "curvature start at 0: the clutch torque rises without a step of its rate)",
+          choices=("exponential", "smooth")),
+    _spec("slip_reference.gamma", 6.4, "decay rate gamma of the slip reference", "1/s",
+          min=0.01, max=100.0),
+    _spec("slip_reference.undershoot", 0.5, "the slip reference decays towards -undershoot, "
+          "so it crosses 0 in finite time (0: the paper's slip0 exp(-gamma t), which only "
+          "approaches it)", "rad/s", min=0.0, max=50.0),
     _spec("slip_reference.feedforward", True, "add the reference slope to v2"),
     _spec("engine_speed_reference", 100.0, "engine speed to hold during the engagement",
           "rad/s", min=0.0, max=1000.0),
     _spec("engine_speed_min", 90.0, "lower limit of the engine-speed command (no-kill)",
           "rad/s", min=0.0, max=1000.0),
-    _spec("drive_away_acceleration", 0.0, "disturbance_observer: the engine speed reference "
-          "rises as the slip closes, at this rate when the slip reference reaches 0 and after "
-          "lock-up (the engine and the car accelerate together through lock-up; 0: hold "
-          "engine_speed_reference, as the paper)", "rad/s^2", min=0.0, max=200.0),
     _spec("engine_drag_compensation", True, "add the model's engine friction b_e*omega_e "
           "to T_e"),
-    _spec("lock_slip_threshold", 0.3, "|slip| below which the controller treats the clutch as "
-          "locked and clamps it", "rad/s", min=1e-4, max=50.0),
-    _spec("clutch_rate_max", 120.0, "rise rate limit of the capacity while slipping (actuator "
+    _spec("lock_slip_threshold", 0.15, "|slip| below which the controller treats the clutch "
+          "as stuck (lock_dwell long: locked, then it clamps it)", "rad/s", min=1e-4,
+          max=50.0),
+    _spec("lock_dwell", 0.05, "the slip must stay below lock_slip_threshold this long before "
+          "the controller declares lock-up and clamps the clutch (0: at once)", "s",
+          min=0.0, max=1.0),
+    _spec("clutch_rate_max", 300.0, "rise rate limit of the capacity while slipping (actuator "
           "rate; a faster rise kicks the 7-8 Hz driveline mode)", "N*m/s", min=1.0, max=1e6),
     _spec("clamp_rate", 500.0, "capacity ramp after lock-up, towards clutch_torque_max",
           "N*m/s", min=1.0, max=1e6),
-    _spec("feedback_timeout", 0.1, "feedback older than this makes the controller command "
-          "safe torques (0: off)", "s", min=0.0, max=10.0),
     _spec("stall_guard_horizon", 0.1, "no-kill guard: if the engine speed, extrapolated this "
           "far ahead, falls below engine_speed_min, the clutch torque is cut so the engine "
           "can recover (0: off)", "s", min=0.0, max=2.0),
+    _spec("observer.engine_bandwidth", 40.0, OBSERVER_LAW + "bandwidth w_o of the engine "
+          "observer (engine speed and its torque error d_e, which a clutch torque error "
+          "enters first; 0: off, the measured speed, no estimate)", "rad/s", min=0.0,
+          max=200.0),
+    _spec("observer.driveline_bandwidth", 5.0, OBSERVER_LAW + "bandwidth of the observer "
+          "of the whole driveline's momentum speed (J_e w_e + J_1 w_cs)/(J_e + J_1) and its "
+          "torque error S; the clutch side's error is S - d_e (0: off, S = 0)", "rad/s",
+          min=0.0, max=200.0),
+    _spec("observer.damping", 0.7, OBSERVER_LAW + "damping ratio zeta of the observers' "
+          "error dynamics", "1", min=0.1, max=5.0),
+    _spec("observer.ramp", True, OBSERVER_LAW + "the engine observer also estimates the rate "
+          "of d_e, so an error growing with the clutch torque (a friction error) is tracked "
+          "without lag; error dynamics (s + w_o)(s^2 + 2 zeta w_o s + w_o^2)"),
+    _spec("observer.engine_lag", 0.025, OBSERVER_LAW + "first-order lag from the engine "
+          "torque command to the produced torque that the observers assume", "s", min=0.0,
+          max=1.0),
+    _spec("observer.clutch_lag", 0.025, OBSERVER_LAW + "first-order lag from the clutch "
+          "command to the applied capacity that the observers assume", "s", min=0.0,
+          max=1.0),
+    _spec("observer.clutch_command_filter", 0.01, OBSERVER_LAW + "time constant of each of "
+          "two low-pass stages on the clutch capacity command (0: none)", "s", min=0.0,
+          max=0.2),
+    _spec("observer.slip_filter", 0.02, OBSERVER_LAW + "time constant of the low-pass on "
+          "the disc slip (estimated engine speed minus measured disc speed) that lock-up is "
+          "judged on and the terminal phase closes", "s", min=0.0, max=1.0),
+    _spec("observer.terminal_slip", 5.0, OBSERVER_LAW + "the terminal phase begins when the "
+          "slip reference, or the measured disc slip 0.3 s ahead, is below this (or the "
+          "clutch is at its floor with the slip half closed): the clutch torque settles "
+          "within one period of the first driveline mode and holds, the engine closes the "
+          "slip on the measured disc slip (0: never)", "rad/s", min=0.0, max=1000.0),
+    _spec("drive_away_acceleration", 20.0, OBSERVER_LAW + "the clutch-side acceleration the "
+          "terminal hold aims at, kept within [0.5, 5] times this; the engine and the car go "
+          "on at that acceleration through lock-up, fading with a 1 s time constant after it",
+          "rad/s^2", min=0.0, max=200.0),
+    _spec("feedback_timeout", 0.1, "feedback older than this makes the controller command "
+          "safe torques (0: off)", "s", min=0.0, max=10.0),
     _spec("frozen_feedback_timeout", 0.5, "bit-identical speeds for this long, while the "
           "plant reports torque on a slipping clutch, count as stale feedback (a frozen "
           "sensor; 0: off)", "s", min=0.0, max=10.0),
     _spec("enabled", True, "false: command the clutch open and the engine to hold"),
-    _spec("law", "disturbance_observer", "control law: decoupling (the paper's, on the "
-          "measured speeds and the model torques) or disturbance_observer (the same "
-          "decoupling on observer estimates of the speeds and of the engine- and clutch-side "
-          "torque errors); a change acts at the next sample, a switch to the observer law "
-          "starts its observers from the measured speeds",
-          choices=("decoupling", "disturbance_observer")),
-    _spec("observer.engine_bandwidth", 20.0, "disturbance_observer: bandwidth w_o of the "
-          "engine-side observer (speed and lumped torque error d_e; 0: off, the measured "
-          "speed is used)", "rad/s", min=0.0, max=200.0),
-    _spec("observer.driveline_bandwidth", 5.0, "disturbance_observer: bandwidth of the "
-          "observer of the whole driveline's momentum speed (its lumped torque error S; the "
-          "clutch side's is S - d_e; 0: off, S = 0)", "rad/s", min=0.0, max=200.0),
-    _spec("observer.damping", 0.7, "disturbance_observer: damping ratio of both observers' "
-          "error dynamics", "1", min=0.1, max=5.0),
-    _spec("observer.slip_filter", 0.02, "disturbance_observer: time constant of the "
-          "low-pass on the disc slip (estimated engine speed minus measured disc speed) that "
-          "lock-up is judged on", "s", min=0.0, max=1.0),
-    _spec("observer.engine_lag", 0.0, "disturbance_observer: first-order lag from the engine "
-          "torque command to the produced torque that the observers assume", "s", min=0.0,
-          max=1.0),
-    _spec("observer.clutch_lag", 0.0, "disturbance_observer: first-order lag from the clutch "
-          "command to the applied capacity that the observers assume", "s", min=0.0,
-          max=1.0),
-    _spec("observer.ramp", False, "disturbance_observer: model the engine-side torque error "
-          "as a ramp (its rate is estimated too, so an error that grows with the clutch "
-          "torque, a friction error, is tracked without lag) instead of a constant"),
-    _spec("observer.terminal_slip", 0.0, "disturbance_observer: below this slip reference "
-          "the terminal phase begins: the observer bandwidths move linearly (in the slip "
-          "reference) to terminal_factor times their values at 0 slip and the command filter "
-          "to its time constant over terminal_factor (0: no terminal phase)", "rad/s",
-          min=0.0, max=1000.0),
-    _spec("observer.terminal_factor", 1.0, "disturbance_observer: bandwidth factor of the "
-          "terminal phase", "1", min=0.05, max=1.0),
-    _spec("observer.clutch_command_filter", 0.0, "disturbance_observer: time constant of "
-          "each of two low-pass stages on the clutch capacity command (0: none)", "s",
-          min=0.0, max=0.2),
-    _spec("slip_reference.shape", "exponential", "exponential: the paper's (slip0 + "
-          "undershoot) exp(-gamma t) - undershoot; smooth: (slip0 + undershoot) exp(-gamma t) "
-          "(1 + gamma t + (gamma t)^2 / 2) - undershoot, the step response of three equal "
-          "lags (slope and curvature 0 at the start, no step of the clutch torque's rate)",
-          choices=("exponential", "smooth")),
-    _spec("slip_reference.undershoot", 0.0, "the slip reference decays towards -undershoot, "
-          "(slip0 + undershoot) exp(-gamma t) - undershoot, so it reaches 0 in finite time "
-          "with the slope -gamma * undershoot (0: the paper's slip0 exp(-gamma t))", "rad/s",
-          min=0.0, max=50.0),
-    _spec("lock_dwell", 0.0, "the slip must stay below lock_slip_threshold this long before "
-          "the controller declares lock-up and clamps the clutch (0: at once)", "s",
-          min=0.0, max=1.0),
     _spec("open_loop.enabled", False, "answer every sample with the fixed torques below "
           "instead of the decoupling controller (paper VI.2 open-loop runs)"),
     _spec("open_loop.engine_torque", 60.0, "fixed engine torque in open loop", "N*m",
