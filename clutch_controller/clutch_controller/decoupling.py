@@ -81,9 +81,9 @@ LOCK_REFERENCE_FACTOR = 10.0
 ENGINE_RATE_FILTER = 0.02  # s, low-pass on the engine acceleration the stall guard uses
 STALL_GUARD_GAIN = 0.1     # fraction of the torque deficit taken off per control step
 HOLD_ADAPT = 0.1           # s, how fast the terminal hold takes over what the engine cannot
-TERMINAL_LOOKAHEAD = 0.3   # s: the terminal phase begins when the disc's slip would be in range
-HOLD_ACCEL_MIN, HOLD_ACCEL_MAX = 0.5, 5.0  # the terminal hold's clutch-side acceleration range
-DRIVE_AWAY_FADE = 1.0      # s, after lock-up the drive-away acceleration fades with this
+TERMINAL_LOOKAHEAD = 0.1   # s: the terminal phase begins when the disc's slip would be in range
+HOLD_ACCEL_MIN, HOLD_ACCEL_MAX = 0.5, 2.0  # the terminal hold's clutch-side acceleration range
+DRIVE_AWAY_FADE = 0.5      # s, after lock-up the drive-away acceleration fades with this
 
 CONTROL_LAWS = ("decoupling", "disturbance_observer")
 LAW_DECOUPLING, LAW_DISTURBANCE_OBSERVER = range(len(CONTROL_LAWS))
@@ -594,6 +594,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref - slip, dt, slip_ref_slope)
     if locked:
         v2 = 0.0
+    elif x[X_LOCK_TIMER] > 0.0:  # stuck, it seems: nothing may pull the slip open again
+        v2 = min(v2, 0.0)
     load = _load_torque(c, (engine_est if locked else side_est) / ratio)
     drag = drag_gain * engine_est if c[C_ENGINE_DRAG_COMPENSATION] > 0.5 else 0.0
     # the estimated torque errors enter where the model's torques do

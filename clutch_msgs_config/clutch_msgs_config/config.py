@@ -10,8 +10,10 @@ Parameter files use the ``ros2 run --ros-args --params-file`` layout, so the sam
       ros__parameters:
         slip_pid: {p: 1.52}
 
-A scenario (``config/scenarios/<name>.yaml``) names parameter overrides per node, a duration
-and, for open-loop runs, fixed torques instead of the controller.
+A scenario (``config/scenarios/<name>.yaml``) names parameter overrides per node, a duration,
+optionally a ``preset`` (a parameter file of ``config/``, e.g. ``paper``: the paper's
+controller, applied after the other files) and, for open-loop runs, fixed torques instead of
+the controller.
 """
 
 from __future__ import annotations
@@ -45,6 +47,21 @@ def config_dir() -> Path:
 
 def default_param_files() -> list[Path]:
     return [config_dir() / name for name in ("vehicle.yaml", "plant.yaml", "controller.yaml")]
+
+
+def preset_file(name: str) -> Path:
+    """A parameter file shipped in ``config/`` by name (``paper``: the paper's controller)."""
+    path = config_dir() / f"{name}.yaml"
+    if name in ("vehicle", "plant", "controller") or not path.is_file():
+        known = sorted(p.stem for p in config_dir().glob("*.yaml")
+                       if p.stem not in ("vehicle", "plant", "controller"))
+        raise ConfigError(f"unknown preset {name!r}; known: {', '.join(known)}")
+    return path
+
+
+def paper_files() -> list[Path]:
+    """The default parameter files with the paper's controller (config/paper.yaml) on top."""
+    return [*default_param_files(), preset_file("paper")]
 
 
 def _read_yaml(path: Path) -> Any:
@@ -150,6 +167,7 @@ class Scenario:
     controller: dict[str, Any] = field(default_factory=dict)
     open_loop: dict[str, float] | None = None
     source: str = ""
+    preset: str | None = None  # a parameter file of config/ applied after the others
 
     @property
     def model(self) -> str:
@@ -160,11 +178,14 @@ class Scenario:
         own = self.plant if node == PLANT_NODE else self.controller
         shared = {k: v for k, v in self.plant.items() if k.startswith("vehicle.")}
         merged = {**shared, **own, **(extra or {})}
+        if self.preset:
+            files = [*(files if files is not None else default_param_files()),
+                     preset_file(self.preset)]
         return node_params(node, files, merged)
 
 
 SCENARIO_KEYS = {"name", "description", "duration", "vehicle", "plant", "controller",
-                 "open_loop"}
+                 "open_loop", "preset"}
 
 
 def scenario_names() -> list[str]:
@@ -203,10 +224,18 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if isinstance(duration, bool) or not isinstance(duration, int | float) or not \
             0 < duration <= 600:
         raise ConfigError(f"{path}: duration: must be a number of seconds in (0, 600]")
+    preset = data.get("preset")
+    if preset is not None:
+        if not isinstance(preset, str):
+            raise ConfigError(f"{path}: preset: expected the name of a parameter file")
+        try:
+            preset_file(preset)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: preset: {exc}") from None
     scenario = Scenario(name=str(data.get("name", path.stem)),
                         description=str(data.get("description", "")),
                         duration=float(duration), plant=plant, controller=controller,
-                        open_loop=open_loop, source=str(path))
+                        open_loop=open_loop, source=str(path), preset=preset)
     for node in (PLANT_NODE, CONTROLLER_NODE):  # fail now, naming the file, not mid-run
         try:
             scenario.params(node)

@@ -1,7 +1,8 @@
 """``clutch-paper-figures``: regenerate the figures and numbers of docs/paper_reproduction.md.
 
-Runs the paper's scenarios and the sensitivity sweeps offline and writes PNGs to
-``docs/figures`` (or ``--out``) and the figures' numbers as JSON beside them.
+Runs the paper's scenarios and the sensitivity sweeps offline with the paper's controller
+(the ``paper`` preset, config/paper.yaml) and writes PNGs to ``docs/figures`` (or ``--out``)
+and the figures' numbers as JSON beside them.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 
 from clutch_bag import progress
 from clutch_bag.report import RunReport, plot
+from clutch_msgs_config.config import paper_files
 from launch_scripts.closed_loop import simulate
 from launch_scripts.sweep import parse_axis, sweep, write_outputs
 
@@ -68,14 +70,14 @@ def main(args: list[str] | None = None) -> int:
                       unit="figure") as figures:
         for folder, names in scenarios:
             figures.set_postfix_str(folder)
-            runs = {n: simulate(n) for n in names}
+            runs = {n: simulate(n, files=paper_files()) for n in names}
             numbers[folder] = {n: r.metrics.as_dict() for n, r in runs.items()}
             plot([_as_report(n, r) for n, r in runs.items()], out / folder)
             figures.update(1)
         for folder, specs, kw in sweeps:
             figures.set_postfix_str(folder)
             axes = [parse_axis(s) for s in specs]
-            points, metrics = sweep(axes, **kw)
+            points, metrics = sweep(axes, files=paper_files(), **kw)
             write_outputs(axes, points, metrics, out / folder)
             numbers[folder] = [{**{a.name: p[a] for a in axes}, **m}
                                for p, m in zip(points, metrics, strict=True)]

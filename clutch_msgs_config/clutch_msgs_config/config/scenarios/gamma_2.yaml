@@ -1,5 +1,6 @@
 name: gamma_2
 description: Paper VI.4.1, slip reference decay rate gamma = 2 1/s (otherwise the standard launch).
+preset: paper   # the paper's controller (config/paper.yaml)
 duration: 5.0
 controller:
   slip_reference: {gamma: 2.0}
