@@ -22,6 +22,7 @@ from clutch_bag.bag import BagWriter, qos_dict, read_bag, typestore
 from clutch_bag.recorder import RECORDER_NODE
 from clutch_bag.report import analyse
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.config import node_params
 from launch_scripts.closed_loop import simulate
 
 
@@ -103,7 +104,9 @@ def test_parameters_in_force_are_in_the_bag(recorded_run):
     bag = read_bag(recorded_run[0], topics=())
     params = bag.parameters()
     controller = params["clutch_controller"]
-    assert controller["slip_pid.p"] == 1.52 and controller["engine_pid.p"] == 0.875
+    defaults = node_params("clutch_controller")
+    assert controller["slip_pid.p"] == defaults["slip_pid.p"] == 9.0
+    assert controller["law"] == defaults["law"] == "disturbance_observer"
     assert params["clutch_plant"]["time_mode"] == "lockstep"
 
 

@@ -4,17 +4,31 @@ from __future__ import annotations
 
 import pytest
 
-from clutch_msgs_config.config import ConfigError, load_scenario, node_params, scenario_names
+from clutch_msgs_config.config import (
+    ConfigError,
+    load_scenario,
+    node_params,
+    paper_files,
+    scenario_names,
+)
 from clutch_msgs_config.params import SCHEMAS, ParameterError, validate_overrides
 
 
-def test_defaults_are_the_papers_gains():
-    values = node_params("clutch_controller")
+def test_paper_preset_has_the_papers_gains():
+    values = node_params("clutch_controller", paper_files())
+    assert values["law"] == "decoupling"
     assert (values["engine_pid.p"], values["engine_pid.i"], values["engine_pid.d"]) == (
         0.875, 0.012, 0.017)
     assert (values["slip_pid.p"], values["slip_pid.i"], values["slip_pid.d"]) == (
         1.52, 0.0085, 0.018)
     assert values["slip_reference.gamma"] == 5.0
+    assert values["slip_reference.shape"] == "exponential"
+
+
+def test_default_files_select_the_observer_law_as_the_schema_does():
+    # a node started without parameter files (ros2 run) runs what controller.yaml says
+    assert node_params("clutch_controller") == node_params("clutch_controller", [])
+    assert node_params("clutch_controller")["law"] == "disturbance_observer"
 
 
 def test_every_spec_has_description_and_valid_default():

@@ -2,6 +2,8 @@
 
 The offline physics is in test_sweep / test_faults; these tests feed the controller speeds
 directly (no plant) where a rule is checked, and run closed loops where the whole path is.
+The rules are the paper's law's (the ``paper`` preset); the disturbance-observer law, the
+default, has its own tests in test_robust.py and shares the compiled == interpreted check.
 """
 
 from __future__ import annotations
@@ -28,17 +30,18 @@ from clutch_controller.decoupling import (
     Settings,
 )
 from clutch_controller.pid import G_ANTIWINDUP, G_I, G_P, Gains
-from clutch_msgs_config.config import node_params
+from clutch_msgs_config.config import node_params, paper_files
 from clutch_msgs_config.vehicle import VehicleParams
 
 RATIO_1 = VehicleParams().ratio
+PAPER = paper_files()
 COMMAND_FIELDS = ("engine_torque", "clutch_torque", "slip_speed_ref", "engine_speed_ref",
                   "v1", "v2", "locked")
 
 
 def controller(overrides: dict | None = None, vehicle: VehicleParams | None = None,
                ) -> DecouplingController:
-    values = node_params("clutch_controller", None, overrides or {})
+    values = node_params("clutch_controller", PAPER, overrides or {})
     return DecouplingController(vehicle or VehicleParams.from_values(values),
                                 Settings.from_values(values),
                                 Gains.from_values(values, "engine_pid"),
@@ -198,7 +201,7 @@ def test_live_gain_change_acts_at_the_next_sample_and_keeps_the_integral():
         ctl.step(k * 1e-3, 95.0, 40.0, 40.0 / RATIO_1)
         twin.step(k * 1e-3, 95.0, 40.0, 40.0 / RATIO_1)
     stored = ctl.engine_pid.i_term[0]
-    values = node_params("clutch_controller", None, {"engine_pid.i": 3.0})
+    values = node_params("clutch_controller", PAPER, {"engine_pid.i": 3.0})
     ctl.set_gains(engine_gains=Gains.from_values(values, "engine_pid"))
     assert ctl.engine_pid.i_term[0] == stored, "bumpless: the stored term is kept"
     new = ctl.step(0.3, 95.0, 40.0, 40.0 / RATIO_1).v1[0]
@@ -212,7 +215,7 @@ def test_live_settings_change_acts_at_the_next_sample():
     for k in range(100):
         ctl.step(k * 1e-3, 100.0, 90.0, 0.0)
     ref = ctl.last.slip_speed_ref[0]
-    values = node_params("clutch_controller", None, {**FEEDFORWARD_ONLY,
+    values = node_params("clutch_controller", PAPER, {**FEEDFORWARD_ONLY,
                                                       "slip_reference.gamma": 20.0})
     ctl.settings = Settings.from_values(values)
     assert ctl.params[0, C_GAMMA] == 20.0
@@ -251,7 +254,7 @@ BATCH_VARIANTS = (
 
 
 def batch_controller() -> DecouplingController:
-    values = [node_params("clutch_controller", None, o) for o, _ in BATCH_VARIANTS]
+    values = [node_params("clutch_controller", PAPER, o) for o, _ in BATCH_VARIANTS]
     return DecouplingController([v for _, v in BATCH_VARIANTS],
                                 stacked([Settings.from_values(v) for v in values]),
                                 stacked([Gains.from_values(v, "engine_pid") for v in values]),
@@ -283,8 +286,9 @@ def test_batch_equals_single_runs():
             np.testing.assert_array_equal(batch[name][:, r], rows[name], err_msg=name)
 
 
-def uniform_batch(size: int, overrides: dict | None = None) -> DecouplingController:
-    values = node_params("clutch_controller", None, overrides or {})
+def uniform_batch(size: int, overrides: dict | None = None, files=PAPER
+                  ) -> DecouplingController:
+    values = node_params("clutch_controller", files, overrides or {})
     return DecouplingController(VehicleParams(), Settings.from_values(values),
                                 Gains.from_values(values, "engine_pid"),
                                 Gains.from_values(values, "slip_pid"), batch=size)
@@ -308,15 +312,17 @@ def test_a_refused_rig_does_not_disturb_the_others():
 # ------------------------------------------------------------------ compiled == interpreted
 def scenario_traces() -> dict[str, list]:
     """Traces the compiled and the interpreted (NUMBA_DISABLE_JIT=1) code must agree on:
-    closed loops (standard launch through lock-up, a weak engine with the stall guard
-    acting, a batch of differing rigs) and the controller alone through every rule."""
+    closed loops of the paper's law (standard launch through lock-up, a weak engine with the
+    stall guard acting, a batch of differing rigs) and of the observer law (a launch with
+    torque errors, lags and noise through its terminal phase and lock-up), and the
+    controller alone through every rule, both laws."""
     from launch_scripts.closed_loop import simulate_batch
 
     out: dict[str, list] = {}
 
-    def closed(tag, plant, control, duration):
+    def closed(tag, plant, control, duration, files=PAPER):
         pv = [node_params("clutch_plant", None, p) for p in plant]
-        cv = [node_params("clutch_controller", None, c) for c in control]
+        cv = [node_params("clutch_controller", files, c) for c in control]
         trace = simulate_batch(pv, cv, duration)
         for name in ("engine_speed", "clutch_speed", "wheel_speed", "engine_torque_cmd",
                      "clutch_torque_cmd", "slip_speed_ref", "locked"):
@@ -327,17 +333,23 @@ def scenario_traces() -> dict[str, list]:
     closed("stall_guard", [weak], [{}], 1.0)
     closed("batch", [{}, {"vehicle.gear": 2}, {}],
            [{"slip_pid.p": 2.0}, {"vehicle.gear": 2}, {"slip_reference.gamma": 8.0}], 1.2)
+    errors = {"faults.actuator_offset.engine": -6.0, "faults.actuator_offset.clutch": 4.0,
+              "faults.friction_error": 0.2, "faults.actuator_lag": 0.03,
+              "faults.noise.engine_speed": 0.3, "faults.noise.clutch_speed": 0.3,
+              "faults.noise.wheel_speed": 0.075, "faults.seed": 5}
+    closed("observer", [errors], [{}], 1.8, files=None)
 
     def retune(ctl):
-        values = node_params("clutch_controller", None, {"slip_pid.i": 2.0,
-                                                          "engine_pid.p": 3.0})
+        values = node_params("clutch_controller", ctl.files, {
+            "slip_pid.i": 2.0, "engine_pid.p": 3.0})
         ctl.set_gains(Gains.from_values(values, "engine_pid"),
                       Gains.from_values(values, "slip_pid"))
 
     def resettle(ctl):
         ctl.settings = Settings.from_values(node_params(
-            "clutch_controller", None, {"slip_reference.gamma": 9.0,
-                                        "engine_speed_min": 99.0}))
+            "clutch_controller", ctl.files, {"slip_reference.gamma": 9.0,
+                                             "engine_speed_min": 99.0,
+                                             "observer.engine_bandwidth": 25.0}))
 
     def bad_sample(ctl):
         return 700 * 1e-3, np.array([[math.nan, 1.0, 2.0]] * 3).T
@@ -351,9 +363,12 @@ def scenario_traces() -> dict[str, list]:
         overrides = {"engine_pid.antiwindup_strategy": strategy,
                      "slip_pid.antiwindup_strategy": strategy,
                      "slip_pid.u_clamp_max": 8.0, "slip_pid.u_clamp_min": -8.0}
-        run = drive(uniform_batch(3, overrides), 2000, events, rigs=3)
-        for name, values_ in run.items():
-            out[f"direct_{strategy}.{name}"] = values_.tolist()
+        for law, files in (("paper", PAPER), ("observer", None)):
+            ctl = uniform_batch(3, overrides, files)
+            ctl.files = files
+            run = drive(ctl, 2000, events, rigs=3)
+            for name, values_ in run.items():
+                out[f"direct_{law}_{strategy}.{name}"] = values_.tolist()
     return out
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clutch_msgs_config.config import load_scenario
+from clutch_msgs_config.config import load_scenario, paper_files
 from clutch_msgs_config.vehicle import PlantParams, VehicleParams
 from clutch_plant.driveline import Driveline, advance_rig
 from launch_scripts.closed_loop import simulate, simulate_batch
@@ -108,7 +108,7 @@ def test_open_loop_large_clutch_torque_stalls_the_engine():
 
 
 def test_paper_headline_offline():
-    m = simulate("standard_launch").metrics
+    m = simulate("standard_launch", files=paper_files()).metrics
     assert m.locked and 1.2 <= m.t_lock <= 1.8
     assert m.engine_speed_min >= 90.0 and not m.stalled
 
@@ -191,8 +191,9 @@ def test_slip_rate_at_lock_is_the_rate_of_the_last_slipping_step():
 
 # ---------------------------------------------------------------- defaults change nothing
 def test_default_realistic_knobs_keep_the_standard_launch():
-    # the figures of the standard launch before the realistic clutch and engine existed
-    m = simulate("standard_launch").metrics
+    # the figures of the standard launch (the paper's controller) before the realistic
+    # clutch and engine existed
+    m = simulate("standard_launch", files=paper_files()).metrics
     assert m.t_lock == pytest.approx(1.525, abs=1e-9)
     assert m.engine_speed_min == pytest.approx(99.94565, abs=1e-5)
     assert m.dissipated_energy == pytest.approx(3318.52, abs=0.01)

@@ -13,7 +13,7 @@ from test_ros_rig import StateListener, get_param, set_param
 
 from clutch_bag.metrics import launch_metrics
 from clutch_msgs_config import interface as itf
-from clutch_msgs_config.config import node_params
+from clutch_msgs_config.config import node_params, paper_files
 from clutch_msgs_config.params import SCHEMAS, check_consistency, check_value
 from launch_scripts.closed_loop import simulate_batch
 
@@ -31,9 +31,9 @@ FAULT_LEVELS = {
 }
 
 
-def run_offline(plant=None, controller=None, duration=4.0):
+def run_offline(plant=None, controller=None, duration=4.0, files=None):
     pv = node_params("clutch_plant", None, plant or {})
-    cv = node_params("clutch_controller", None, controller or {})
+    cv = node_params("clutch_controller", files, controller or {})
     batch = simulate_batch([pv], [cv], duration)
     trace = {k: (v if v.ndim == 1 else v[0]) for k, v in batch.items()}
     return launch_metrics(trace)
@@ -49,19 +49,23 @@ def test_standard_launch_survives_each_fault_at_its_level(name):
 @pytest.mark.parametrize("faults", [{"faults.actuator_offset.engine": 2.0},
                                     {"faults.actuator_offset.clutch": -2.0},
                                     {"faults.actuator_offset.engine": -10.0}])
-def test_past_its_level_an_offset_stops_the_engagement_but_stays_safe(faults):
-    # an engine stronger (or a clutch weaker) than commanded leaves a standing slip that the
-    # paper's integral gains (0.012, 0.0085) take far longer than the run to remove; a
-    # weaker engine makes the no-kill guard hold the clutch back. Either way: no stall.
-    m = run_offline(faults, duration=4.0)
+def test_past_its_level_an_offset_stops_the_papers_engagement_but_stays_safe(faults):
+    # with the paper's controller: an engine stronger (or a clutch weaker) than commanded
+    # leaves a standing slip that the paper's integral gains (0.012, 0.0085) take far longer
+    # than the run to remove; a weaker engine makes the no-kill guard hold the clutch back.
+    # Either way: no stall. (The default controller locks in these cases: test_robust.py.)
+    m = run_offline(faults, duration=4.0, files=paper_files())
     assert not m.locked and not m.stalled
 
 
 def test_stall_guard_saves_an_engine_weaker_than_the_model():
-    # the controller believes 150 N m, the plant's engine gives 40: without the guard it dies
+    # the paper's controller believes 150 N m, the plant's engine gives 40: without the
+    # guard it dies (the default controller's engine observer sees the missing torque
+    # before the guard has to act: test_robust.py)
     weak = {"vehicle.engine_torque_max": 40.0}
-    without = run_offline(plant=weak, controller={"stall_guard_horizon": 0.0})
-    guarded = run_offline(plant=weak)
+    without = run_offline(plant=weak, controller={"stall_guard_horizon": 0.0},
+                          files=paper_files())
+    guarded = run_offline(plant=weak, files=paper_files())
     assert without.stalled
     assert not guarded.stalled and guarded.engine_speed_min >= 89.0 and guarded.locked
 

@@ -93,7 +93,7 @@ def pages(tmp_path_factory):
         "standard_launch", controller_overrides={"slip_pid.p": 3.0}))
     assert report.main([str(paper), "-o", str(base / "one"), "--no-plots"]) == 0
     assert report.main([str(paper), str(stiffer), "-o", str(base / "two"), "--no-plots"]) == 0
-    assert sweep.main(["--param", "vehicle.gear=1,2", "--param",
+    assert sweep.main(["--scenario", "gamma_5", "--param", "vehicle.gear=1,2", "--param",
                        "slip_reference.gamma=2,5", "--duration", "6",
                        "--out", str(base / "sweep")]) == 0
     return {"report": base / "one" / "report.html",

@@ -22,6 +22,7 @@ from clutch_bag.metrics import (
     launch_metrics,
     vehicle_acceleration,
 )
+from clutch_msgs_config.config import paper_files
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import (
     CLUTCH,
@@ -283,8 +284,9 @@ def test_the_judder_floor_is_the_perceptible_vehicle_acceleration(factor, report
 
 @pytest.fixture(scope="module")
 def standard_launch():
-    """The offline standard launch and the same run re-stepped one RK4 step at a time."""
-    run = simulate("standard_launch")
+    """The offline standard launch (the paper's controller, whose figures the tests below
+    name) and the same run re-stepped one RK4 step at a time."""
+    run = simulate("standard_launch", files=paper_files())
     trace = run.trace
     vehicle = VehicleParams.from_values(run.plant_values)
     plant = Driveline(vehicle, initial_engine_speed=run.plant_values["initial_engine_speed"])

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from clutch_msgs_config.config import load_scenario, node_params
+from clutch_msgs_config.config import load_scenario, node_params, paper_files, preset_file
 from clutch_msgs_config.params import PLANT
 from clutch_plant.faults import FaultInjector, FaultSettings
 from launch_scripts import simulate as clutch_sim
@@ -127,10 +127,12 @@ def test_node_only_parameters_change_nothing_offline_and_say_so(capsys):
 
 
 def test_clutch_sim_honours_the_engine_torque_offset(capsys):
-    # the complaint of issue 9 item 4, verbatim
-    assert clutch_sim.main(["--json"]) == 0
+    # the complaint of issue 9 item 4, verbatim, with the paper's controller (whose integral
+    # gains leave the standing slip an offset makes; the default controller locks)
+    paper = ["--params-file", str(preset_file("paper"))]
+    assert clutch_sim.main(["--json", *paper]) == 0
     plain = json.loads(capsys.readouterr().out)
-    assert clutch_sim.main(["--json", "--set",
+    assert clutch_sim.main(["--json", *paper, "--set",
                             "clutch_plant:faults.actuator_offset.engine=2.0"]) == 0
     offset = json.loads(capsys.readouterr().out)
     assert plain["locked"] and not offset["locked"], (plain, offset)  # a standing slip
@@ -168,7 +170,9 @@ def test_a_noisy_rig_measures_the_same_alone_and_in_a_batch():
 
 def test_repeated_hill_starts_heat_the_plates_and_fade_the_friction():
     # a repeat-restart test on the 12 % grade: the plates keep their heat between launches
-    rows = repeated_launches("hill_start", repeats=3, pause=10.0)
+    # (the paper's controller: its lock-up slip, where mu_at_lock is read, is the same each
+    # time; the default controller's clutch grabs on the Stribeck rise, docs/robustness.md)
+    rows = repeated_launches("hill_start", repeats=3, pause=10.0, files=paper_files())
     starts = [r["plate_temperature_start"] for r in rows]
     mus = [r["mu_at_lock"] for r in rows]
     assert all(a < b for a, b in itertools.pairwise(starts)), starts
