@@ -52,7 +52,8 @@ EXIT_BAD_BAG = 2
 EXIT_OUTPUT_FAILED = 1
 KEEP = {  # the labels the trace takes from the controller's topics (the state keeps all)
     itf.COMMAND_TOPIC: ("seq", "engine_torque", "clutch_torque"),
-    itf.CONTROLLER_STATUS_TOPIC: ("seq", "slip_speed_ref", "engine_speed_ref", "locked"),
+    itf.CONTROLLER_STATUS_TOPIC: ("seq", "slip_speed_ref", "engine_speed_ref", "locked",
+                                  "no_kill_limit"),
 }
 
 
@@ -278,7 +279,7 @@ def trace_from_tables(state: LabelledTable, command: LabelledTable,
     if seq is not None:
         lost["state"] = seq_gaps(seq, trace.get("time"))
     for table, names, rename in (
-            (status, ("slip_speed_ref", "engine_speed_ref", "locked"), {}),
+            (status, ("slip_speed_ref", "engine_speed_ref", "locked", "no_kill_limit"), {}),
             (command, ("engine_torque", "clutch_torque"),
              {"engine_torque": "engine_torque_cmd", "clutch_torque": "clutch_torque_cmd"})):
         _, answers = table.result()
@@ -338,6 +339,9 @@ def analyse(path: str | Path) -> RunReport:
     except (ValueError, ArithmeticError) as exc:
         why = "; ".join(warnings) or str(exc)
         raise ReportError(f"{reader.path}: cannot judge the run: {why}") from None
+    below = no_kill_note(trace, metrics)
+    if below:
+        warnings.append(below)
     gains = {k: v for k, v in controller.items() if k.startswith(GAIN_PREFIXES)}
     problems = list(reader.problems)
     skipped = sum(t.skipped for t in tables.values())
@@ -350,6 +354,20 @@ def analyse(path: str | Path) -> RunReport:
                      changes=[c for c in parameter_changes(events)
                               if c["node"].endswith(itf.CONTROLLER_NODE)], trace=trace,
                      lost=lost, warnings=warnings, recorder=recorder)
+
+
+def no_kill_note(trace: dict[str, np.ndarray], metrics: LaunchMetrics) -> str | None:
+    """One line on a run whose engine fell below the no-kill bound: for how long and why, as
+    the controller said (its status ``no_kill_limit``); None when it did not."""
+    if metrics.stall_margin >= 0:
+        return None
+    codes = np.nan_to_num(np.asarray(trace.get("no_kill_limit", ()), dtype=float)).astype(int)
+    codes = codes[(codes > 0) & (codes < len(itf.NO_KILL_REASONS))]
+    dt = float(np.median(np.diff(trace["time"]))) if len(trace["time"]) > 1 else 0.0
+    why = (itf.NO_KILL_REASONS[int(np.bincount(codes).argmax())] if codes.size
+           else "the controller did not say (no no_kill_limit on its status)")
+    return (f"engine below engine_speed_min (min {metrics.engine_speed_min:.1f} rad/s"
+            + (f", {codes.size * dt:.2f} s" if codes.size else "") + f"): {why}")
 
 
 def _number(text: str) -> Any:

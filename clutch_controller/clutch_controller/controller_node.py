@@ -55,7 +55,9 @@ class ControllerNode(Node):
             self.vehicle, Settings.from_values(values), Gains.from_values(values, "engine_pid"),
             Gains.from_values(values, "slip_pid"))
         self.counters = {"samples": 0, "refused_samples": 0, "resent": 0, "stale_events": 0,
-                         "restarts": 0, "frozen_events": 0}
+                         "restarts": 0, "frozen_events": 0, "engine_below_min": 0}
+        self._below_seq: float | None = None
+        self._below_reason = 0  # last NO_KILL_REASONS code seen (0: never below)
         self._last_speeds: tuple[float, float, float] | None = None
         self._speeds_changed = wall.monotonic()
         self._frozen_reported = False
@@ -210,11 +212,20 @@ class ControllerNode(Node):
                                                           float(cmd.clutch_torque[0]))
         self.command_msg.data = array("d", (seq, engine, clutch))
         self.command_pub.publish(self.command_msg)
+        no_kill = int(cmd.no_kill_limit[0])
         self.status_msg.data = array("d", (
             seq, self.last_time if self.last_time is not None else 0.0,
             float(cmd.slip_speed_ref[0]), float(cmd.engine_speed_ref[0]), float(cmd.v1[0]),
-            float(cmd.v2[0]), float(cmd.locked[0]), float(self.feedback_stale)))
+            float(cmd.v2[0]), float(cmd.locked[0]), float(self.feedback_stale),
+            float(cmd.engine_disturbance[0]), float(cmd.clutch_disturbance[0]),
+            float(no_kill)))
         self.status_pub.publish(self.status_msg)
+        if no_kill and seq != self._below_seq:  # each sample once (lockstep re-sends repeat)
+            self._below_seq = seq
+            self.counters["engine_below_min"] += 1
+            self._below_reason = no_kill
+            self._warn("engine_below_min", "engine below engine_speed_min: "
+                       + itf.NO_KILL_REASONS[no_kill])
 
     # ------------------------------------------------------------------ safety
     def _watchdog(self) -> None:
@@ -239,8 +250,14 @@ class ControllerNode(Node):
         rate = (self.counters["samples"] - last_count) / max(now - last_time, 1e-9)
         self._diag_last = (now, self.counters["samples"])
         status = DiagnosticStatus(name=f"{self.get_name()}: decoupling", hardware_id="sim")
+        below_now = (self.controller.last is not None
+                     and int(self.controller.last.no_kill_limit[0]) != 0)
         if self.feedback_stale:
             status.level, status.message = DiagnosticStatus.WARN, "feedback stale: clutch open"
+        elif below_now:
+            status.level = DiagnosticStatus.WARN
+            status.message = ("engine below engine_speed_min: "
+                              + itf.NO_KILL_REASONS[int(self.controller.last.no_kill_limit[0])])
         elif self.last_feedback is None:
             status.level, status.message = DiagnosticStatus.WARN, "no feedback yet"
         else:
@@ -249,6 +266,9 @@ class ControllerNode(Node):
         publish_diagnostics(self, self.diag_pub, status, (
             ("loop_rate_hz", f"{rate:.1f}"), ("locked", locked),
             ("stall_guard_active", bool(self.controller.stall_guard[0])),
+            ("law", self.controller.settings.law),
+            ("engine_below_min_reason", itf.NO_KILL_REASONS[self._below_reason]
+             if self._below_reason else "never below"),
             ("feedback_stale", self.feedback_stale),
             ("refused_parameter_sets", self.gate.refused),
             ("pid_rejected_inputs",

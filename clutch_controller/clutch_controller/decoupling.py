@@ -74,6 +74,7 @@ from clutch_controller.pid import (
     pid_step,
     pid_track,
 )
+from clutch_msgs_config.interface import NO_KILL_REASONS
 from clutch_msgs_config.vehicle import GRAVITY, ROAD_FIELDS, VehicleParams, road_load, stacked
 
 # lock-up is declared only once the slip reference is below this many lock thresholds
@@ -209,14 +210,8 @@ N_CONTROL_OUT = 11
  U_NO_KILL_LIMIT,   # code (NO_KILL_*): why the engine is below engine_speed_min, 0 if not
  ) = range(N_CONTROL_OUT)
 
-# why the engine runs below engine_speed_min during an engagement (U_NO_KILL_LIMIT)
-NO_KILL_REASONS = (
-    "",  # not below
-    "engine torque at its maximum: the engine cannot carry the clutch torque",
-    "clutch commanded open: the engine cannot hold its minimum even unloaded",
-    "no-kill guard backing the clutch off (limited by clutch_rate and actuator lag)",
-    "no-kill guard off (stall_guard_horizon = 0)",
-)
+# why the engine runs below engine_speed_min during an engagement (U_NO_KILL_LIMIT; the
+# texts are the interface's, the codes go out on the controller status)
 NO_KILL_NONE, NO_KILL_ENGINE_LIMIT, NO_KILL_CLUTCH_OPEN, NO_KILL_RECOVERING, NO_KILL_OFF = \
     range(len(NO_KILL_REASONS))
 

@@ -87,6 +87,19 @@ CONTROLLER_STATUS_LABELS: tuple[str, ...] = (
     "v2",
     "locked",
     "feedback_stale",
+    "engine_disturbance",   # N*m, the observer law's engine-side torque error estimate
+    "clutch_disturbance",   # N*m, its clutch-side one (0 with the paper's law)
+    "no_kill_limit",        # code into NO_KILL_REASONS: why the engine is below its minimum
+)
+# why the engine runs below engine_speed_min while engaging (controller status no_kill_limit)
+NO_KILL_REASONS: tuple[str, ...] = (
+    "",  # not below
+    "engine torque command at its maximum: the engine cannot carry the clutch torque and "
+    "hold its minimum",
+    "clutch commanded open and the engine still below: it makes less torque than commanded "
+    "and the engine loop has not made that up",
+    "no-kill guard backing the clutch off (as fast as clutch_rate and the actuator allow)",
+    "no-kill guard off (stall_guard_horizon = 0)",
 )
 
 CLOCK_TOPIC = "/clock"

@@ -1,0 +1,353 @@
+"""The default controller, the disturbance-observer law (decoupling.py), against issue 9's
+targets (SPEC §3, §4b): lock-up within 3 s, the engine never below 90 rad/s, no stall, lurch
+under metrics.py's bound; the paper preset beside it; observers on analytic cases; bad input;
+live retuning over DDS; the no-kill reason on /diagnostics and in the report.
+
+The full 200-launch Monte Carlo is ``clutch-robustness`` (docs/robustness.md, ~20 s); here
+are its worst corners, the issue's cases and a small set of draws.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from test_metrics import slipping_first_mode
+from test_ros_rig import PlantStandIn, get_param, set_param
+
+from clutch_bag.report import no_kill_note
+from clutch_controller.decoupling import (
+    C_LAW,
+    LAW_DISTURBANCE_OBSERVER,
+    NO_KILL_CLUTCH_OPEN,
+    NO_KILL_NONE,
+    U_CLUTCH_DISTURBANCE,
+    U_ENGINE_DISTURBANCE,
+    X_IGNORED,
+    X_REJECTED,
+    DecouplingController,
+    Settings,
+    first_mode_period,
+)
+from clutch_controller.pid import Gains
+from clutch_msgs_config import interface as itf
+from clutch_msgs_config.config import node_params, paper_files
+from clutch_msgs_config.vehicle import VehicleParams
+from clutch_plant.driveline import Driveline
+from launch_scripts import robustness
+from launch_scripts.closed_loop import simulate
+
+PAPER = paper_files()
+VEHICLE = VehicleParams()
+
+
+def controller(overrides: dict | None = None, files=None) -> DecouplingController:
+    values = node_params("clutch_controller", files, overrides or {})
+    return DecouplingController(VehicleParams.from_values(values), Settings.from_values(values),
+                                Gains.from_values(values, "engine_pid"),
+                                Gains.from_values(values, "slip_pid"))
+
+
+def targets_met(m, lurch: bool = True) -> bool:
+    return (m.locked and m.t_lock <= robustness.LOCK_WITHIN and not m.stalled
+            and m.engine_speed_min >= 90.0 and (bool(m.no_lurch) or not lurch))
+
+
+# ------------------------------------------------------------------ the two presets
+def test_paper_preset_reproduces_the_papers_headline_exactly_as_before():
+    m = simulate("standard_launch", files=PAPER).metrics
+    assert m.t_lock == pytest.approx(1.525, abs=1e-9)
+    assert m.engine_speed_min == pytest.approx(99.94565, abs=1e-5)
+
+
+def test_default_law_on_the_standard_launch_meets_every_target():
+    run = simulate("standard_launch")
+    assert run.controller_values["law"] == "disturbance_observer"
+    m = run.metrics
+    assert targets_met(m), m
+    assert 1.2 <= m.t_lock <= 1.6 and m.engine_speed_min >= 99.0  # 1.368 s, 99.76 measured
+    assert m.lurch < 0.6 * m.lurch_bound                              # 1.54 of 2.87 rad/s^2
+
+
+# ------------------------------------------------------------------ the Monte-Carlo box
+WORST = [robustness.Case(300 + k, te, tc, mu, 0.05, 0.5) for k, (te, tc, mu) in
+         enumerate(itertools.product((-10.0, 10.0), (-10.0, 10.0), (-0.3, 0.3)))]
+
+
+@pytest.mark.parametrize("case", WORST, ids=lambda c: (
+    f"Te{c.engine_torque_error:+.0f}_Tc{c.clutch_torque_offset:+.0f}"
+    f"_mu{c.friction_error:+.1f}"))
+def test_worst_corners_lag_50ms_noise_05_meet_every_target(case):
+    # every error at the box's edge together with the slowest actuators and the most noise
+    [outcome] = robustness.run_cases([case], show_progress=False)
+    assert targets_met(outcome.metrics), (case, outcome.metrics)
+
+
+def test_every_corner_of_the_box_locks_within_3s_and_keeps_the_engine_above_90():
+    outcomes = robustness.run_cases(robustness.corner_cases(500), show_progress=False)
+    failed = [(o.case, o.metrics) for o in outcomes if not targets_met(o.metrics, lurch=False)]
+    assert not failed, failed
+
+
+ISSUE_9 = {  # issue 9 item 3: each left the paper's controller slipping, stalled or low
+    "engine +2 N m": {"faults.actuator_offset.engine": 2.0},
+    "clutch -2 N m": {"faults.actuator_offset.clutch": -2.0},
+    "clutch -5 N m": {"faults.actuator_offset.clutch": -5.0},
+    "friction +20 %": {"faults.friction_error": 0.2},
+    "friction -20 %": {"faults.friction_error": -0.2},
+    "clutch +10 N m": {"faults.actuator_offset.clutch": 10.0},
+    "engine -10 N m": {"faults.actuator_offset.engine": -10.0},
+}
+
+
+@pytest.mark.parametrize("name", list(ISSUE_9))
+def test_issue_9_cases_meet_every_target(name):
+    m = simulate("standard_launch", plant_overrides=ISSUE_9[name], duration=4.0).metrics
+    assert targets_met(m), (name, m)
+
+
+def test_engine_torque_offset_minus_10_drops_the_papers_engine_but_not_the_defaults():
+    offset = {"faults.actuator_offset.engine": -10.0}
+    paper = simulate("standard_launch", files=PAPER, plant_overrides=offset, duration=4.0)
+    default = simulate("standard_launch", plant_overrides=offset, duration=4.0)
+    assert paper.metrics.engine_speed_min < 60.0 and not paper.metrics.locked  # 52 rad/s
+    assert default.metrics.engine_speed_min >= 98.0 and default.metrics.locked
+
+
+def test_a_small_monte_carlo_meets_the_lock_and_engine_targets_and_mostly_the_lurch():
+    # 20 draws of another seed than docs/robustness.md's (there: 97 % within the bound)
+    outcomes = robustness.run_cases(robustness.draw_cases(20, seed=11), show_progress=False)
+    assert all(targets_met(o.metrics, lurch=False) for o in outcomes)
+    assert sum(o.lurch_ok for o in outcomes) >= 18
+
+
+def test_monte_carlo_cases_are_reproducible_and_independent_of_the_set_size():
+    few, many = robustness.draw_cases(5, seed=3), robustness.draw_cases(50, seed=3)
+    assert few == many[:5]
+    assert robustness.draw_cases(5, seed=4) != few
+    for case in many:
+        for (name, lo, hi) in robustness.BOX:
+            assert lo <= getattr(case, name) <= hi
+
+
+def test_clutch_robustness_writes_its_table_csv_and_figure(tmp_path, capsys):
+    out = tmp_path / "mc"
+    assert robustness.main(["--runs", "3", "--out", str(out)]) == 0
+    table = (out / "robustness.md").read_text()
+    assert "| default | 3 |" in table and "| paper | 3 |" in table
+    rows = (out / "robustness.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 3
+    assert (out / "robustness.png").stat().st_size > 20_000
+    assert robustness.main(["--runs", "0"]) == 2
+    assert robustness.main(["--controller", "nonsense"]) == 2
+    assert "unknown controller" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ the observers
+def rigid_launch(ctl, engine_error: float, clutch_error: float, seconds: float):
+    """The rigid slipping model of SPEC §3 (what the observers assume) with unknown constant
+    torques on the engine and on the clutch side, closed with ``ctl``; the clutch-side speed
+    is fed as the disc and the wheel speed (then the momentum speed is it). Returns the
+    estimates (d_e, d_c) at every 1 ms step."""
+    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
+    dt, engine, side = 1e-3, 100.0, 0.0
+    estimates = []
+    for k in range(int(round(seconds / dt))):
+        cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
+        estimates.append((ctl.commands[0, U_ENGINE_DISTURBANCE],
+                          ctl.commands[0, U_CLUTCH_DISTURBANCE]))
+        te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
+        load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
+        engine += dt * (te - b * engine - tcl + engine_error) / je
+        side += dt * (tcl - load + clutch_error) / j1
+    return np.array(estimates)
+
+
+def test_observers_estimate_constant_torque_errors_of_the_rigid_model():
+    # no actuator lag in this plant: the observers are told so
+    ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0})
+    d_e, d_c = -5.0, 3.0
+    est = rigid_launch(ctl, d_e, d_c, 1.5)  # it locks at 1.9 s: the slip phase only
+    # engine observer (w_o 40 rad/s, ramp model): within 2 % of d_e from 0.25 s on
+    assert np.all(np.abs(est[250:, 0] - d_e) < 0.02 * abs(d_e)), est[250:, 0]
+    # clutch side, S - d_e with the whole-driveline observer at 5 rad/s (zeta 0.7: it
+    # overshoots to 6 at 0.1 s and settles in ~4 / (zeta w_o) = 1.1 s): within 2 % at 1.5 s
+    assert abs(est[-1, 1] - d_c) < 0.02 * abs(d_c), est[-1]
+    # and not from the start: estimates, not the answer
+    assert abs(est[10, 0] - d_e) > 1.0
+
+
+def test_the_momentum_speed_the_observer_measures_obeys_the_rigid_model_through_judder():
+    # the judder scenario grows the first mode (7.4 Hz) on the disc; the clutch side's
+    # momentum speed (J_c w_c + J_g w_g + J_w/i w_w) / J_1 does not see it
+    run = simulate("judder", duration=1.5)
+    t = run.trace
+    v = VehicleParams.from_values(run.plant_values)
+    jw = v.mass * v.wheel_radius ** 2 + v.wheel_inertia
+    momentum = (v.clutch_inertia * t["clutch_speed"] + v.gearbox_inertia * t["gearbox_speed"]
+                + jw / v.ratio * t["wheel_speed"]) / v.reflected_inertia
+    load = np.array([float(v.road_load_torque(w)) for w in t["wheel_speed"]]) / v.ratio
+    rigid = (t["clutch_torque"] - load) / v.reflected_inertia
+    slipping = slice(200, 1200)
+    momentum_error = np.gradient(momentum, t["time"])[slipping] - rigid[slipping]
+    disc_error = np.gradient(t["clutch_speed"], t["time"])[slipping] - rigid[slipping]
+    assert np.max(np.abs(disc_error)) > 100.0                      # the mode on the disc
+    assert np.max(np.abs(momentum_error)) < 0.01 * np.max(np.abs(disc_error))
+
+
+def test_the_controllers_first_mode_is_the_drivelines():
+    # the terminal hold ramps over one period of it; the metrics tests' eigenvalues agree
+    assert 1.0 / first_mode_period(VEHICLE) == pytest.approx(slipping_first_mode(VEHICLE),
+                                                              rel=1e-3)
+
+
+# ------------------------------------------------------------------ rules, bad input
+def drive(ctl, steps: int, start: int = 0):
+    rows = []
+    for k in range(start, start + steps):
+        engine = 100.0 - 3.0 * math.sin(k / 200.0)
+        clutch = min(engine, 0.04 * k)
+        rows.append(ctl.step(k * 1e-3, engine, clutch, clutch / VEHICLE.ratio))
+    return rows
+
+
+def test_observer_settings_change_at_the_next_sample():
+    a, b = controller(), controller()
+    drive(a, 300)
+    drive(b, 300)
+    values = node_params("clutch_controller", None, {"observer.engine_bandwidth": 10.0})
+    b.settings = Settings.from_values(values)
+    after_a, after_b = drive(a, 50, 300), drive(b, 50, 300)
+    assert after_b[0].engine_torque[0] != pytest.approx(after_a[0].engine_torque[0],
+                                                        abs=1e-6)
+
+
+def test_a_non_finite_sample_is_refused_without_touching_the_observers():
+    ctl = controller()
+    drive(ctl, 400)
+    state, last = ctl.state.copy(), ctl.last
+    cmd = ctl.step(0.4, math.nan, 30.0, 2.0)
+    keep = np.ones(ctl.state.shape[1], bool)
+    keep[[X_REJECTED, X_IGNORED]] = False
+    np.testing.assert_array_equal(ctl.state[:, keep], state[:, keep])
+    assert cmd.clutch_torque[0] == last.clutch_torque[0] and ctl.rejected == 1
+    assert np.isfinite(drive(ctl, 1, 401)[0].engine_torque[0])
+
+
+def test_a_repeated_sample_time_is_ignored():
+    ctl = controller()
+    drive(ctl, 200)
+    before = ctl.state.copy()
+    ctl.step(0.199, 80.0, 10.0, 1.0)
+    assert ctl.ignored == 1
+    keep = np.ones(ctl.state.shape[1], bool)
+    keep[[X_REJECTED, X_IGNORED]] = False
+    np.testing.assert_array_equal(ctl.state[:, keep], before[:, keep])
+
+
+def test_switching_to_the_observer_law_mid_engagement_starts_its_observers():
+    ctl = controller(files=PAPER)
+    before = drive(ctl, 300)[-1]
+    values = node_params("clutch_controller", PAPER, {"law": "disturbance_observer"})
+    ctl.settings = Settings.from_values(values)
+    assert ctl.params[0, C_LAW] == LAW_DISTURBANCE_OBSERVER
+    rows = drive(ctl, 300, 300)
+    assert all(np.isfinite(r.engine_torque[0]) and np.isfinite(r.clutch_torque[0])
+               for r in rows)
+    # no jump of the clutch: its capacity moves at most clutch_rate_max per sample
+    rate = values["clutch_rate_max"] * 1e-3
+    assert abs(rows[0].clutch_torque[0] - before.clutch_torque[0]) <= rate + 1e-9
+
+
+def test_unknown_shape_or_law_is_refused():
+    assert "reference_shape must be one of" in Settings(reference_shape="cubic").validate()
+    with pytest.raises(ValueError, match="law"):
+        controller().settings = Settings(law="robust")
+
+
+# ------------------------------------------------------------------ no-kill: why
+def test_the_papers_low_engine_is_explained_and_the_defaults_never_is():
+    offset = {"faults.actuator_offset.engine": -10.0}
+    for files, below in ((PAPER, True), (None, False)):
+        pv = [node_params("clutch_plant", None, offset)]
+        cv = [node_params("clutch_controller", files)]
+        ctl = controller(files=files)
+        plant = Driveline.from_values(pv)
+        codes = []
+        for _ in range(3000):
+            cmd = ctl.step(plant.time, plant.engine_speed, plant.clutch_speed,
+                           plant.wheel_speed)
+            codes.append(int(cmd.no_kill_limit[0]))
+            plant.step(cmd.engine_torque, cmd.clutch_torque)
+        assert cv[0]["law"] == ("decoupling" if files else "disturbance_observer")
+        if below:  # the engine makes 10 N m less and the paper's engine loop lags behind
+            assert codes.count(NO_KILL_CLUTCH_OPEN) > 2000
+        else:
+            assert set(codes) == {NO_KILL_NONE}
+
+
+def test_the_report_says_for_how_long_and_why_the_engine_was_below_its_minimum():
+    run = simulate("standard_launch", files=PAPER,
+                   plant_overrides={"faults.actuator_offset.engine": -10.0})
+    trace = dict(run.trace)
+    trace["no_kill_limit"] = np.where(trace["engine_speed"] < 90.0, NO_KILL_CLUTCH_OPEN, 0)
+    note = no_kill_note(trace, run.metrics)
+    below = np.count_nonzero(trace["engine_speed"] < 90.0) * 1e-3
+    assert note.startswith(f"engine below engine_speed_min (min "
+                           f"{run.metrics.engine_speed_min:.1f} rad/s, {below:.2f} s): ")
+    assert itf.NO_KILL_REASONS[NO_KILL_CLUTCH_OPEN] in note
+    assert no_kill_note(simulate("standard_launch").trace,
+                        simulate("standard_launch").metrics) is None
+
+
+# ------------------------------------------------------------------ over DDS
+@pytest.mark.ros
+def test_observer_parameters_are_live_and_checked_over_dds(procs, probe):
+    procs.start("controller", "clutch_controller", "controller_node")
+    plant = PlantStandIn(probe)
+    values = node_params("clutch_controller")
+    model = controller()
+    speeds = (98.0, 40.0, 40.0 / VEHICLE.ratio)
+    for seq in range(100):
+        got = plant.exchange(seq, speeds)
+        want = model.step(seq * 1e-3, *speeds)
+        assert got == pytest.approx((want.engine_torque[0], want.clutch_torque[0]), abs=1e-9)
+    result = set_param(probe, "clutch_controller", "observer.engine_bandwidth", 10.0)
+    assert result.successful, result.reason
+    values["observer.engine_bandwidth"] = 10.0
+    model.settings = Settings.from_values(values)
+    for seq in range(100, 110):
+        got = plant.exchange(seq, speeds)
+        want = model.step(seq * 1e-3, *speeds)
+        assert got == pytest.approx((want.engine_torque[0], want.clutch_torque[0]), abs=1e-9)
+    for name, value in (("observer.engine_bandwidth", -1.0), ("law", "robust"),
+                        ("slip_reference.shape", "cubic")):
+        refused = set_param(probe, "clutch_controller", name, value)
+        assert not refused.successful and refused.reason
+    assert get_param(probe, "clutch_controller", "law") == "disturbance_observer"
+
+
+@pytest.mark.ros
+def test_the_controller_says_on_diagnostics_why_the_engine_is_below_its_minimum(procs, probe):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    messages: list = []
+    probe.node.create_subscription(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, messages.append, 10)
+    procs.start("controller", "clutch_controller", "controller_node")
+    plant = PlantStandIn(probe)
+
+    def warned() -> bool:
+        return any(s.name.startswith(itf.CONTROLLER_NODE) and s.level == s.WARN
+                   and s.message.startswith("engine below engine_speed_min: ")
+                   for m in messages for s in m.status)
+
+    seq = 0
+    while not warned() and seq < 8000:  # an engine at 80 rad/s, below the 90 it must hold
+        plant.exchange(seq, (80.0, 40.0, 40.0 / VEHICLE.ratio))
+        seq += 1
+    assert warned(), [s.message for m in messages for s in m.status]
+    values = {kv.key: kv.value for m in messages for s in m.status for kv in s.values}
+    assert values["engine_below_min_reason"] in itf.NO_KILL_REASONS[1:]
+    assert int(values["engine_below_min"]) >= 100
