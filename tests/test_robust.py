@@ -351,3 +351,38 @@ def test_the_controller_says_on_diagnostics_why_the_engine_is_below_its_minimum(
     values = {kv.key: kv.value for m in messages for s in m.status for kv in s.values}
     assert values["engine_below_min_reason"] in itf.NO_KILL_REASONS[1:]
     assert int(values["engine_below_min"]) >= 100
+
+
+def test_the_momentum_speed_keeps_the_rigid_model_where_the_disc_speed_does_not():
+    # small-gain view of the clutch-side observer (clutch-robustness --design): the disc
+    # speed departs from 1/(J_1 s) by 100x at the first mode, the momentum speed by < 5 %
+    omega = np.linspace(1.0, 100.0, 2000)
+    mismatch = robustness.model_mismatch(VEHICLE, omega)
+    assert mismatch["momentum"].max() < 0.05
+    assert mismatch["disc"].max() > 50.0
+    assert "|Q Delta| max 0.00052" in robustness.design_summary()
+
+
+def test_a_rolling_start_with_the_clutch_side_ahead_of_the_engine_engages_safely():
+    # a restarted controller meets a moving car: engine 80 rad/s, clutch side 91 rad/s (a
+    # negative slip); it waits with the clutch open while the engine runs ahead, then engages
+    m = simulate("standard_launch", duration=4.0, plant_overrides={
+        "initial_engine_speed": 80.0, "initial_vehicle_speed": 2.0}).metrics
+    assert m.locked and m.t_lock <= 3.0 and not m.stalled
+    assert m.engine_speed_min >= 80.0 - 1e-9
+
+
+def test_a_late_sample_does_not_upset_the_observers():
+    # realtime: a sample 20 ms after the last one (the observer takes it in 1.5 ms steps)
+    ctl = controller()
+    plant = Driveline.from_values([node_params("clutch_plant")])
+    for k in range(520):
+        if not 500 <= k < 519:  # 19 samples lost: the controller holds its command
+            cmd = ctl.step(plant.time, plant.engine_speed, plant.clutch_speed,
+                           plant.wheel_speed)
+            estimate = ctl.commands[0, U_ENGINE_DISTURBANCE]
+            if k == 499:
+                before = estimate
+        plant.step(cmd.engine_torque, cmd.clutch_torque)
+    assert abs(estimate - before) < 2.0, (before, estimate)
+    assert abs(ctl.capacity[0] - cmd.clutch_torque[0]) < 10.0

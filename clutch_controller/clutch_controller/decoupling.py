@@ -85,6 +85,8 @@ HOLD_ADAPT = 0.1           # s, how fast the terminal hold takes over what the e
 TERMINAL_LOOKAHEAD = 0.1   # s: the terminal phase begins when the disc's slip would be in range
 HOLD_ACCEL_MIN, HOLD_ACCEL_MAX = 0.5, 2.0  # the terminal hold's clutch-side acceleration range
 DRIVE_AWAY_FADE = 0.5      # s, after lock-up the drive-away acceleration fades with this
+OBSERVER_STEP = 1.5e-3     # s, longest observer update (w_o dt well inside its stable range)
+WAIT_SLIP_FACTOR = 2.0     # an engagement starts from at least this many terminal_slip
 
 CONTROL_LAWS = ("decoupling", "disturbance_observer")
 LAW_DECOUPLING, LAW_DISTURBANCE_OBSERVER = range(len(CONTROL_LAWS))
@@ -192,8 +194,10 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_HOLD_LOAD,               # N*m, T_L - d_c then
  X_HOLD_TORQUE,             # N*m, clutch torque the terminal phase holds
  X_HOLD_ACCEL,              # rad/s^2, clutch-side acceleration it gives (and the drive-away)
- ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 25)
-N_CONTROL_STATE = X_HOLD_ACCEL + 1
+ X_PREV_DRIVELINE_SPEED,    # rad/s, measured driveline momentum speed of the last sample
+ X_WAITING,                 # flag: clutch open until the engine is WAIT_SLIP_FACTOR ahead
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 27)
+N_CONTROL_STATE = X_WAITING + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -506,6 +510,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         x[X_OBS_READY] = 1.0
         x[X_OBS_ENGINE_SPEED] = engine_speed
         x[X_OBS_DRIVELINE_SPEED] = driveline_speed
+        x[X_PREV_ENGINE_SPEED] = engine_speed
+        x[X_PREV_DRIVELINE_SPEED] = driveline_speed
         x[X_OBS_ENGINE_DISTURBANCE] = 0.0
         x[X_OBS_DRIVELINE_DISTURBANCE] = 0.0
         x[X_OBS_ENGINE_DRIFT] = 0.0
@@ -526,15 +532,26 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         load_before = _load_torque(c, (x[X_OBS_DRIVELINE_SPEED] if locked_before
                                        else side_before) / ratio)
         drag_before = drag_gain * x[X_OBS_ENGINE_SPEED]
-        _observer_step(x, X_OBS_DRIVELINE_SPEED, X_OBS_DRIVELINE_DISTURBANCE,
-                       X_OBS_DRIVELINE_DISTURBANCE, engine_mean - drag_before - load_before,
-                       jt, driveline_bw, zeta, False, driveline_speed, dt, True)
-        if locked_before:  # the engine is the rigid driveline now
-            x[X_OBS_ENGINE_SPEED] = x[X_OBS_DRIVELINE_SPEED]
-        else:
-            _observer_step(x, X_OBS_ENGINE_SPEED, X_OBS_ENGINE_DISTURBANCE,
-                           X_OBS_ENGINE_DRIFT, engine_mean - drag_before - clutch_mean, je,
-                           engine_bw, zeta, c[C_OBSERVER_RAMP] > 0.5, engine_speed, dt, True)
+        # a late sample (realtime) is taken in steps of at most OBSERVER_STEP against the
+        # speeds interpolated since the last one: the explicit update stays stable
+        steps = max(int(math.ceil(dt / OBSERVER_STEP - 1e-9)), 1)
+        h = dt / steps
+        for k in range(1, steps + 1):
+            share = k / steps
+            engine_at = engine_speed if k == steps else x[X_PREV_ENGINE_SPEED] + share * (
+                engine_speed - x[X_PREV_ENGINE_SPEED])
+            driveline_at = driveline_speed if k == steps else x[X_PREV_DRIVELINE_SPEED] + \
+                share * (driveline_speed - x[X_PREV_DRIVELINE_SPEED])
+            _observer_step(x, X_OBS_DRIVELINE_SPEED, X_OBS_DRIVELINE_DISTURBANCE,
+                           X_OBS_DRIVELINE_DISTURBANCE,
+                           engine_mean - drag_before - load_before, jt, driveline_bw, zeta,
+                           False, driveline_at, h, True)
+            if locked_before:  # the engine is the rigid driveline now
+                x[X_OBS_ENGINE_SPEED] = x[X_OBS_DRIVELINE_SPEED]
+            else:
+                _observer_step(x, X_OBS_ENGINE_SPEED, X_OBS_ENGINE_DISTURBANCE,
+                               X_OBS_ENGINE_DRIFT, engine_mean - drag_before - clutch_mean, je,
+                               engine_bw, zeta, c[C_OBSERVER_RAMP] > 0.5, engine_at, h, True)
         before = x[X_LOCK_SLIP]
         x[X_LOCK_SLIP] += dt / (c[C_OBSERVER_SLIP_FILTER] + dt) * (
             x[X_OBS_ENGINE_SPEED] - clutch_speed - x[X_LOCK_SLIP])
@@ -559,11 +576,29 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
 
     slip_ref, slip_ref_slope = _slip_reference(c, x, dt)
     hold = max(c[C_ENGINE_SPEED_REFERENCE], c[C_ENGINE_SPEED_MIN])
+    # an engagement that starts with little or negative slip (a rolling car, a restart)
+    # first waits with the clutch open while the engine runs up to the clutch side plus
+    # WAIT_SLIP_FACTOR terminal_slip; then it engages from there
+    engage_from = WAIT_SLIP_FACTOR * c[C_TERMINAL_SLIP]
     if starting:
         x[X_ENGINE_REF] = hold
+        x[X_WAITING] = 1.0 if x[X_SLIP_START] < engage_from else 0.0
+    waiting = x[X_WAITING] > 0.5 and enabled
+    if waiting:
+        if x[X_LOCK_SLIP] >= engage_from:
+            waiting = False
+            x[X_WAITING] = 0.0
+            x[X_SLIP_START] = x[X_LOCK_SLIP]
+            x[X_REF_CLOCK] = 0.0
+            slip_ref, slip_ref_slope = x[X_LOCK_SLIP], 0.0
+            x[X_ENGINE_REF] = max(engine_est, hold)
+            pid_reset(x, X_SLIP_PID)
+        else:
+            slip_ref, slip_ref_slope = x[X_LOCK_SLIP], 0.0
+            x[X_ENGINE_REF] = max(hold, side_est + 1.5 * engage_from)
     # a disc that stays on the engine speed for the dwell has stuck, whatever the
     # reference says (errors may close the slip early: then lock-up is early, not undone)
-    locked = _lock_up(c, x, x[X_LOCK_SLIP], True, dt, enabled)
+    locked = _lock_up(c, x, x[X_LOCK_SLIP], True, dt, enabled and not waiting)
     if locked:  # one rigid driveline: its speed and its torque error
         engine_est = x[X_OBS_DRIVELINE_SPEED]
         engine_error = x[X_OBS_DRIVELINE_DISTURBANCE]
@@ -605,8 +640,11 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         x[X_ENGINE_RATE] = (x[X_OBS_ENGINE_INPUT] - drag_gain * engine_est
                             - x[X_OBS_CLUTCH_INPUT] + engine_error) / je
     x[X_PREV_ENGINE_SPEED] = engine_speed
+    x[X_PREV_DRIVELINE_SPEED] = driveline_speed
     deficit = _guard_deficit(c, x, engine_est, enabled)
-    if terminal:
+    if waiting:
+        demand = 0.0
+    elif terminal:
         # the clutch's torque goes from its value and rate at the start of the terminal
         # phase to the hold value with a rate falling linearly over one period of the first
         # driveline mode (that ramp of the rate does not excite the mode), then holds (the
@@ -626,7 +664,7 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     # the disc's slip (measured) would be inside the terminal range soon: it runs ahead
     closing_fast = (x[X_LOCK_SLIP] + TERMINAL_LOOKAHEAD * min(x[X_LOCK_SLIP_RATE], 0.0)
                     < c[C_TERMINAL_SLIP] and x[X_SLIP_REF] < 0.5 * x[X_SLIP_START])
-    if (enabled and not locked and not x[X_TERMINAL] > 0.5 and dt > 0.0
+    if (enabled and not locked and not waiting and not x[X_TERMINAL] > 0.5 and dt > 0.0
             and (x[X_SLIP_REF] < c[C_TERMINAL_SLIP] or closing_fast or at_floor)):
         # the terminal phase begins (also early, at the clutch's floor once the slip is
         # half closed: a clutch stronger than it is told cannot close the slip gently): the

@@ -285,6 +285,60 @@ def plot(path: Path, results: Mapping[str, Sequence[Outcome]]) -> None:
     plt.close(fig)
 
 
+def clutch_side_model(vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """The slipping clutch side of SPEC §2 linearised (states: disc speed, damper twist,
+    gearbox speed, driveshaft twist, wheel speed; input: the clutch torque, N*m)."""
+    v = vehicle
+    jw = v.mass * v.wheel_radius ** 2 + v.wheel_inertia
+    jc, jg, k1, c1, k2, c2, i = (v.clutch_inertia, v.gearbox_inertia, v.damper_stiffness,
+                                 v.damper_damping, v.driveshaft_stiffness,
+                                 v.driveshaft_damping, v.ratio)
+    a = np.array([
+        [-c1 / jc, -k1 / jc, c1 / jc, 0.0, 0.0],
+        [1.0, 0.0, -1.0, 0.0, 0.0],
+        [c1 / jg, k1 / jg, -(c1 + c2 / i ** 2) / jg, -k2 / (i * jg), c2 / (i * jg)],
+        [0.0, 0.0, 1.0 / i, 0.0, -1.0],
+        [0.0, 0.0, c2 / (i * jw), k2 / jw, -c2 / jw]])
+    return a, np.array([1.0 / jc, 0.0, 0.0, 0.0, 0.0])
+
+
+def model_mismatch(vehicle: VehicleParams, omega: np.ndarray) -> dict[str, np.ndarray]:
+    """|P(jw)/P_n(jw) - 1| of two clutch-side speeds against the rigid model the observers
+    use, P_n = 1/(J_1 s): the measured disc speed, and the momentum speed
+    ((J_c + J_g) w_c + J_w/i^2 i w_w)/J_1 that the observer law measures."""
+    a, b = clutch_side_model(vehicle)
+    j1 = vehicle.reflected_inertia
+    weight = (vehicle.clutch_inertia + vehicle.gearbox_inertia) / j1
+    outputs = {"disc": np.array([1.0, 0.0, 0.0, 0.0, 0.0]),
+               "momentum": np.array([weight, 0.0, 0.0, 0.0, (1.0 - weight) * vehicle.ratio])}
+    out = {}
+    for name, row in outputs.items():
+        response = np.array([row @ np.linalg.solve(1j * w * np.eye(5) - a, b) for w in omega])
+        out[name] = np.abs(response * j1 * 1j * omega - 1.0)
+    return out
+
+
+def design_summary(vehicle: VehicleParams | None = None, bandwidth: float = 5.0,
+                   damping: float = 0.7) -> str:
+    """The clutch side against the rigid model, and the small-gain margin |Q Delta| of an
+    observer of the given bandwidth (rad/s) on each measurement (stable if below 1)."""
+    vehicle = vehicle or VehicleParams()
+    omega = np.logspace(-1, np.log10(400.0), 3000)
+    mismatch = model_mismatch(vehicle, omega)
+    q = bandwidth ** 2 / np.abs((1j * omega) ** 2 + 2 * damping * bandwidth * 1j * omega
+                                + bandwidth ** 2)
+    a, _ = clutch_side_model(vehicle)
+    modes = sorted({round(abs(e.imag) / (2 * np.pi), 2) for e in np.linalg.eigvals(a)
+                    if abs(e.imag) > 1e-9})
+    lines = [f"slipping clutch side: modes {', '.join(f'{m:g}' for m in modes)} Hz"]
+    for name, delta in mismatch.items():
+        low = omega <= 100.0
+        lines.append(f"  {name:<9} |P/P_n - 1| max {delta[low].max():.3g} up to 100 rad/s "
+                     f"(at {omega[low][np.argmax(delta[low])]:.1f} rad/s); |Q Delta| max "
+                     f"{np.max(q * delta):.3g} with w_o = {bandwidth:g} rad/s")
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clutch-robustness",
                                      description=__doc__.split("\n")[0])
@@ -299,11 +353,17 @@ def build_parser() -> argparse.ArgumentParser:
                         help="folder for robustness.md, robustness.csv and robustness.png")
     parser.add_argument("--duration", type=float, default=DURATION,
                         help="seconds simulated per launch")
+    parser.add_argument("--design", action="store_true",
+                        help="print the clutch side against the observers' rigid model "
+                             "(mismatch and small-gain margin) and stop")
     return parser
 
 
 def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(args)
+    if options.design:
+        print(design_summary())
+        return 0
     if options.runs < 1 or options.duration <= LOCK_WITHIN:
         print(f"clutch-robustness: --runs must be at least 1 and --duration above "
               f"{LOCK_WITHIN} s", file=sys.stderr)
