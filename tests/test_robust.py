@@ -373,16 +373,18 @@ def test_a_rolling_start_with_the_clutch_side_ahead_of_the_engine_engages_safely
 
 
 def test_a_late_sample_does_not_upset_the_observers():
-    # realtime: a sample 20 ms after the last one (the observer takes it in 1.5 ms steps)
-    ctl = controller()
-    plant = Driveline.from_values([node_params("clutch_plant")])
-    for k in range(520):
-        if not 500 <= k < 519:  # 19 samples lost: the controller holds its command
+    # realtime: a sample 60 ms after the last one (within feedback_timeout; the observer
+    # takes it in 1.5 ms steps, one step of 60 ms would throw the estimates off)
+    ctl = controller()  # with torque errors to estimate (a perfect model has nothing to upset)
+    plant = Driveline.from_values([node_params("clutch_plant", None, {
+        "faults.actuator_offset.engine": -10.0, "faults.friction_error": 0.3})])
+    for k in range(560):
+        if not 500 <= k < 559:  # 59 samples lost: the controller holds its command
             cmd = ctl.step(plant.time, plant.engine_speed, plant.clutch_speed,
                            plant.wheel_speed)
             estimate = ctl.commands[0, U_ENGINE_DISTURBANCE]
             if k == 499:
                 before = estimate
         plant.step(cmd.engine_torque, cmd.clutch_torque)
-    assert abs(estimate - before) < 2.0, (before, estimate)
+    assert abs(estimate - before) < 3.0, (before, estimate)  # one 60 ms step: 18.6 N m off
     assert abs(ctl.capacity[0] - cmd.clutch_torque[0]) < 10.0
