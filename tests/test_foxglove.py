@@ -17,6 +17,7 @@ from conftest import ProbeNode, Processes, fresh_domain
 
 from clutch_bag.bag import typestore
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.config import node_params
 
 pytestmark = pytest.mark.ros
 
@@ -24,6 +25,7 @@ SUBPROTOCOL = "foxglove.sdk.v1"   # what foxglove-sdk's server speaks
 MESSAGE_DATA = 0x01               # binary opcode: subscription id u32, log time u64, payload
 TIME = 0x02                       # binary opcode: server time u64 (ns)
 GAIN = "/clutch_controller.slip_pid.p"
+GAIN_DEFAULT = node_params("clutch_controller")["slip_pid.p"]
 
 
 class FoxgloveClient:
@@ -184,7 +186,7 @@ def test_getting_parameters_reads_both_nodes(client):
     assert client.receive(lambda: client.op("parameterValues", id="all"), 15)
     values = {p["name"]: p["value"] for p in client.op("parameterValues", id="all")[0][
         "parameters"]}
-    assert values[GAIN] == pytest.approx(1.52)
+    assert values[GAIN] == pytest.approx(GAIN_DEFAULT)
     assert values["/clutch_plant.vehicle.gear"] == 1
     assert values["/clutch_plant.time_mode"] == "realtime"
 
@@ -263,7 +265,7 @@ def test_a_restarted_node_is_read_afresh(procs):
             {"name": GAIN, "value": value, "type": "float64"}]
 
     try:
-        assert _poll(lambda: gain_reads(1.52), 30)
+        assert _poll(lambda: gain_reads(GAIN_DEFAULT), 30)
         procs.stop("controller")
         procs.start("controller", "clutch_controller", "controller_node", "--ros-args", "-p",
                     "slip_pid.p:=2.5")

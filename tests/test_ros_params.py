@@ -8,6 +8,10 @@ import pytest
 import yaml
 from test_ros_rig import get_param, set_param
 
+from clutch_msgs_config.config import node_params
+
+SLIP_P = node_params("clutch_controller")["slip_pid.p"]  # the default in force
+
 pytestmark = pytest.mark.ros
 
 
@@ -50,7 +54,7 @@ def test_a_wrong_type_is_refused_in_words(procs, probe, value, words):
     result = set_param(probe, "clutch_controller", "slip_pid.p", value)
     assert not result.successful
     assert words in result.reason, result.reason
-    assert get_param(probe, "clutch_controller", "slip_pid.p") == 1.52
+    assert get_param(probe, "clutch_controller", "slip_pid.p") == SLIP_P
 
 
 def test_an_unknown_name_is_refused_with_a_reason(procs, probe):
@@ -124,4 +128,4 @@ def test_a_load_breaking_a_rule_changes_nothing(procs, probe, tmp_path):
     assert result.returncode == 1
     assert result.stderr.count("must be below slip_pid.u_clamp_max") == 2, result.stderr
     assert get_param(probe, "clutch_controller", "slip_pid.u_clamp_min") == -2000.0
-    assert get_param(probe, "clutch_controller", "slip_pid.p") == 1.52
+    assert get_param(probe, "clutch_controller", "slip_pid.p") == SLIP_P

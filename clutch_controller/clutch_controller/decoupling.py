@@ -1,4 +1,7 @@
-"""Decoupling clutch-engagement controller of SPEC §3 (no ROS imports).
+"""Decoupling clutch-engagement controllers of SPEC §3 (no ROS imports): the paper's law
+(``law = decoupling``, the ``paper`` preset) and the disturbance-observer law
+(``law = disturbance_observer``, the default; docs/robustness.md has its design and what it
+achieves).
 
 Rigid slipping model: J_e dw_e/dt = T_e - T_cl, J_1 dw_c/dt = T_cl - T_L. With the virtual
 inputs v1 = desired dw_e/dt (engine-speed loop) and v2 = desired d(slip)/dt (slip loop),
@@ -25,6 +28,36 @@ After lock-up (|slip| < lock_slip_threshold once the reference is near its end) 
 stops, the capacity ramps to T_cl,max at ``clamp_rate`` (the clutch is clamped shut) and the
 engine loop drives the now rigid driveline, T_e = T_L + (J_e + J_1) v1.
 
+Disturbance observer (``_observer_law``; the same decoupling on estimates):
+- engine observer, J_e dw_e/dt = T_e - b_e w_e - T_cl + d_e, from the measured engine speed
+  and the commands as the model's actuators would have applied them (first-order lags
+  ``observer.engine_lag``/``clutch_lag``): the engine speed and d_e (and its rate with
+  ``observer.ramp``), bandwidth ``observer.engine_bandwidth``. A clutch torque error is in
+  d_e at once (the engine carries the same torque);
+- whole-driveline observer on the momentum speed (J_e w_e + J_1 w_cs)/(J_e + J_1), with w_cs
+  = ((J_c + J_g) w_c + J_w/i w_w)/J_1: the spring torques inside cancel, the driveline's
+  modes are not in it, and T_cl cancels too, so it holds through lock-up. It gives the
+  driveline's error S; the clutch side's is d_c = S - d_e;
+- T_cl = T_L - d_c + J_1 (v1 - v2), T_e = T_cl + b_e w_e + J_e v1 - d_e, v1 on the
+  estimated engine speed, v2 on the rigid slip (engine minus clutch-side momentum speed,
+  mode-free); the slip reference ``slip_reference.shape`` (``smooth``: slope and curvature 0
+  at the start) towards -``undershoot``; the clutch command through two low-pass stages;
+  engine priority at both torque limits; the engine follows the clutch side where the clutch
+  is at its floor; the reference waits only for a clutch held back;
+- terminal phase (slip reference below ``observer.terminal_slip``, or the measured disc slip
+  there within ``TERMINAL_LOOKAHEAD``): the clutch torque moves to a hold value within one
+  period of the first driveline mode (its rate falling linearly: the mode is not excited) and
+  holds; the engine closes the slip on the low-passed measured disc slip (the engine cannot
+  excite the disc), with an exponential reference that continues the slope; lock-up when the
+  disc slip stays inside ``lock_slip_threshold`` for ``lock_dwell`` (nothing pulls a clutch
+  that seems stuck open meanwhile); after it the engine and car go on at the hold's
+  acceleration, fading (``DRIVE_AWAY_FADE``);
+- an engagement that starts with less slip than ``WAIT_SLIP_FACTOR`` terminal_slip (a
+  rolling car, a restart) first waits, clutch open, until the engine is that far ahead;
+- the no-kill guard acts on the estimated engine speed and acceleration; a late sample is
+  taken in ``OBSERVER_STEP`` observer steps. Both laws report why the engine is below its
+  minimum (``U_NO_KILL_LIMIT``, ``clutch_msgs_config.interface.NO_KILL_REASONS``).
+
 Rules for bad input (per rig; rigs of a batch never affect each other):
 - the first sample of an engagement (after construction or ``reset``) starts it from the
   measured slip with dt = 0: no loop integrates, the capacity is set to the decoupled demand
@@ -44,14 +77,14 @@ Array layout (one row per rig; all float64; flags are 0.0/1.0):
 - parameters ``C_*`` (``N_CONTROL_PARAMS``): the controller's model of the rig (its belief,
   which may differ from the plant), the settings, then the engine- and slip-loop gains as two
   ``pid`` gain blocks at ``C_ENGINE_GAINS`` and ``C_SLIP_GAINS`` (``pid.G_*`` inside).
-  ``C_LAW`` selects the control law (``CONTROL_LAWS``; today only the decoupling law).
+  ``C_LAW`` selects the control law (``CONTROL_LAWS``); the observer law's settings and
+  model values are appended after the gain blocks.
 - state ``X_*`` (``N_CONTROL_STATE``): engagement state, then the two ``pid`` state blocks at
   ``X_ENGINE_PID`` and ``X_SLIP_PID`` (``pid.PID_*`` inside).
 - command ``U_*`` (``N_CONTROL_OUT``): what the last step commanded and why.
 - measured speeds ``M_*`` (``N_MEASURED``) of the batch step, rad/s.
-A second law adds its state slots after the existing ones (bump ``N_CONTROL_STATE``) and a
-branch in ``control_rig``; it can reuse the limits below (``_clutch_limits``,
-``_engine_torque``, ``_governor``).
+The observer law's state slots follow the paper law's; both share the limits below
+(``_clutch_limits``, ``_engine_torque``).
 """
 
 from __future__ import annotations
