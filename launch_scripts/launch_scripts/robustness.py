@@ -181,7 +181,7 @@ def summary(outcomes: Sequence[Outcome]) -> dict[str, Any]:
         "stalls": sum(x.stalled for x in m),
         "lurch_median": float(np.nanmedian(lurch)) if np.any(np.isfinite(lurch)) else None,
         "lurch_max": float(np.nanmax(lurch)) if np.any(np.isfinite(lurch)) else None,
-        "lurch_bound": m[0].lurch_bound,
+        "lurch_bound": next((x.lurch_bound for x in m if x.lurch_bound), None),
         "lurch_ok": sum(o.lurch_ok for o in outcomes) / len(m),
         "energy_median": float(np.median(energy)),
         "energy_max": float(energy.max()),
@@ -216,9 +216,11 @@ def markdown_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
             value = name if key == "controller" else row[key]
             cells.append("n/a" if value is None else fmt.format(value))
         lines.append("| " + " | ".join(cells) + " |")
-    bound = next(iter(rows.values()))["lurch_bound"]
+    bound = next((r["lurch_bound"] for r in rows.values() if r["lurch_bound"]), None)
     lines.append("")
-    lines.append(f"Lurch bound C = {bound:.3g} rad/s² (clutch_bag.metrics: 0.063 m/s² · i / r_w).")
+    if bound:
+        lines.append(f"Lurch bound C = {bound:.3g} rad/s² (clutch_bag.metrics: 0.063 m/s² · i "
+                     "/ r_w).")
     return "\n".join(lines)
 
 
@@ -275,7 +277,7 @@ def plot(path: Path, results: Mapping[str, Sequence[Outcome]]) -> None:
         ax = axes[2, j]
         ax.scatter(noise, lurch, s=10, c=[o.case.actuator_lag * 1e3 for o in outcomes],
                    cmap="viridis", vmin=0, vmax=50)
-        bound = outcomes[0].metrics.lurch_bound
+        bound = next((o.metrics.lurch_bound for o in outcomes if o.metrics.lurch_bound), None)
         if bound:
             ax.axhline(bound, color="r", lw=1, ls="--")
         ax.set(title=f"{name}: lurch at lock-up", xlabel="speed noise σ [rad/s]",
