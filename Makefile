@@ -31,7 +31,7 @@ browser:
 	else echo "make: no chromium/chromedriver and no root apt-get: the browser tests will be skipped"; fi
 
 run: env
-	$(BIN)/clutch-rig --scenario standard_launch
+	$(BIN)/clutch-rig --scenario standard_launch $(RUN_ARGS)
 
 test: env browser
 	$(VENV)/bin/python -m pytest -q

@@ -15,6 +15,7 @@
   <exec_depend>clutch_plant</exec_depend>
   <exec_depend>clutch_controller</exec_depend>
   <exec_depend>clutch_bag</exec_depend>
+  <exec_depend>clutch_foxglove</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -27,7 +27,8 @@ setup(
             'clutch-sweep = launch_scripts.sweep:main',
             'clutch-param = launch_scripts.param:main',
             'clutch-paper-figures = launch_scripts.paper:main',
-            'clutch-robustness = launch_scripts.robustness:main'
+            'clutch-robustness = launch_scripts.robustness:main',
+            'one_process_rig = launch_scripts.one_process:main',
         ],
     },
 )

@@ -137,7 +137,8 @@ def test_two_bags_side_by_side(recorded_run, tmp_path):
 
 
 def test_replayed_states_rerun_the_controller(recorded_run, tmp_path):
-    """Play only the recorded plant states to a live controller: it answers as recorded."""
+    """Play only the recorded plant states to a live controller in lockstep (each state when
+    the previous one is answered): it answers every one, as recorded, at any load."""
     bag_dir, _ = recorded_run
     procs = Processes(fresh_domain(), tmp_path)
     answers_bag = tmp_path / "answers"
@@ -147,7 +148,7 @@ def test_replayed_states_rerun_the_controller(recorded_run, tmp_path):
                     itf.COMMAND_TOPIC)
         time.sleep(2.0)
         player = procs.start("player", "clutch_bag", "player", str(bag_dir), "--topics",
-                             itf.STATE_TOPIC, "--rate", "0.5", "--wait", "20")
+                             itf.STATE_TOPIC, "--lockstep", "--wait", "20")
         player.wait(60)
         assert player.returncode == 0, procs.log("player")
         time.sleep(0.5)
@@ -163,9 +164,8 @@ def test_replayed_states_rerun_the_controller(recorded_run, tmp_path):
         return out
 
     recorded, answers = commands(bag_dir), commands(answers_bag)
-    common = [s for s in range(3001) if s in answers]
-    assert len(common) >= 2990, f"only {len(common)} answers"
-    for s in common:
+    assert sorted(s for s in answers if s >= 0) == list(range(3001))
+    for s in range(3001):
         assert answers[s] == pytest.approx(recorded[s], abs=1e-9), s
 
 

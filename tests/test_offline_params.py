@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from clutch_msgs_config.config import load_scenario, node_params, paper_files, preset_file
-from clutch_msgs_config.params import PLANT
+from clutch_msgs_config.params import PLANT, PROCESS
 from clutch_plant.faults import FaultInjector, FaultSettings
 from launch_scripts import simulate as clutch_sim
 from launch_scripts.closed_loop import (
@@ -64,7 +64,7 @@ DURATION = 1.8  # s: the standard launch locks at 1.525 s
 
 def test_every_plant_parameter_is_modelled_or_declared_node_only():
     covered = {*PER_RIG, *PER_RUN, *TWO_PLATE, *TWO_PLATE_PLOT_ONLY, *NODE_ONLY, "model"}
-    names = {s.name for s in PLANT}
+    names = {s.name for s in PLANT + PROCESS}  # the plant node's own parameters
     assert names == covered, (f"not covered: {sorted(names - covered)}; "
                               f"unknown: {sorted(covered - names)}")
 

@@ -9,6 +9,12 @@ Messages go out as recorded (serialized CDR, not re-encoded) with each topic's r
 so nodes run with ``use_sim_time:=true`` follow the recording; a recorded ``/clock`` is then
 not replayed. Playing only ``/clutch_rig/state`` to a live controller re-runs that
 controller against the recorded plant.
+
+``--lockstep`` replays the states as a lockstep plant sends them: each state goes out when
+the controller has answered the previous one (its command carries the state's ``seq``),
+whatever the recorded timing, so every state is answered exactly once and in order at any
+machine load (without it, a controller that falls more than its queue behind the recorded
+1 kHz loses states). An unanswered state is sent again after ``--answer-timeout``.
 """
 
 from __future__ import annotations
@@ -38,6 +44,14 @@ def _qos(profiles: list[dict]):
                     else DurabilityPolicy.VOLATILE))
 
 
+def _seq_of(msg) -> float | None:
+    """The ``seq`` of a labelled Float64MultiArray (state or command), found by its label."""
+    labels = itf.labels_of(msg.layout.dim[0].label) if msg.layout.dim else ()
+    if "seq" not in labels or labels.index("seq") >= len(msg.data):
+        return None
+    return msg.data[labels.index("seq")]
+
+
 def _parse_remaps(items: list[str]) -> dict[str, str]:
     remaps = {}
     for item in items:
@@ -63,6 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--priority", default=DEFAULT_PRIORITY,
                         help="process priority as for clutch-record (default nice -10: a "
                         "replay that stalls makes a live controller see stale feedback)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="send each state when the controller has answered the previous "
+                        "one (every state answered, at any load); other topics as recorded")
+    parser.add_argument("--answer-timeout", type=float, default=0.5,
+                        help="--lockstep: send a state again after this many seconds without "
+                        "its answer (default 0.5; 20 tries at most)")
     parser.add_argument("--wait", type=float, default=2.0,
                         help="wait up to this many seconds for every topic to have a "
                         "subscriber before playing")
@@ -105,7 +125,9 @@ def main(args: list[str] | None = None) -> int:
         return 2
 
     import rclpy
+    from rclpy.serialization import deserialize_message
     from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64MultiArray
 
     priority = raise_priority(options.priority)
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -120,6 +142,17 @@ def main(args: list[str] | None = None) -> int:
                                                   _qos(qos.get(topic, [])))
     clock_pub = (node.create_publisher(Clock, itf.CLOCK_TOPIC, itf.ros_qos(itf.CLOCK_QOS))
                  if options.clock is not None else None)
+    answered: set[float] = set()
+    executor = None
+    if options.lockstep:  # the controller's answers (a command carries the state's seq)
+        from rclpy.executors import SingleThreadedExecutor
+
+        node.create_subscription(Float64MultiArray, itf.COMMAND_TOPIC,
+                                 lambda m: answered.add(_seq_of(m)),
+                                 itf.ros_qos(itf.CONTROL_QOS))
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+    unanswered = 0
     deadline = wall.monotonic() + options.wait  # let discovery match the subscribers
     while wall.monotonic() < deadline and not stop["now"] and not all(
             p.get_subscription_count() > 0 for p in publishers.values()):
@@ -152,6 +185,22 @@ def main(args: list[str] | None = None) -> int:
                                                                   1_000_000_000)
                         clock_pub.publish(msg)
                         last_clock = now
+                if executor is not None and message.topic == itf.STATE_TOPIC:
+                    seq = _seq_of(deserialize_message(message.data, Float64MultiArray))
+                    tries = 0
+                    while seq not in answered and tries < 20 and not stop["now"]:
+                        publishers[message.topic].publish(message.data)
+                        published += tries == 0
+                        tries += 1
+                        until = wall.monotonic() + options.answer_timeout
+                        while (seq not in answered and not stop["now"]
+                               and wall.monotonic() < until):
+                            executor.spin_once(timeout_sec=0.01)
+                    unanswered += seq not in answered
+                    # the other topics keep their recorded spacing from here on
+                    t0 = wall.monotonic() - (message.log_time_ns - start_ns) * 1e-9 \
+                        / options.rate
+                    continue
                 publishers[message.topic].publish(message.data)
                 published += 1
             if not options.loop:
@@ -167,6 +216,9 @@ def main(args: list[str] | None = None) -> int:
         print(f"clutch-play: {options.bag} is {'damaged' if reader.damage else 'truncated'}; "
               f"played what is whole ({'; '.join(reader.problems)})", file=sys.stderr)
     print(f"{PLAYER_NODE}: published {published} messages ({priority})", file=sys.stderr)
+    if unanswered:
+        print(f"{PLAYER_NODE}: {unanswered} states were never answered", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -24,6 +24,15 @@ in 2026, not in the wheel); it hung this recorder at 20 k msg/s here.
 The recorder raises its own scheduling priority where permitted (``--priority``: a nice
 value, or ``fifo:N`` for SCHED_FIFO) and says in its log and on ``/diagnostics`` what it got.
 
+Flow control for the plant (``wait_for_recorder``): the recorder reports on
+``/clutch_rig/recorder_progress`` how far it has written (the least last seq over the state,
+command and controller-status topics), which plant topics it records and which of them have
+a publisher matched, every ``RECORDER_PROGRESS_EVERY`` states and every 50 ms; the plant
+starts when both ends of each of those topics are matched, and a lockstep plant never runs
+more than ``record_lead_max`` samples ahead. A sample the transport dropped on its way here
+(reliable: repaired at the writer's next heartbeat) thus holds the loop until it is repaired
+instead of being overwritten in the writer's history meanwhile.
+
 A write error (disk full, file size limit, I/O error) stops the recording with one line on
 stderr ("clutch-record: recording stopped: disk full at t = ...; the bag keeps N messages
 ..., M received messages lost"), keeps every whole chunk on disk, indexed (see
@@ -39,6 +48,7 @@ import argparse
 import importlib
 import os
 import re
+import struct
 import sys
 from pathlib import Path
 
@@ -54,12 +64,14 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
+from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from clutch_bag.bag import INFINITE, BagError, BagWriteError, BagWriter, qos_dict
 from clutch_msgs_config import interface as itf
-from clutch_msgs_config.ros_params import publish_diagnostics, run_node
+from clutch_msgs_config.ros_params import exit_now, publish_diagnostics, run_node
 
 RECORDER_NODE = "clutch_recorder"
 RECORDER_METADATA = "clutch_rig/recorder"
@@ -69,6 +81,7 @@ KNOWN_TOPICS = {
     **{topic: (msgtype, itf.PUBLISH_QOS) for topic, msgtype in itf.TOPIC_TYPES.items()},
     itf.CLOCK_TOPIC: (itf.CLOCK, itf.CLOCK_QOS),
 }
+SEQ_TOPICS = (itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC)
 SUBSCRIPTION_DEPTH = 1000   # room for a late executor at 1 kHz without losing a sample
 DEFAULT_PRIORITY = "-10"    # nice value: ahead of ordinary processes, never starving them
 EXIT_RECORDING_STOPPED = 3
@@ -90,6 +103,30 @@ _POLICY_NAMES = {
                        LivelinessPolicy.SYSTEM_DEFAULT: "system_default",
                        LivelinessPolicy.BEST_AVAILABLE: "best_available"},
 }
+
+
+def _cdr_data_offset(raw: bytes) -> int | None:
+    """Byte offset of ``data[0]`` in a little-endian CDR std_msgs/Float64MultiArray (None:
+    not little-endian CDR). Offsets align relative to the payload after the 4-byte header."""
+    if len(raw) < 8 or raw[1] != 0x01:
+        return None
+
+    def align(pos: int, n: int) -> int:
+        return (pos + n - 1) // n * n
+
+    try:
+        pos = 0
+        (dims,) = struct.unpack_from("<I", raw, 4 + pos)
+        pos += 4
+        for _ in range(dims):
+            pos = align(pos, 4)
+            (length,) = struct.unpack_from("<I", raw, 4 + pos)
+            pos = align(pos + 4 + length, 4) + 8  # label chars, then size and stride
+        pos = align(pos, 4) + 4                    # data_offset
+        pos = align(pos, 4) + 4                    # data's length
+        return 4 + align(pos, 8)
+    except struct.error:
+        return None
 
 
 def message_class(msgtype: str):
@@ -172,8 +209,23 @@ class RecorderNode(Node):
                 self._subscribe(topic, msgtype, [qos_dict(
                     depth=spec.depth, reliability=spec.reliability,
                     durability=spec.durability)])
+        # progress for the plant's flow control (see the module docstring)
+        self.plant_topics = [t for t in itf.PLANT_TOPICS if self._wanted(t)]
+        self.progress_pub = self.create_publisher(Float64MultiArray,
+                                                  itf.RECORDER_PROGRESS_TOPIC,
+                                                  itf.ros_qos(itf.PROGRESS_QOS))
+        self.progress_msg = Float64MultiArray()
+        self.progress_msg.layout.dim = [MultiArrayDimension(
+            label=",".join(itf.RECORDER_PROGRESS_LABELS),
+            size=len(itf.RECORDER_PROGRESS_LABELS), stride=len(itf.RECORDER_PROGRESS_LABELS))]
+        # the last seq (>= 0) written on each topic whose samples carry one (state, command,
+        # controller status): progress is the least of them
+        self._seq_written: dict[str, float] = {}
+        self._states_unreported = 0
+        self._seq_peek: dict[str, tuple[int, int]] = {}  # topic -> (raw length, offset)
         self.create_timer(0.1, self._discover, clock=steady)
         self.create_timer(1.0, self._diagnostics, clock=steady)
+        self.create_timer(0.05, self._report_progress, clock=steady)
         self._discover()
         self.get_logger().info(f"recording into {output} ({self.priority})")
 
@@ -219,6 +271,7 @@ class RecorderNode(Node):
         write = self.writer.write
         now = self._clock_handle.get_now
         last_seq: dict[bytes, int] = {}     # publisher GID -> last publication seq
+        track = self._on_sample if topic in SEQ_TOPICS else None
 
         def on_message(data, info=None, topic: str = topic) -> None:
             if info is None:   # the EventsExecutor hands (message, info) as one tuple
@@ -233,6 +286,9 @@ class RecorderNode(Node):
                 write(topic, now().nanoseconds, data, info["source_timestamp"])
             except BagWriteError as exc:
                 self._stop(exc)
+                return
+            if track is not None:
+                track(topic, data)
 
         subscription = self.create_subscription(cls, topic, on_message, sub_qos, raw=True)
         # rclpy takes a callback with a defaulted second parameter as message-only; ask
@@ -241,6 +297,50 @@ class RecorderNode(Node):
         self.subscriptions_by_topic[topic] = subscription
         self.lost.setdefault(topic, 0)
         self.get_logger().info(f"recording {topic} [{msgtype}]")
+
+    def _on_sample(self, topic: str, data: bytes) -> None:
+        """A sample with a seq was written: progress for the plant's flow control."""
+        seq = self._seq_of(topic, data)
+        if seq is not None and seq >= 0:  # a safe command's -1 does not count
+            self._seq_written[topic] = seq
+        if topic == itf.STATE_TOPIC:
+            self._states_unreported += 1
+            if self._states_unreported >= itf.RECORDER_PROGRESS_EVERY:
+                self._report_progress()
+
+    def _seq_of(self, topic: str, raw: bytes) -> float | None:
+        """The ``seq`` of a serialized labelled Float64MultiArray, found by its label. The
+        byte offset of that double is worked out once per topic and message length (the
+        layout does not change) and checked against a full decode; then every message costs
+        one ``struct.unpack_from`` instead of a deserialization (~1 us against ~10 us)."""
+        peek = self._seq_peek.get(topic)
+        if peek is not None and peek[0] == len(raw):
+            return struct.unpack_from("<d", raw, peek[1])[0]
+        msg = deserialize_message(raw, Float64MultiArray)
+        labels = itf.labels_of(msg.layout.dim[0].label) if msg.layout.dim else ()
+        if "seq" not in labels or labels.index("seq") >= len(msg.data):
+            return None
+        seq = float(msg.data[labels.index("seq")])
+        offset = _cdr_data_offset(raw)
+        if offset is not None:
+            offset += 8 * labels.index("seq")
+            if struct.unpack_from("<d", raw, offset)[0] == seq:
+                self._seq_peek[topic] = (len(raw), offset)
+        return seq
+
+    def _report_progress(self) -> None:
+        """Publish how far the bag is written (the least last seq over the state, command
+        and status topics) and which plant topics are recorded and matched."""
+        if self.stopped:
+            return
+        matched = [t for t in self.plant_topics
+                   if (sub := self.subscriptions_by_topic.get(t)) is not None
+                   and sub.get_publisher_count() > 0]
+        self._states_unreported = 0
+        self.progress_msg.data = [min(self._seq_written.values(), default=-1.0),
+                                  float(itf.topic_mask(self.plant_topics)),
+                                  float(itf.topic_mask(matched))]
+        self.progress_pub.publish(self.progress_msg)
 
     def _on_lost(self, topic: str, count: int) -> None:
         self.lost[topic] = self.lost.get(topic, 0) + count
@@ -442,7 +542,7 @@ def main(args: list[str] | None = None) -> int:
     if code == 0 and nodes and nodes[0].stopped:
         code = EXIT_RECORDING_STOPPED
     if args is None:
-        raise SystemExit(code)
+        exit_now(code)
     return code
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import time as wall
 from array import array
+from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
@@ -31,6 +32,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.realtime import collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.vehicle import VehicleParams
 
@@ -59,7 +61,7 @@ class ControllerNode(Node):
         self._below_seq: float | None = None
         self._below_reason = 0  # last NO_KILL_REASONS code seen (0: never below)
         self._last_speeds: tuple[float, float, float] | None = None
-        self._speeds_changed = wall.monotonic()
+        self._speeds_changed = 0.0  # sample time (s) the speeds last changed
         self._frozen_reported = False
         self._last_log: dict[str, float] = {}
         self._index: dict[str, int] | None = None
@@ -82,11 +84,15 @@ class ControllerNode(Node):
         self.status_pub = self.create_publisher(Float64MultiArray,
                                                 itf.CONTROLLER_STATUS_TOPIC, published)
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
-        self.create_subscription(Float64MultiArray, itf.STATE_TOPIC, self._on_state, qos)
+        self.state_sub = self.create_subscription(Float64MultiArray, itf.STATE_TOPIC,
+                                                  self._on_state, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(SAFE_COMMAND_PERIOD, self._watchdog, clock=steady)
         self.create_timer(1.0, self._diagnose, clock=steady)
         self._diag_last = (wall.monotonic(), 0)
+        self.process_status: dict[str, str] = {}  # real-time settings (run_node fills it)
+        # one process (launch_scripts.one_process): commands also go straight to the plant
+        self.local_plant: Callable[[Float64MultiArray], None] | None = None
         self.get_logger().info(
             f"controller up: J_1 = {self.vehicle.reflected_inertia:.3f} kg m^2 (gear "
             f"{self.vehicle.gear}), slip gamma = {values['slip_reference.gamma']} 1/s")
@@ -140,7 +146,7 @@ class ControllerNode(Node):
         now = wall.monotonic()
         applying = ("clutch_capacity" in index and data[index["clutch_capacity"]] > 1.0
                     and abs(speeds[0] - speeds[1]) > 1.0)
-        if self._frozen(speeds, applying, now):
+        if self._frozen(speeds, applying, time):
             return  # the watchdog commands safe torques until the speeds move again
         if seq == self.last_seq and self.controller.last is not None:
             self.counters["resent"] += 1
@@ -182,7 +188,9 @@ class ControllerNode(Node):
     def _frozen(self, speeds: tuple[float, float, float], applying: bool, now: float) -> bool:
         """True while the speeds stay bit-identical although the plant reports clutch torque
         on a slipping clutch (physically impossible: a dead sensor). A steady state with the
-        clutch open, as a simulator can hold it exactly, is not taken for one."""
+        clutch open, as a simulator can hold it exactly, is not taken for one. ``now`` is the
+        sample time: a lockstep plant that re-sends a state after a pause of the machine
+        sends the same speeds at the same time, which is no frozen sensor."""
         timeout = self.gate.values["frozen_feedback_timeout"]
         if speeds != self._last_speeds:
             self._last_speeds = speeds
@@ -211,7 +219,7 @@ class ControllerNode(Node):
         engine, clutch = fixed if fixed is not None else (float(cmd.engine_torque[0]),
                                                           float(cmd.clutch_torque[0]))
         self.command_msg.data = array("d", (seq, engine, clutch))
-        self.command_pub.publish(self.command_msg)
+        self._send_command()
         no_kill = int(cmd.no_kill_limit[0])
         self.status_msg.data = array("d", (
             seq, self.last_time if self.last_time is not None else 0.0,
@@ -231,7 +239,13 @@ class ControllerNode(Node):
     def _watchdog(self) -> None:
         timeout = self.gate.values["feedback_timeout"]
         if self.last_feedback is None:
-            return  # never had feedback: nothing to command yet (the plant holds safe)
+            # never had feedback: nothing to command yet (the plant holds safe); once this
+            # node's state reader has found a plant, a safe command (seq -1) tells the plant
+            # that the controller is there at both ends (a plant with wait_for_subscribers
+            # starts on it, so no first state goes to a reader that has not matched yet)
+            if self.local_plant is None and self.state_sub.get_publisher_count() > 0:
+                self._publish_safe()
+            return
         late = timeout > 0 and wall.monotonic() - self.last_feedback > timeout
         if not (late or self._frozen_reported):
             return
@@ -240,15 +254,38 @@ class ControllerNode(Node):
             self.counters["stale_events"] += 1
             self.get_logger().warning("feedback stale (late or frozen): commanding the "
                                       "clutch open")
+        self._publish_safe()
+
+    def _publish_safe(self) -> None:
+        """seq -1: clutch open, engine torque that holds its reference speed unloaded."""
         hold = self.vehicle.engine_damping * float(self.gate.values["engine_speed_reference"])
         self.command_msg.data = array("d", (-1.0, hold, 0.0))
+        self._send_command()
+
+    def _send_command(self) -> None:
         self.command_pub.publish(self.command_msg)
+        if self.local_plant is not None:  # one process: straight to the plant as well
+            self.local_plant(self.command_msg)
+
+    def close(self) -> None:
+        """Before the node goes while the plant is still there (one process: both end at
+        the plant's stop time): let the readers (plant, recorder) acknowledge the last
+        commands and status samples, 1 s at most. Stopped long after the plant has gone,
+        there is nothing left to hand over (and a departed reader would never ack)."""
+        from rclpy.duration import Duration
+
+        if self.last_feedback is None or self.feedback_stale:
+            return
+        deadline = wall.monotonic() + 1.0
+        for pub in (self.command_pub, self.status_pub):
+            pub.wait_for_all_acked(Duration(seconds=max(0.0, deadline - wall.monotonic())))
 
     def _diagnose(self) -> None:
         now = wall.monotonic()
         last_time, last_count = self._diag_last
         rate = (self.counters["samples"] - last_count) / max(now - last_time, 1e-9)
         self._diag_last = (now, self.counters["samples"])
+        collect_if_disabled()
         status = DiagnosticStatus(name=f"{self.get_name()}: decoupling", hardware_id="sim")
         below_now = (self.controller.last is not None
                      and int(self.controller.last.no_kill_limit[0]) != 0)
@@ -273,7 +310,7 @@ class ControllerNode(Node):
             ("refused_parameter_sets", self.gate.refused),
             ("pid_rejected_inputs",
              self.controller.engine_pid.rejected + self.controller.slip_pid.rejected),
-            *self.counters.items()))
+            *self.counters.items(), *((f"rt_{k}", v) for k, v in self.process_status.items())))
 
 
 def main(args: list[str] | None = None) -> int:

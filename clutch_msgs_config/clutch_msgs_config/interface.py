@@ -48,7 +48,8 @@ STATE_INDEX: dict[str, int] = {name: i for i, name in enumerate(STATE_LABELS)}
 # --- the controller's command: Float64MultiArray with labels COMMAND_LABELS
 COMMAND_TOPIC = f"{NAMESPACE}/command"
 COMMAND_FIELDS: tuple[tuple[str, str, str], ...] = (
-    ("seq", "1", "seq of the state sample this command answers (lockstep handshake)"),
+    ("seq", "1", "seq of the state sample this command answers (lockstep handshake); -1: a "
+     "safe command (stale feedback, or the controller's greeting before its first state)"),
     ("engine_torque", "N*m", "engine torque demand T_e"),
     ("clutch_torque", "N*m", "clutch torque capacity demand T_cap >= 0"),
 )
@@ -102,6 +103,18 @@ NO_KILL_REASONS: tuple[str, ...] = (
     "no-kill guard off (stall_guard_horizon = 0)",
 )
 
+# --- the recorder's progress (Float64MultiArray, labelled), for the plant's flow control: a
+# recorder publishes it once it has matched every plant topic it records, then every
+# RECORDER_PROGRESS_EVERY state samples it has written and at least every 0.1 s
+RECORDER_PROGRESS_TOPIC = f"{NAMESPACE}/recorder_progress"
+RECORDER_PROGRESS_LABELS: tuple[str, ...] = (
+    "sample_seq",       # the least last seq written over state, command and controller
+                        # status (-1: none yet): every sample up to it is in the bag
+    "recorded_topics",  # bit i set: the recorder records PLANT_TOPICS[i]
+    "matched_topics",   # bit i set: its subscription to PLANT_TOPICS[i] has a publisher
+)
+RECORDER_PROGRESS_EVERY = 50
+
 CLOCK_TOPIC = "/clock"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 PARAMETER_EVENTS_TOPIC = "/parameter_events"
@@ -133,7 +146,10 @@ class QosSpec:
 PUBLISH_QOS = QosSpec(depth=1000)
 CONTROL_QOS = QosSpec(depth=100)
 SIGNAL_QOS = PUBLISH_QOS
-CLOCK_QOS = QosSpec(depth=10, reliability="best_effort")
+# /clock is reliable with the same history as the samples: a recorder gets every tick (a
+# best-effort /clock lost ~2 % of them under load), and rclpy's own best-effort /clock
+# subscriptions (use_sim_time) still match a reliable writer.
+CLOCK_QOS = PUBLISH_QOS
 
 TOPIC_TYPES: dict[str, str] = {
     STATE_TOPIC: FLOAT64_MULTI_ARRAY,
@@ -144,6 +160,18 @@ TOPIC_TYPES: dict[str, str] = {
     **{topic: FLOAT64 for topic in SIGNAL_TOPICS.values()},
     **{topic: BOOL for topic in FLAG_TOPICS.values()},
 }
+
+
+# every topic the plant publishes samples on (a recorder of the rig records them all)
+PLANT_TOPICS: tuple[str, ...] = (STATE_TOPIC, *SIGNAL_TOPICS.values(), *FLAG_TOPICS.values(),
+                                 CLOCK_TOPIC)
+PROGRESS_QOS = QosSpec(depth=10)
+
+
+def topic_mask(topics) -> int:
+    """Bit i set for each PLANT_TOPICS[i] in ``topics`` (the recorder's progress fields)."""
+    chosen = set(topics)
+    return sum(1 << i for i, topic in enumerate(PLANT_TOPICS) if topic in chosen)
 
 
 def rig_topics() -> list[str]:

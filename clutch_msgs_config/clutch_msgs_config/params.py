@@ -164,8 +164,17 @@ PLANT: tuple[ParamSpec, ...] = (
           "rad/s", min=0.0, max=500.0),
     _spec("idle_gain", 2.0, "idle governor gain", "N*m*s/rad", min=0.0, max=1000.0),
     _spec("wait_for_subscribers", 0, "hold simulated time at 0 until the state topic has this "
-          "many subscribers (the launcher waits for the controller and the recorder)", "1",
+          "many subscribers and (if > 0) a controller has sent its greeting, a safe command "
+          "with seq -1 once its state reader has found the plant (the launcher waits for the "
+          "controller and the recorder)", "1",
           min=0, max=100, read_only=True),
+    _spec("wait_for_recorder", False, "hold simulated time at 0 until a recorder reports that "
+          "it has matched every plant topic it records and each plant topic has its "
+          "subscribers matched; in lockstep also stay at most record_lead_max samples ahead "
+          "of what the recorder has written (a complete bag at any load)", read_only=True),
+    _spec("record_lead_max", 500, "lockstep with wait_for_recorder: samples the plant may run "
+          "ahead of the last sample the recorder wrote (below the writers' history of 1000)",
+          "1", min=1, max=900, read_only=True),
     # fault injection (live): what a real rig's sensors and actuators do to a controller
     _spec("faults.noise.engine_speed", 0.0, "white noise on the measured engine speed (sigma)",
           "rad/s", min=0.0, max=100.0),
@@ -353,6 +362,22 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           min=0.0, max=1e4),
 )
 
+# --------------------------------------------------------------------------- node process
+# Real-time settings of a node's process (both nodes), applied once at start to every thread
+# of the process; each falls back gracefully (logged once, shown on /diagnostics).
+PROCESS: tuple[ParamSpec, ...] = (
+    _spec("process.sched_priority", 0, "SCHED_FIFO priority of the node's threads (0: normal "
+          "scheduling; the rig uses 80 in realtime mode)", "1", min=0, max=98, read_only=True),
+    _spec("process.cpus", "", "CPUs the node's threads may run on, e.g. '1' or '0,1' (empty: "
+          "any)", read_only=True),
+    _spec("process.lock_memory", False, "mlockall(MCL_CURRENT | MCL_FUTURE): no page faults "
+          "to disk in the loop", read_only=True),
+    _spec("process.gc", "default", "Python garbage collector: default; freeze (start-up "
+          "objects frozen, young collections only); disable (frozen and off in the callbacks, "
+          "collected once a second by the diagnostics timer)", read_only=True,
+          choices=("default", "freeze", "disable")),
+)
+
 # --------------------------------------------------------------------------- live view node
 # The Foxglove bridge (clutch_foxglove) is not a rig node: it has no vehicle values and is
 # not in SCHEMAS; its few settings are fixed at start.
@@ -369,8 +394,8 @@ FOXGLOVE: tuple[ParamSpec, ...] = (
 )
 
 SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {
-    "clutch_plant": VEHICLE + PLANT,
-    "clutch_controller": VEHICLE + CONTROLLER,
+    "clutch_plant": VEHICLE + PLANT + PROCESS,
+    "clutch_controller": VEHICLE + CONTROLLER + PROCESS,
 }
 
 
@@ -437,6 +462,7 @@ def markdown_reference() -> str:
              "Read-only parameters can only be set at start (parameter file or `-p`).", ""]
     groups = (("Vehicle (both nodes, read-only)", VEHICLE), ("Plant node `clutch_plant`", PLANT),
               ("Controller node `clutch_controller`", CONTROLLER),
+              ("Node process, both nodes (real time)", PROCESS),
               ("Foxglove live view `clutch_foxglove`", FOXGLOVE))
     for title, specs in groups:
         lines += [f"## {title}", "", "| name | default | unit | range | live | description |",

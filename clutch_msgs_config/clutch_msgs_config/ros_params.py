@@ -385,13 +385,28 @@ def run_node(node_factory: Callable[[], Any], node_name: str,
     The signal handlers stay installed after the node is gone unless ``restore_signals``:
     Ctrl-C on ``ros2 launch`` reaches a node twice (the terminal's SIGINT to the process
     group, then the launch's own), and a second one must not interrupt the clean-up."""
+    return run_nodes([(node_factory, node_name)], node_name, args,
+                     restore_signals=restore_signals)
+
+
+def run_nodes(factories: Sequence[tuple[Callable[[], Any], str]], process_name: str,
+              args: Sequence[str] | None = None, *, restore_signals: bool = False,
+              connect: Callable[[list], Any] | None = None) -> int:
+    """``run_node`` for several nodes in one process on ONE EventsExecutor (the rig's
+    one-process mode): each ``(factory, node_name)`` is checked and created in order, and the
+    process ends when any node's ``done`` completes. The real-time settings (``process.*``)
+    of the first node that declares them apply to the whole process, once, after every node
+    exists (so every thread it started is covered). ``connect(nodes)`` may link the nodes in
+    the process; what it returns has ``run_pending() -> int``, which the loop calls between
+    DDS events (in-process deliveries)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
     args = list(sys.argv if args is None else args)
     files = params_files_from_args(args)
     try:
-        check_start_arguments(node_name, args)
+        for _, node_name in factories:
+            check_start_arguments(node_name, args)
     except ConfigError as exc:
         print(f"{node_name}: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
@@ -400,7 +415,7 @@ def run_node(node_factory: Callable[[], Any], node_name: str,
         # EventsExecutor, a flag checked between callbacks does
         rclpy.init(args=args, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     except Exception as exc:  # rcl refuses the command line: say it once, no traceback
-        print(f"{node_name}: cannot start: {str(exc).splitlines()[0]}", file=sys.stderr)
+        print(f"{process_name}: cannot start: {str(exc).splitlines()[0]}", file=sys.stderr)
         return EXIT_CONFIG_ERROR
     from rclpy.exceptions import ParameterException
     from rclpy.experimental import EventsExecutor
@@ -411,26 +426,36 @@ def run_node(node_factory: Callable[[], Any], node_name: str,
         stop["signal"] = signum
 
     previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = executor = None
+    nodes: list = []
+    executor = None
     try:
-        try:
-            node = node_factory()
-        except (ConfigError, ValueError, ParameterException) as exc:
-            where = f" (from {', '.join(map(str, files))})" if files else ""
-            print(f"{node_name}: configuration error{where}: {exc}", file=sys.stderr)
-            return EXIT_CONFIG_ERROR
+        for factory, node_name in factories:
+            try:
+                nodes.append(factory())
+            except (ConfigError, ValueError, ParameterException) as exc:
+                where = f" (from {', '.join(map(str, files))})" if files else ""
+                print(f"{node_name}: configuration error{where}: {exc}", file=sys.stderr)
+                return EXIT_CONFIG_ERROR
+        link = connect(nodes) if connect is not None else None
+        _apply_real_time(nodes)
         executor = EventsExecutor()
-        executor.add_node(node)
-        done = getattr(node, "done", None)
-        while stop["signal"] is None and not (done is not None and done.done()):
-            executor.spin_once(timeout_sec=0.1)
+        for node in nodes:
+            executor.add_node(node)
+        futures = [d for d in (getattr(n, "done", None) for n in nodes) if d is not None]
+        periodic = [n for n in nodes if hasattr(n, "next_deadline")]
+        while stop["signal"] is None and not any(d.done() for d in futures):
+            if link is not None and link.run_pending():
+                _spin_to_deadline(executor, periodic, idle=False)  # DDS events keep turns
+                continue
+            _spin_to_deadline(executor, periodic)
+        _drain(executor, nodes)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if executor is not None:
             executor.shutdown()
             executor = None  # destroyed now, while no signal can raise inside it
-        if node is not None:
+        for node in reversed(nodes):
             close = getattr(node, "close", None)
             if close is not None:
                 close()
@@ -440,6 +465,66 @@ def run_node(node_factory: Callable[[], Any], node_name: str,
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
     return 0
+
+
+IDLE_SPIN = 0.05  # s the loop waits for work at most (signals are seen between waits)
+
+
+def _spin_to_deadline(executor, periodic: Sequence[Any], *, idle: bool = True) -> None:
+    """One turn of a node process: handle the next event, or wait for one until the earliest
+    ``next_deadline()`` (steady clock) of the periodic nodes, then call ``on_deadline()`` of
+    each node that is due. A periodic loop that sleeps to its next deadline, as the ROS 2
+    real-time demos do, inside the executor's own wait."""
+    import time
+
+    deadlines = [(n, n.next_deadline()) for n in periodic]
+    due = [d for _, d in deadlines if d is not None]
+    timeout = IDLE_SPIN if not due else min(IDLE_SPIN, max(0.0, min(due) - time.monotonic()))
+    if not idle:  # in-process work is waiting: take a DDS event only if one is there
+        timeout = 0.0
+    executor.spin_once(timeout_sec=timeout)
+    now = time.monotonic()
+    for node, deadline in deadlines:
+        if deadline is not None and now >= deadline:
+            node.on_deadline()
+
+
+DRAIN_QUIET = 0.05  # s without new work that ends the drain
+DRAIN_MAX = 1.0     # s the drain may take at most
+
+
+def _drain(executor, nodes: Sequence[Any]) -> None:
+    """Nodes with a ``drain_count()`` (the recorder: messages written) get the messages
+    already waiting in their queues before they close: spin until the count has not moved
+    for ``DRAIN_QUIET`` s (``DRAIN_MAX`` s at most)."""
+    import time
+
+    drainers = [n for n in nodes if hasattr(n, "drain_count")]
+    if not drainers:
+        return
+    start = quiet_since = time.monotonic()
+    last = sum(n.drain_count() for n in drainers)
+    while (time.monotonic() - quiet_since < DRAIN_QUIET
+           and time.monotonic() - start < DRAIN_MAX):
+        executor.spin_once(timeout_sec=0.01)
+        count = sum(n.drain_count() for n in drainers)
+        if count != last:
+            last, quiet_since = count, time.monotonic()
+
+
+def _apply_real_time(nodes: Sequence[Any]) -> None:
+    """The ``process.*`` settings of the first node with a gate, for the whole process; the
+    result goes to every node's ``process_status`` (its /diagnostics) and the log."""
+    from clutch_msgs_config.realtime import apply_process_settings
+
+    gated = [n for n in nodes if hasattr(n, "gate")]
+    if not gated:
+        return
+    first = gated[0]
+    status = apply_process_settings(first.gate.values, first.get_logger().warning)
+    first.get_logger().info("real time: " + ", ".join(f"{k} {v}" for k, v in status.items()))
+    for node in gated:
+        node.process_status = status
 
 
 def publish_diagnostics(node, publisher, status, values) -> None:
@@ -452,10 +537,21 @@ def publish_diagnostics(node, publisher, status, values) -> None:
     publisher.publish(msg)
 
 
+def exit_now(code: int) -> None:
+    """End a node process once rclpy is shut down and its files are closed: flush the
+    standard streams and ``os._exit``, skipping the interpreter's teardown (with numba and
+    the DDS libraries loaded it takes ~0.3 s, which every rig start and stop paid)."""
+    import os
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def node_main(node_factory: Callable[[], Any], node_name: str,
               args: Sequence[str] | None = None) -> int:
     """Console entry point: exits the process with ``run_node``'s code when run as a script."""
     code = run_node(node_factory, node_name, args)
     if args is None:
-        raise SystemExit(code)
+        exit_now(code)
     return code

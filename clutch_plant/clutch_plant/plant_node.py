@@ -5,10 +5,21 @@ per-signal Float64/Bool topics, ``/clock`` in lockstep and ``/diagnostics`` at 1
 ``/clutch_rig/command`` (labelled Float64MultiArray) and the open-loop per-signal commands.
 
 Time modes (parameter ``time_mode``, read-only):
-- ``realtime``: a steady-clock timer steps the plant once per control period; late periods
-  are caught up (counted) so simulated time keeps pace with the wall clock.
+- ``realtime``: the plant steps once per control period of the steady clock; late periods
+  are caught up (counted) so simulated time keeps pace with the wall clock. The node's
+  process loop (``ros_params.run_nodes``) waits in the executor until ``next_deadline()``
+  and then calls ``on_deadline()``: one wake-up, no timer thread between the deadline and
+  the step (an rclpy timer on the EventsExecutor woke ~150 us late on average).
 - ``lockstep``: the plant publishes ``/clock`` and state k, waits for the command answering
   k (its ``seq``), then steps; an unanswered state is sent again after ``lockstep_timeout``.
+
+With ``wait_for_recorder`` the simulation starts only when a recorder has reported (on
+``/clutch_rig/recorder_progress``) that it has matched every plant topic it records and
+each of those topics has its subscribers matched on the plant's side too, so a bag starts
+with sample 0 on every topic. In lockstep the plant then also stays at most
+``record_lead_max`` samples ahead of the last sample the recorder has written (flow control:
+a reliable writer keeps only the last 1000 samples for a slow reader, so a recorder that
+fell further behind would lose samples); in realtime it never waits for the recorder.
 
 Bad commands never reach the integrator: non-finite values are refused (the last good command
 stays), values beyond the actuator limits are clamped; both are counted and logged at most
@@ -24,6 +35,7 @@ from __future__ import annotations
 import math
 import time as wall
 from array import array
+from collections.abc import Callable
 from dataclasses import replace
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -36,6 +48,7 @@ from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.realtime import LatencyStats, collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline, Sample
@@ -46,7 +59,7 @@ ACK_WAIT = 2.0   # s a stopping plant waits for reliable readers to acknowledge 
 
 LOG_EVERY = 2.0        # s between repeated warnings of one kind
 MAX_CATCH_UP = 50      # periods stepped in one tick before the plant gives up catching up
-START_GRACE = 0.5      # s between seeing the subscribers and starting (their side matches too)
+STOP_WAIT = 2.0        # s the plant waits at its stop time for the recorder's last report
 
 
 class PlantNode(Node):
@@ -83,7 +96,10 @@ class PlantNode(Node):
         self.hold_speed = values["initial_engine_speed"]  # governor target, rad/s
         self.stale = False
         self.counters = {"rejected": 0, "clamped": 0, "out_of_step": 0, "late_periods": 0,
-                         "stale_events": 0, "resent": 0, "dropped": 0}
+                         "stale_events": 0, "resent": 0, "dropped": 0, "answered": 0,
+                         "answered_in_time": 0, "recorder_waits": 0}
+        self.latency = LatencyStats()  # realtime: wake-up latency of the periodic tick
+        self.process_status: dict[str, str] = {}  # real-time settings (run_node fills it)
         self._last_log: dict[str, float] = {}
 
         control_qos = itf.ros_qos(itf.CONTROL_QOS)
@@ -106,10 +122,24 @@ class PlantNode(Node):
         self.clock_pub = (self.create_publisher(ClockMsg, itf.CLOCK_TOPIC,
                                                 itf.ros_qos(itf.CLOCK_QOS))
                           if self.lockstep else None)
+        self.clock_msg = ClockMsg()
+        # flow control against the recorder: the last state seq it wrote, and which plant
+        # topics it records and has matched (bit masks over itf.PLANT_TOPICS; None: no
+        # recorder has reported yet)
+        self.recorder_seq = -1.0
+        self.recorder_masks: tuple[int, int] | None = None
+        self.held = False  # lockstep: answered, but waiting for the recorder to catch up
+        self.controller_seen = False  # a command arrived before the start
+        # one process (launch_scripts.one_process): states also go straight to the controller
+        self.local_controller: Callable[[Float64MultiArray], None] | None = None
+        if values["wait_for_recorder"]:
+            self.create_subscription(Float64MultiArray, itf.RECORDER_PROGRESS_TOPIC,
+                                     self._on_recorder_progress,
+                                     itf.ros_qos(itf.PROGRESS_QOS))
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
 
-        self.create_subscription(Float64MultiArray, itf.COMMAND_TOPIC, self._on_command,
-                                 control_qos)
+        self.command_sub = self.create_subscription(Float64MultiArray, itf.COMMAND_TOPIC,
+                                                    self._on_command, control_qos)
         self.create_subscription(Float64, itf.ENGINE_TORQUE_CMD_TOPIC,
                                  lambda m: self._on_single(engine=m.data), control_qos)
         self.create_subscription(Float64, itf.CLUTCH_TORQUE_CMD_TOPIC,
@@ -119,9 +149,11 @@ class PlantNode(Node):
         self.ticks_done = 0
         self.started: float | None = None  # realtime: wall time of period 0 (first tick)
         self.running = False
-        self._subscribers_seen: float | None = None
+        self.run_started: float | None = None
+        self.stopping: float | None = None  # wall time stop_time was reached
+        self.run_cpu = 0.0
         self.last_sent = self._now()
-        self._start_timer = self.create_timer(0.05, self._maybe_start, clock=self.steady)
+        self._start_timer = self.create_timer(0.02, self._maybe_start, clock=self.steady)
         self.create_timer(1.0, self._diagnose, clock=self.steady)
         self.create_service(Trigger, f"~/{itf.PLANT_RESET_SERVICE}", self._on_reset)
         self._diag_last = (self._now(), 0)
@@ -132,29 +164,63 @@ class PlantNode(Node):
             f"{self.vehicle.reflected_inertia:.3f} kg m^2")
         self._maybe_start()
 
+    def _sample_publishers(self) -> dict[int, object]:
+        """The plant's sample publishers by their index in ``itf.PLANT_TOPICS``."""
+        by_topic = {itf.STATE_TOPIC: self.state_pub, itf.CLOCK_TOPIC: self.clock_pub}
+        by_topic.update({itf.SIGNAL_TOPICS[n]: p for n, p in self.signal_pubs.items()})
+        by_topic.update({itf.FLAG_TOPICS[n]: p for n, p in self.flag_pubs.items()})
+        return {i: by_topic[t] for i, t in enumerate(itf.PLANT_TOPICS)
+                if by_topic.get(t) is not None}
+
+    def _recorder_ready(self) -> bool:
+        """Every topic this plant publishes and the recorder records is matched at both
+        ends: the recorder's subscription has found this publisher (its report) and this
+        publisher has found a subscriber."""
+        if self.recorder_masks is None:
+            return False
+        recorded, matched = self.recorder_masks
+        return all(matched >> i & 1 and pub.get_subscription_count() > 0
+                   for i, pub in self._sample_publishers().items() if recorded >> i & 1)
+
+    def _on_recorder_progress(self, msg: Float64MultiArray) -> None:
+        if len(msg.data) < len(itf.RECORDER_PROGRESS_LABELS):
+            return
+        self.recorder_seq = msg.data[0]
+        self.recorder_masks = (int(msg.data[1]), int(msg.data[2]))
+        if self.stopping is not None:
+            self._finish()
+        elif not self.running:
+            self._maybe_start()
+        elif self.held and not self._must_wait():
+            self.held = False
+            self._advance(1)
+
+    def _must_wait(self) -> bool:
+        """Lockstep with a recorder: the next sample would lead it by too much."""
+        return (self.lockstep and self.values["wait_for_recorder"]
+                and self.seq + 1 - self.recorder_seq > self.values["record_lead_max"])
+
     def _maybe_start(self) -> None:
-        """Start the simulation once enough subscribers listen to the state topic."""
+        """Start the simulation once enough subscribers listen to the state topic (and the
+        recorder, if one is awaited, has matched every plant topic it records)."""
         if self.running:
             return
         wanted = self.values["wait_for_subscribers"]
-        if self.state_pub.get_subscription_count() < wanted:
-            self._subscribers_seen = None
-            return
-        # matched on this side is not yet matched on theirs: give discovery a moment
-        now = self._now()
-        if wanted and self._subscribers_seen is None:
-            self._subscribers_seen = now
-        if wanted and now - self._subscribers_seen < START_GRACE:
+        # awaited subscribers include a controller: it must have greeted (its state reader
+        # has matched this plant's writer, its commands arrive here)
+        if self.state_pub.get_subscription_count() < wanted or (
+                wanted and not self.controller_seen) or (
+                self.values["wait_for_recorder"] and not self._recorder_ready()):
             return
         self.running = True
+        self.run_started = self._now()
+        self.run_cpu = wall.process_time()
         self.destroy_timer(self._start_timer)
         self.get_logger().info(f"simulation started ({self.state_pub.get_subscription_count()}"
                                " subscriber(s) on the state topic)")
         if self.lockstep:
             self.create_timer(self.values["lockstep_timeout"] / 4, self._resend,
                               clock=self.steady)
-        else:
-            self.create_timer(self.period, self._tick, clock=self.steady)
         self._publish()
 
     # ------------------------------------------------------------------ helpers
@@ -213,7 +279,11 @@ class PlantNode(Node):
         return True
 
     def _on_command(self, msg: Float64MultiArray) -> None:
-        if self.done.done() or not self.running:
+        if not self.running:  # a controller's command before the start: it is there, and
+            self.controller_seen = True  # its state reader has found this plant
+            self._maybe_start()
+            return
+        if self.done.done() or self.stopping is not None:
             return
         data = msg.data
         if len(data) < len(itf.COMMAND_LABELS):
@@ -222,12 +292,24 @@ class PlantNode(Node):
                        f"(expected {', '.join(itf.COMMAND_LABELS)})")
             return
         seq, engine, clutch = data[0], data[1], data[2]
+        if seq < 0 and not self.counters["answered"]:
+            return  # the controller's greeting (safe command) before its first answer
         if self.lockstep and seq != self.seq:
             self.counters["out_of_step"] += 1
             return
+        if seq == self.seq:
+            self.counters["answered_in_time"] += 1
+        if 0 <= seq <= self.seq:
+            self.counters["answered"] += 1
         accepted = self._accept(engine, clutch)
         if self.lockstep:  # a refused command still answers the handshake: the last good
-            self._advance(1)  # command is held for this period
+            if self.held:  # command is held for this period
+                return  # (a re-sent answer while the recorder catches up)
+            if self._must_wait():
+                self.held = True
+                self.counters["recorder_waits"] += 1
+                return
+            self._advance(1)
         elif not accepted:
             return
 
@@ -281,6 +363,8 @@ class PlantNode(Node):
         self.receive_until = self._tick_end = None
         self.seq = self.ticks_done = 0
         self.started = None
+        self.held = False
+        self.stopping = None
         was = "the engine had stalled" if before.engine_stalled else "the engine was running"
         response.success = True
         response.message = (f"restarted from the initial state at t = 0 ({was} at "
@@ -301,19 +385,40 @@ class PlantNode(Node):
             self._publish()
             stop = self.values["stop_time"]
             if stop > 0 and self.driveline.time >= stop - 1e-9:
-                if not self.done.done():
-                    self.get_logger().info(f"stop_time {stop} s reached")
-                    self.done.set_result(True)
+                if self.stopping is None:
+                    self.stopping = self._now()
+                    self.get_logger().info(f"stop_time {stop} s reached: {self.run_summary()}")
+                    if not self.lockstep:  # as rttest prints it
+                        self.get_logger().info("wake-up latency histogram (us): " + ", ".join(
+                            f"{label}: {count}" for label, count in self.latency.histogram()))
+                    self._diagnose()  # the final counts, for the bag
+                    self._finish()
                 return
 
+    def next_deadline(self) -> float | None:
+        """Realtime: the steady-clock time (s) the next period is due (None: none due)."""
+        if self.lockstep or not self.running or self.done.done():
+            return None
+        if self.started is None:
+            return self._now()  # the first tick starts real time
+        return self.started + (self.ticks_done + 1) * self.period
+
+    def on_deadline(self) -> None:
+        """Called by the process loop at (or after) ``next_deadline()``."""
+        self._tick()
+
     def _tick(self) -> None:
-        if self.done.done():
+        if self.stopping is not None:
+            self._finish()
+        if self.done.done() or self.stopping is not None:
             return
         now = self._now()
         self.receive_until, self._tick_end = (self._tick_end if self._tick_end is not None
                                               else now), now
         if self.started is None:  # real time starts at the first tick, not before it
             self.started = now - self.period
+        # wake-up latency: from the instant the next period was due to this tick
+        self.latency.add(now - (self.started + (self.ticks_done + 1) * self.period))
         due = int((now - self.started) / self.period)
         behind = due - self.ticks_done
         if behind <= 0:
@@ -329,7 +434,9 @@ class PlantNode(Node):
         self._tick_end = self._now()
 
     def _resend(self) -> None:
-        if self.done.done():
+        if self.stopping is not None:
+            self._finish()
+        if self.done.done() or self.held or self.stopping is not None:
             return
         if self._now() - self.last_sent >= self.values["lockstep_timeout"]:
             self.counters["resent"] += 1
@@ -359,11 +466,10 @@ class PlantNode(Node):
         s = self._measured()
         if s is None:
             return
-        if self.clock_pub is not None:
-            clock = ClockMsg()
-            nanoseconds = int(round(s.time * 1e9))
-            clock.clock.sec, clock.clock.nanosec = divmod(nanoseconds, 1_000_000_000)
-            self.clock_pub.publish(clock)
+        if self.clock_pub is not None:  # before the state: a bag's log time >= sample time
+            stamp = self.clock_msg.clock
+            stamp.sec, stamp.nanosec = divmod(int(round(s.time * 1e9)), 1_000_000_000)
+            self.clock_pub.publish(self.clock_msg)
         self.state_msg.data = array("d", (
             float(self.seq), s.time, s.engine_speed, s.clutch_speed, s.gearbox_speed,
             s.wheel_speed, s.slip_speed, s.clutch_torque, s.wheel_torque, s.engine_torque,
@@ -371,6 +477,8 @@ class PlantNode(Node):
             float(self.stale), s.plate_temperature, s.slip_rate_at_lock,
             s.friction_coefficient))
         self.state_pub.publish(self.state_msg)
+        if self.local_controller is not None:  # one process: straight to the controller too
+            self.local_controller(self.state_msg)
         if self.seq % self.signal_every == 0:
             for name, pub in self.signal_pubs.items():
                 pub.publish(Float64(data=getattr(s, name)))
@@ -379,12 +487,43 @@ class PlantNode(Node):
         if self.lockstep:
             self.last_sent = self._now()
 
+    def _finish(self) -> None:
+        """Done once the recorder (if one is awaited) has written the last state, so the
+        bag ends with it; ``STOP_WAIT`` s at most."""
+        if self.done.done():
+            return
+        if (self.values["wait_for_recorder"] and self.recorder_seq < self.seq
+                and self._now() - self.stopping < STOP_WAIT):
+            return  # the next progress report (or the resend timer) calls again
+        if self.values["wait_for_recorder"] and self.recorder_seq < self.seq:
+            self.get_logger().warning(f"the recorder wrote state {self.recorder_seq:.0f} of "
+                                      f"{self.seq} within {STOP_WAIT} s; stopping anyway")
+        self.done.set_result(True)
+
+    def run_summary(self) -> str:
+        """One line on the run so far: speed, answers, late periods, wake-up latency."""
+        wall_s = self._now() - self.run_started if self.run_started is not None else 0.0
+        cpu_us = (wall.process_time() - self.run_cpu) / max(self.seq, 1) * 1e6 if (
+            self.run_started is not None) else 0.0
+        c = self.counters
+        text = (f"{self.seq} periods in {wall_s:.2f} s wall "
+                f"({self.driveline.time / max(wall_s, 1e-9):.2f}x real time, {cpu_us:.0f} us "
+                f"CPU of this process per period); answered "
+                f"{c['answered']} (in time {c['answered_in_time']})")
+        if self.lockstep:
+            return text + f", resent {c['resent']}, recorder waits {c['recorder_waits']}"
+        return (text + f", late periods {c['late_periods']}, stale events "
+                f"{c['stale_events']}; wake-up latency {self.latency.text()}")
+
     def _diagnose(self) -> None:
         now = self._now()
         last_time, last_seq = self._diag_last
         rate = (self.seq - last_seq) / max(now - last_time, 1e-9)
         self._diag_last = (now, self.seq)
+        collect_if_disabled()
         s = self.driveline.sample()
+        wake = self.latency.summary()
+        timing = [(f"wakeup_{k}", f"{v:.0f}") for k, v in wake.items() if k != "samples"]
         status = DiagnosticStatus(name=f"{self.get_name()}: driveline", hardware_id="sim")
         if s.engine_stalled:
             status.level, status.message = DiagnosticStatus.ERROR, "engine stalled"
@@ -395,13 +534,14 @@ class PlantNode(Node):
         publish_diagnostics(self, self.diag_pub, status, (
             ("loop_rate_hz", f"{rate:.1f}"), ("sim_time_s", f"{s.time:.3f}"),
             ("clutch_stuck", s.clutch_stuck), ("engine_stalled", s.engine_stalled),
-            ("commands_stale", self.stale), *self.counters.items()))
+            ("commands_stale", self.stale), ("periods", self.seq), *self.counters.items(),
+            *timing, *((f"rt_{k}", v) for k, v in self.process_status.items())))
 
     def close(self) -> None:
         """Before the process goes, let reliable subscribers (the recorder) take the samples
         they have not acknowledged yet: at most ACK_WAIT s (a dead reader does not hold us)."""
         deadline = wall.monotonic() + ACK_WAIT
-        for publisher in (self.state_pub, *self.signal_pubs.values(), *self.flag_pubs.values()):
+        for publisher in self._sample_publishers().values():
             left = deadline - wall.monotonic()
             if left <= 0:
                 break

@@ -3,6 +3,7 @@
     ros2 launch launch_scripts rig.launch.py [scenario:=standard_launch]
         [mode:=lockstep|realtime] [duration:=3.0] [record:=true|false] [bag:=runs/launch]
         [params_file:=gains.yaml[,more.yaml]] [set:="clutch_controller:slip_pid.p=2.0 ..."]
+        [one_process:=false|true] [foxglove:=false|true] [foxglove_port:=8765]
 
 ``ros2 launch launch_scripts rig.launch.py --show-args`` describes every argument.
 The parameters are resolved by the project's own code (``launch_scripts.rig.plan_rig``, the
@@ -54,6 +55,12 @@ ARGUMENTS = (
      "single parameters that win over everything, as clutch-rig --set: NODE:NAME=VALUE "
      "items separated by spaces, e.g. \"clutch_controller:slip_pid.p=2.0 "
      "clutch_plant:vehicle.gear=2\""),
+    ("one_process", "false", ["true", "false"],
+     "true: the plant and the controller in one process on one executor (faster lockstep; "
+     "launch_scripts one_process_rig); the recorder stays a process of its own"),
+    ("foxglove", "false", ["true", "false"], "serve the run live to Foxglove "
+     "(clutch_foxglove foxglove_node, ws://127.0.0.1:foxglove_port)"),
+    ("foxglove_port", "8765", None, "port of the Foxglove WebSocket server"),
 )
 
 
@@ -63,18 +70,33 @@ def _rig(context):
     value = {name: LaunchConfiguration(name).perform(context) for name, *_ in ARGUMENTS}
     plan = plan_from_launch_arguments(
         scenario=value["scenario"], mode=value["mode"], duration=value["duration"],
-        record=value["record"], params_file=value["params_file"], sets=value["set"])
+        record=value["record"], params_file=value["params_file"], sets=value["set"],
+        one_process=value["one_process"], foxglove=value["foxglove"],
+        foxglove_port=value["foxglove_port"])
     parameters = write_launch_parameters(plan)
-    plant = Node(package="clutch_plant", executable="plant_node", name=PLANT_NODE,
-                 parameters=[parameters], output="screen")
-    controller = Node(package="clutch_controller", executable="controller_node",
-                      name=CONTROLLER_NODE, parameters=[parameters], output="screen")
-    actions = [LogInfo(msg=f"clutch rig: {plan.describe()}; parameters in {parameters}"),
-               plant, controller]
+    sim_time = str(plan.sim_time).lower()
+    actions = [LogInfo(msg=f"clutch rig: {plan.describe()}; parameters in {parameters}")]
+    if plan.one_process:  # no name=: it would rename both nodes of the process
+        plant = Node(package="launch_scripts", executable="one_process_rig",
+                     parameters=[parameters], output="screen")
+        actions.append(plant)
+    else:
+        plant = Node(package="clutch_plant", executable="plant_node", name=PLANT_NODE,
+                     parameters=[parameters], output="screen")
+        actions += [plant, Node(package="clutch_controller", executable="controller_node",
+                                name=CONTROLLER_NODE, parameters=[parameters],
+                                output="screen")]
+    if plan.foxglove:
+        actions += [LogInfo(msg=f"clutch rig: live in Foxglove at "
+                                f"ws://127.0.0.1:{plan.foxglove_port}"),
+                    Node(package="clutch_foxglove", executable="foxglove_node",
+                         ros_arguments=["-p", f"port:={plan.foxglove_port}",
+                                        "-p", f"use_sim_time:={sim_time}"],
+                         output="screen")]
     if plan.record:
         actions.append(Node(
             package="clutch_bag", executable="recorder", arguments=["-o", value["bag"]],
-            ros_arguments=["-p", f"use_sim_time:={str(plan.sim_time).lower()}"],
+            ros_arguments=["-p", f"use_sim_time:={sim_time}"],
             output="screen"))
 
     def _after_plant(event, exit_context):

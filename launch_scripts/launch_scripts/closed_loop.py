@@ -49,7 +49,7 @@ from clutch_controller.decoupling import (
 from clutch_controller.pid import Gains
 from clutch_msgs_config.config import Scenario, load_scenario
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
-from clutch_msgs_config.params import PLANT, specs_by_name
+from clutch_msgs_config.params import PLANT, PROCESS, specs_by_name
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import (
     CLUTCH,
@@ -98,6 +98,12 @@ NODE_ONLY: dict[str, str] = {
     "idle_gain": "acts only while commands are stale, which offline they never are",
     "wait_for_subscribers": "holds simulated time at 0 until subscribers appear: no sample "
                             "changes",
+    "wait_for_recorder": "holds simulated time until a recorder keeps up: no sample changes",
+    "record_lead_max": "holds simulated time until a recorder keeps up: no sample changes",
+    "process.sched_priority": "scheduling of a node's process, not of the simulation",
+    "process.cpus": "scheduling of a node's process, not of the simulation",
+    "process.lock_memory": "memory of a node's process, not of the simulation",
+    "process.gc": "memory of a node's process, not of the simulation",
     "publish_signals": "per-signal topics carry copies of the state",
     "signal_rate": "per-signal topics carry copies of the state",
 }
@@ -105,7 +111,7 @@ NODE_ONLY: dict[str, str] = {
 
 def node_only_notes(plant_values: Mapping[str, Any]) -> list[str]:
     """One line per ``NODE_ONLY`` parameter set away from its default."""
-    specs = specs_by_name(PLANT)
+    specs = specs_by_name(PLANT + PROCESS)
     return [f"{PLANT_NODE}:{name} = {plant_values[name]!r} does not change an offline run: "
             f"{why}" for name, why in NODE_ONLY.items()
             if name in plant_values and plant_values[name] != specs[name].default]

@@ -36,6 +36,8 @@ from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 
 EXIT_CONFIG = 2
 EXIT_RUN_FAILED = 1
+REALTIME_PROCESS = {"process.sched_priority": 80, "process.lock_memory": True,
+                    "process.gc": "freeze"}
 
 
 def find_executable(package: str, executable: str) -> list[str]:
@@ -49,6 +51,7 @@ def find_executable(package: str, executable: str) -> list[str]:
     module = {"plant_node": "clutch_plant.plant_node",
               "controller_node": "clutch_controller.controller_node",
               "recorder": "clutch_bag.recorder", "player": "clutch_bag.player",
+              "one_process_rig": "launch_scripts.one_process",
               "foxglove_node": "clutch_foxglove.bridge"}[executable]
     return [sys.executable, "-m", module]
 
@@ -100,6 +103,9 @@ class RigPlan:
     sets: dict[str, dict[str, Any]]
     plant: dict[str, Any]
     controller: dict[str, Any]
+    one_process: bool = False  # plant and controller in one process, one executor
+    foxglove: bool = False     # also serve the run live to Foxglove
+    foxglove_port: int = 8765
 
     @property
     def sim_time(self) -> bool:
@@ -113,60 +119,86 @@ class RigPlan:
 
     def describe(self) -> str:
         length = f"{self.duration:g} s" if self.duration > 0 else "until stopped"
-        return f"{self.scenario.name}, {self.mode}, {length}"
+        where = ", one process" if self.one_process else ""
+        return f"{self.scenario.name}, {self.mode}{where}, {length}"
 
 
 def plan_rig(scenario: str | Path = "standard_launch", *, mode: str = "lockstep",
              duration: float | None = None, params_files: Sequence[str | Path] = (),
-             sets: Sequence[str] = (), record: bool = True) -> RigPlan:
+             sets: Sequence[str] = (), record: bool = True, one_process: bool = False,
+             foxglove: bool = False, foxglove_port: int = 8765) -> RigPlan:
     """Resolve and check a run's parameters before anything starts (ConfigError: why not).
 
     ``duration`` is simulated seconds (None: the scenario's, 0: no end); ``sets`` are
-    ``NODE:NAME=VALUE`` items; the launch arguments win over every file.
+    ``NODE:NAME=VALUE`` items; the launch arguments win over every file. With ``record``
+    the plant waits for the recorder (every topic matched) and, in lockstep, stays at most
+    ``record_lead_max`` samples ahead of what the recorder has written.
     """
     if mode not in ("lockstep", "realtime"):
         raise ConfigError(f"mode {mode!r}: expected lockstep or realtime")
+    if not 0 <= foxglove_port <= 65535:
+        raise ConfigError(f"foxglove port {foxglove_port}: expected 0..65535")
     files = (*default_param_files(), *map(Path, params_files))
     loaded = load_scenario(scenario)
     by_node = _parse_sets(sets)
+    # real time: both nodes' threads SCHED_FIFO (where permitted), memory locked, the garbage
+    # collector frozen after start-up; --set / set:= still win
+    process = REALTIME_PROCESS if mode == "realtime" else {}
     if duration is None:
         duration = loaded.duration
     if not 0 <= duration <= 1e6:
         raise ConfigError(f"duration {duration}: expected seconds in [0, 1e6] (0: no end)")
     plant = loaded.params(PLANT_NODE, files, {
-        **by_node[PLANT_NODE], "time_mode": mode, "stop_time": duration,
-        "wait_for_subscribers": 2 if record else 1})
+        **process, **by_node[PLANT_NODE], "time_mode": mode, "stop_time": duration,
+        # the state's readers: the controller (over DDS unless in the plant's process) and
+        # the recorder
+        "wait_for_subscribers": int(not one_process) + int(record),
+        "wait_for_recorder": record})
     vehicle_sets = {k: v for k, v in by_node[PLANT_NODE].items() if k.startswith("vehicle.")}
     controller = loaded.params(CONTROLLER_NODE, files,
-                               {**vehicle_sets, **by_node[CONTROLLER_NODE]})
+                               {**process, **vehicle_sets, **by_node[CONTROLLER_NODE]})
     if loaded.open_loop is not None:  # the controller node answers with fixed torques
         controller.update({"open_loop.enabled": True,
                            "open_loop.engine_torque": loaded.open_loop["engine_torque"],
                            "open_loop.clutch_torque": loaded.open_loop["clutch_torque"]})
     return RigPlan(scenario=loaded, mode=mode, duration=float(duration), record=record,
-                   files=files, sets=by_node, plant=plant, controller=controller)
+                   files=files, sets=by_node, plant=plant, controller=controller,
+                   one_process=one_process, foxglove=foxglove, foxglove_port=foxglove_port)
+
+
+def _flag(name: str, text: str) -> bool:
+    flag = text.strip().lower()
+    if flag not in ("true", "false"):
+        raise ConfigError(f"{name}:={text}: expected true or false")
+    return flag == "true"
 
 
 def plan_from_launch_arguments(*, scenario: str, mode: str, duration: str, record: str,
-                               params_file: str = "", sets: str = "") -> RigPlan:
+                               params_file: str = "", sets: str = "",
+                               one_process: str = "false", foxglove: str = "false",
+                               foxglove_port: str = "8765") -> RigPlan:
     """``plan_rig`` from the strings ``ros2 launch`` gives (``rig.launch.py``'s arguments):
-    ``duration`` '' (the scenario's) or seconds, ``record`` true|false, ``params_file`` one
-    path or several separated by commas, ``sets`` (the ``set`` argument) NODE:NAME=VALUE
-    items separated by spaces."""
+    ``duration`` '' (the scenario's) or seconds, ``record``, ``one_process`` and ``foxglove``
+    true|false, ``foxglove_port`` a port number, ``params_file`` one path or several
+    separated by commas, ``sets`` (the ``set`` argument) NODE:NAME=VALUE items separated by
+    spaces."""
     text = duration.strip()
     try:
         seconds = float(text) if text else None
     except ValueError:
         raise ConfigError(f"duration:={duration}: expected seconds (0: no end)") from None
-    flag = record.strip().lower()
-    if flag not in ("true", "false"):
-        raise ConfigError(f"record:={record}: expected true or false")
+    try:
+        port = int(foxglove_port.strip())
+    except ValueError:
+        raise ConfigError(f"foxglove_port:={foxglove_port}: expected a port number") from None
     files = [f.strip() for f in params_file.split(",") if f.strip()]
     for path in files:
         if not Path(path).is_file():
             raise ConfigError(f"params_file:={path}: no such file")
     return plan_rig(scenario.strip() or "standard_launch", mode=mode.strip(), duration=seconds,
-                    params_files=files, sets=shlex.split(sets), record=flag == "true")
+                    params_files=files, sets=shlex.split(sets),
+                    record=_flag("record", record), one_process=_flag("one_process", one_process),
+                    foxglove=_flag("foxglove", foxglove), foxglove_port=port)
 
 
 def write_launch_parameters(plan: RigPlan, directory: str | Path | None = None) -> Path:
@@ -199,11 +231,13 @@ class Rig:
         return process
 
     def stop(self, *names: str, timeout: float = 10.0) -> None:
-        for name in names or list(self.processes):
-            process = self.processes.get(name)
-            if process is None or process.poll() is not None:
-                continue
+        """SIGINT to all of ``names`` at once (default: every process), then wait for each
+        (SIGTERM, then SIGKILL, after ``timeout``)."""
+        running = [p for p in (self.processes.get(n) for n in names or list(self.processes))
+                   if p is not None and p.poll() is None]
+        for process in running:
             process.send_signal(signal.SIGINT)
+        for process in running:
             try:
                 process.wait(timeout)
             except subprocess.TimeoutExpired:
@@ -235,6 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--runs-dir", default="runs", help="where run folders go")
     parser.add_argument("--no-record", action="store_true", help="do not keep a bag")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for this rig")
+    parser.add_argument("--one-process", action="store_true",
+                        help="plant and controller in one process on one executor (faster "
+                        "lockstep; the recorder stays a process of its own)")
     parser.add_argument("--foxglove", action="store_true",
                         help="also serve the run live to Foxglove (clutch-foxglove)")
     parser.add_argument("--foxglove-port", type=int, default=8765,
@@ -256,6 +293,39 @@ def _parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
     return sets
 
 
+class _Offline:
+    """The offline simulator's report of the plan's scenario, computed in a child process
+    while the rig stops and the bag's report is made (two cores: no wall time added)."""
+
+    def __init__(self, plan: RigPlan) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+        self.future = self.pool.submit(offline_report, plan.scenario, list(plan.files),
+                                       plan.sets, plan.duration)
+
+    def result(self) -> str:
+        try:
+            return self.future.result()
+        except Exception as exc:  # the bag's report stands; say why the comparison is missing
+            return f"\noffline simulator: not available ({exc})"
+
+    def cancel(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def offline_report(scenario: Scenario, files: list[Path], sets: dict[str, dict[str, Any]],
+                   duration: float) -> str:
+    """The offline simulator's launch metrics for a rig run, as the rig prints them."""
+    from clutch_bag.metrics import format_metrics
+    from launch_scripts.closed_loop import simulate
+
+    offline = simulate(scenario, files=files, plant_overrides=sets[PLANT_NODE],
+                       controller_overrides=sets[CONTROLLER_NODE], duration=duration)
+    return format_metrics(offline.metrics, "\noffline simulator, same scenario (no ROS)")
+
+
 def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(args)
     try:
@@ -264,11 +334,13 @@ def main(args: list[str] | None = None) -> int:
                               "... duration:=0, or the nodes by hand)")
         plan = plan_rig(options.scenario, mode=options.mode, duration=options.duration,
                         params_files=options.params_file, sets=options.set,
-                        record=True)  # the report reads the bag: the recorder always runs
+                        record=True,  # the report reads the bag: the recorder always runs
+                        one_process=options.one_process, foxglove=options.foxglove,
+                        foxglove_port=options.foxglove_port)
     except ConfigError as exc:
         print(f"clutch-rig: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    scenario, duration, files, sets = plan.scenario, plan.duration, list(plan.files), plan.sets
+    scenario, duration = plan.scenario, plan.duration
 
     stamp = wall.strftime("%Y%m%d-%H%M%S")
     run_dir = Path(options.runs_dir) / f"{stamp}_{scenario.name}_{options.mode}"
@@ -281,24 +353,28 @@ def main(args: list[str] | None = None) -> int:
     rig = Rig(env, run_dir)
     sim = ["-p", "use_sim_time:=true"] if plan.sim_time else []  # the recorder's
     ros_args = ["--ros-args", "--params-file", str(params_file)]
-    print(f"clutch-rig: {scenario.name}, {options.mode}, {duration} s -> {run_dir}",
-          flush=True)
+    print(f"clutch-rig: {plan.describe()} -> {run_dir}", flush=True)
     interrupted = False
+    offline: _Offline | None = None
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     started = wall.monotonic()
     try:
         recorder = [*find_executable("clutch_bag", "recorder"), "-o", str(bag_dir)]
         recorder_process = rig.start("recorder", [*recorder, "--ros-args", *sim] if sim
                                      else recorder, console_stderr=True)
-        if options.foxglove:
+        if plan.foxglove:
             rig.start("foxglove", [*find_executable("clutch_foxglove", "foxglove_node"),
-                                   "--ros-args", "-p", f"port:={options.foxglove_port}", *sim])
-            print(f"clutch-rig: live in Foxglove at ws://127.0.0.1:{options.foxglove_port}",
+                                   "--ros-args", "-p", f"port:={plan.foxglove_port}", *sim])
+            print(f"clutch-rig: live in Foxglove at ws://127.0.0.1:{plan.foxglove_port}",
                   flush=True)
-        rig.start("controller", [*find_executable("clutch_controller", "controller_node"),
-                                 *ros_args])
-        plant_process = rig.start("plant", [*find_executable("clutch_plant", "plant_node"),
-                                            *ros_args])
+        if plan.one_process:  # its log is plant.log: the plant's lines and the controller's
+            plant_process = rig.start("plant", [
+                *find_executable("launch_scripts", "one_process_rig"), *ros_args])
+        else:
+            rig.start("controller", [*find_executable("clutch_controller", "controller_node"),
+                                     *ros_args])
+            plant_process = rig.start("plant", [
+                *find_executable("clutch_plant", "plant_node"), *ros_args])
         deadline = wall.monotonic() + options.timeout + duration
         while plant_process.poll() is None:
             if recorder_process.poll() is not None:  # e.g. disk full: end the engagement
@@ -315,13 +391,16 @@ def main(args: list[str] | None = None) -> int:
                 rig.stop()
                 return EXIT_RUN_FAILED
             wall.sleep(0.05)
+        if plant_process.returncode == 0:  # the offline comparison needs no bag: it runs
+            offline = _Offline(plan)        # on the other core meanwhile
     except KeyboardInterrupt:
         interrupted = True
         print("clutch-rig: interrupted, stopping the rig", file=sys.stderr)
     finally:
-        rig.stop("plant", "controller")
-        wall.sleep(0.3)  # the last messages reach the recorder
-        rig.stop("recorder")
+        # the plant ends when the recorder has written its last state; the recorder drains
+        # what is still queued (run_node) before it closes the bag
+        rig.stop("plant")
+        rig.stop("controller", "recorder")
         rig.stop()  # the live view, if any
         signal.signal(signal.SIGINT, previous)
     elapsed = wall.monotonic() - started
@@ -335,13 +414,10 @@ def main(args: list[str] | None = None) -> int:
     from clutch_bag import report
 
     code = report.main([str(bag_dir), "-o", str(run_dir)])
-    if code == 0:
-        from clutch_bag.metrics import format_metrics
-        from launch_scripts.closed_loop import simulate
-
-        offline = simulate(scenario, files=files, plant_overrides=sets[PLANT_NODE],
-                           controller_overrides=sets[CONTROLLER_NODE], duration=duration)
-        print(format_metrics(offline.metrics, "\noffline simulator, same scenario (no ROS)"))
+    if code == 0 and offline is not None:
+        print(offline.result())
+    if offline is not None:
+        offline.cancel()
     if options.no_record:
         shutil.rmtree(run_dir, ignore_errors=True)
     return code
