@@ -448,7 +448,6 @@ def run_nodes(factories: Sequence[tuple[Callable[[], Any], str]], process_name: 
                 _spin_to_deadline(executor, periodic, idle=False)  # DDS events keep turns
                 continue
             _spin_to_deadline(executor, periodic)
-        _drain(executor, nodes)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -487,29 +486,6 @@ def _spin_to_deadline(executor, periodic: Sequence[Any], *, idle: bool = True) -
     for node, deadline in deadlines:
         if deadline is not None and now >= deadline:
             node.on_deadline()
-
-
-DRAIN_QUIET = 0.05  # s without new work that ends the drain
-DRAIN_MAX = 1.0     # s the drain may take at most
-
-
-def _drain(executor, nodes: Sequence[Any]) -> None:
-    """Nodes with a ``drain_count()`` (the recorder: messages written) get the messages
-    already waiting in their queues before they close: spin until the count has not moved
-    for ``DRAIN_QUIET`` s (``DRAIN_MAX`` s at most)."""
-    import time
-
-    drainers = [n for n in nodes if hasattr(n, "drain_count")]
-    if not drainers:
-        return
-    start = quiet_since = time.monotonic()
-    last = sum(n.drain_count() for n in drainers)
-    while (time.monotonic() - quiet_since < DRAIN_QUIET
-           and time.monotonic() - start < DRAIN_MAX):
-        executor.spin_once(timeout_sec=0.01)
-        count = sum(n.drain_count() for n in drainers)
-        if count != last:
-            last, quiet_since = count, time.monotonic()
 
 
 def _apply_real_time(nodes: Sequence[Any]) -> None:

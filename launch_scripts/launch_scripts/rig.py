@@ -36,6 +36,7 @@ from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 
 EXIT_CONFIG = 2
 EXIT_RUN_FAILED = 1
+RECORDER_FIFO = 70  # realtime: the recorder's SCHED_FIFO priority (clutch-record --priority)
 REALTIME_PROCESS = {"process.sched_priority": 80, "process.lock_memory": True,
                     "process.gc": "freeze"}
 
@@ -360,6 +361,8 @@ def main(args: list[str] | None = None) -> int:
     started = wall.monotonic()
     try:
         recorder = [*find_executable("clutch_bag", "recorder"), "-o", str(bag_dir)]
+        if plan.mode == "realtime":  # below the nodes' SCHED_FIFO 80, above everything else
+            recorder += ["--priority", f"fifo:{RECORDER_FIFO}"]
         recorder_process = rig.start("recorder", [*recorder, "--ros-args", *sim] if sim
                                      else recorder, console_stderr=True)
         if plan.foxglove:
@@ -398,7 +401,7 @@ def main(args: list[str] | None = None) -> int:
         print("clutch-rig: interrupted, stopping the rig", file=sys.stderr)
     finally:
         # the plant ends when the recorder has written its last state; the recorder drains
-        # what is still queued (run_node) before it closes the bag
+        # what is still queued before it closes the bag
         rig.stop("plant")
         rig.stop("controller", "recorder")
         rig.stop()  # the live view, if any
