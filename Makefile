@@ -6,7 +6,7 @@ PACKAGES := clutch_msgs_config clutch_plant clutch_controller clutch_bag clutch_
 BIN := $(VENV)/lib/launch_scripts
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: env browser run test lint bench clean
+.PHONY: env browser run test lint bench bench-details clean
 
 $(VENV)/.installed: requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py)
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -39,12 +39,18 @@ test: env browser
 lint: env
 	$(VENV)/bin/ruff check .
 
+# ONE table with every row of issue 10 (~4 min), each against its baseline in the same run
 bench: env
+	$(VENV)/bin/python benchmarks/bench.py
+
+# every bench script's own detailed figures (~10 min)
+bench-details: env
 	$(VENV)/bin/python benchmarks/bench_bag.py
 	$(VENV)/bin/python benchmarks/bench_closed_loop.py
 	$(VENV)/bin/python benchmarks/bench_controller.py
 	$(VENV)/bin/python benchmarks/bench_foxglove.py
 	$(VENV)/bin/python benchmarks/bench_kernel.py
+	$(VENV)/bin/python benchmarks/bench_realtime.py
 
 clean:
 	rm -rf $(VENV) build install log runs

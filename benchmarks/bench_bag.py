@@ -137,7 +137,8 @@ def ceiling_step(mode: str, rate: float, topics: int = 10, publishers: int = 2,
     return sent, sent / elapsed, received
 
 
-def recorder_ceiling(rates: list[float]) -> None:
+def recorder_ceiling(rates: list[float]) -> dict[str, float]:
+    """Prints the steps; returns the zero-loss ceilings (msg/s) of "recorder" and "bare"."""
     print("1. zero-loss ceiling (2 publisher processes, 10 topics, 5 s per step)")
     best = {"bare": 0.0, "recorder": 0.0, "recorder-library": 0.0}
     for mode in best:
@@ -158,6 +159,7 @@ def recorder_ceiling(rates: list[float]) -> None:
     print(f"   ceiling: recorder {best['recorder']:.0f} msg/s, bare subscriber (baseline) "
           f"{best['bare']:.0f} msg/s, ratio {ratio:.2f}; recorder with mcap.writer.Writer "
           f"{best['recorder-library']:.0f} msg/s")
+    return best
 
 
 def rig_under_load(seconds: float = 10.0) -> None:
@@ -302,7 +304,9 @@ def _child(arg: str) -> list[str]:
     return out.stdout.split()
 
 
-def report_streaming(lengths: list[float]) -> None:
+def report_streaming(lengths: list[float]) -> list[dict[str, float]]:
+    """Prints the figures; returns them per run length (read_rate and raw_rate in msg/s,
+    peak_ratio: peak resident memory over the bag's size)."""
     from rosbags.highlevel import AnyReader
 
     from clutch_bag.bag import typestore
@@ -310,6 +314,7 @@ def report_streaming(lengths: list[float]) -> None:
     print("3. report on long synthetic rig runs (state, command, status, /clock at 1 kHz; "
           "signals at 100 Hz)")
     base_kb = int(_child("imports")[0])
+    figures = []
     print(f"   interpreter with the report's imports: {base_kb / 1024:.0f} MB resident")
     for minutes in lengths:
         work = Path(tempfile.mkdtemp(prefix="bench-report-"))
@@ -329,7 +334,11 @@ def report_streaming(lengths: list[float]) -> None:
         print(f"        peak resident {peak / 1e6:.0f} MB = {peak / size:.2f}x the bag "
               f"({(peak - base_kb * 1024) / size:.2f}x above the interpreter's "
               f"{base_kb / 1024:.0f} MB)")
+        figures.append({"minutes": minutes, "messages": total, "bag_mb": size / 1e6,
+                        "read_rate": total / float(read_s), "raw_rate": raw / raw_s,
+                        "peak_ratio": peak / size})
         shutil.rmtree(work, ignore_errors=True)
+    return figures
 
 
 def writer_cost(messages: int = 200_000, rounds: int = 5) -> None:
