@@ -115,6 +115,19 @@ def make_run() -> float:
         return wall
 
 
+def _measure(name: str, call, default):
+    """``call()``, printed as it comes; a failure is one line and the row shows it."""
+    print(f"measuring: {name} ...", flush=True)
+    try:
+        value = call()
+    except Exception as exc:  # a failed row must not lose the others
+        print(f"  {name} failed: {str(exc).strip().splitlines()[-1] if str(exc) else exc!r}",
+              flush=True)
+        return default
+    print(f"  {name}: {value}", flush=True)
+    return value
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs, fewer repeats")
@@ -128,22 +141,31 @@ def main() -> int:
     figures: dict[str, object] = {}
     print(f"clutch-rig benchmark: {os.cpu_count()} cores, load average {load['start']:.1f} "
           "at start", flush=True)
-    figures["offline"] = off = offline_rows(quick)
+    nan = float("nan")
+    figures["offline"] = off = _measure("offline", lambda: offline_rows(quick), {
+        "one_run_x": nan, "one_run_old_x": nan, "sweep_rate": nan, "sweep_old_rate": nan})
     seconds = 5.0 if quick else 10.0
-    two = lockstep_run(seconds)
-    one = lockstep_run(seconds, "--one-process")
-    bare = one_process_without_recorder(seconds)
+    two = _measure("lockstep, two processes", lambda: lockstep_run(seconds), nan)
+    one = _measure("lockstep, one process", lambda: lockstep_run(seconds, "--one-process"),
+                   nan)
+    bare = _measure("lockstep, one process, no recorder",
+                    lambda: one_process_without_recorder(seconds), nan)
     figures["lockstep"] = {"two_processes_x": two, "one_process_x": one,
                            "one_process_no_recorder_x": bare}
-    figures["make_run_s"] = run_s = make_run()
+    figures["make_run_s"] = run_s = _measure("make run", make_run, nan)
     rt_seconds = 5.0 if quick else 10.0
-    quiet = bench_realtime.run(rt_seconds, DOMAIN, loaded=False)
-    loaded = bench_realtime.run(rt_seconds, DOMAIN, loaded=True)
+    quiet = _measure("real time, quiet",
+                     lambda: bench_realtime.run(rt_seconds, DOMAIN, loaded=False), {})
+    loaded = _measure("real time, loaded",
+                      lambda: bench_realtime.run(rt_seconds, DOMAIN, loaded=True), {})
     figures["realtime"] = {"quiet": quiet, "loaded": loaded}
     print("\n(recorder ceiling and long-run report: bench_bag's own lines)", flush=True)
-    ceiling = bench_bag.recorder_ceiling([10_000, 30_000, 50_000] if quick
-                                         else [10_000, 30_000, 50_000, 70_000])
-    report = bench_bag.report_streaming([1.0])[0]
+    ceiling = _measure("recorder ceiling", lambda: bench_bag.recorder_ceiling(
+        [10_000, 20_000, 30_000, 50_000] if quick else [10_000, 20_000, 30_000, 40_000,
+                                                        50_000, 70_000]),
+        {"recorder": nan, "bare": nan})
+    report = _measure("report on a long run", lambda: bench_bag.report_streaming([1.0])[0],
+                      {"read_rate": nan, "raw_rate": nan, "peak_ratio": nan})
     figures["recorder_ceiling"], figures["report"] = ceiling, report
     load["end"] = os.getloadavg()[0]
 

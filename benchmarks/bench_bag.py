@@ -275,8 +275,8 @@ def write_long_run(path: Path, minutes: float) -> tuple[int, float]:
                          r_head + r_pack.pack(k, t, slip, 100.0, 0.0, 0.0, 0.0, 0.0))
             count += 4
             if k % 10 == 0:
-                for topic, value in zip(itf.SIGNAL_TOPICS.values(), values[2:8],
-                                        strict=True):
+                for name, topic in itf.SIGNAL_TOPICS.items():  # each signal by its label
+                    value = values[itf.STATE_INDEX[name]]
                     writer.write(topic, ns, f_head + struct.pack("<d", value))
                     count += 1
     return count, time.perf_counter() - start
