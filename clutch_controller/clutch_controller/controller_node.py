@@ -93,6 +93,8 @@ class ControllerNode(Node):
         self.process_status: dict[str, str] = {}  # real-time settings (run_node fills it)
         # one process (launch_scripts.one_process): commands also go straight to the plant
         self.local_plant: Callable[[Float64MultiArray], None] | None = None
+        # one process: True once the recorder has reported everything written (no acks due)
+        self.handed_over: Callable[[], bool] | None = None
         self.get_logger().info(
             f"controller up: J_1 = {self.vehicle.reflected_inertia:.3f} kg m^2 (gear "
             f"{self.vehicle.gear}), slip gamma = {values['slip_reference.gamma']} 1/s")
@@ -274,7 +276,8 @@ class ControllerNode(Node):
         there is nothing left to hand over (and a departed reader would never ack)."""
         from rclpy.duration import Duration
 
-        if self.last_feedback is None or self.feedback_stale:
+        if self.last_feedback is None or self.feedback_stale or (
+                self.handed_over is not None and self.handed_over()):
             return
         deadline = wall.monotonic() + 1.0
         for pub in (self.command_pub, self.status_pub):

@@ -470,6 +470,13 @@ class PlantNode(Node):
             stamp = self.clock_msg.clock
             stamp.sec, stamp.nanosec = divmod(int(round(s.time * 1e9)), 1_000_000_000)
             self.clock_pub.publish(self.clock_msg)
+        # every other topic of a sample goes before its state: a recorder that has written
+        # state k has every message of samples <= k (one writer process, one order)
+        if self.seq % self.signal_every == 0:
+            for name, pub in self.signal_pubs.items():
+                pub.publish(Float64(data=getattr(s, name)))
+            for name, pub in self.flag_pubs.items():
+                pub.publish(Bool(data=getattr(s, name)))
         self.state_msg.data = array("d", (
             float(self.seq), s.time, s.engine_speed, s.clutch_speed, s.gearbox_speed,
             s.wheel_speed, s.slip_speed, s.clutch_torque, s.wheel_torque, s.engine_torque,
@@ -479,11 +486,6 @@ class PlantNode(Node):
         self.state_pub.publish(self.state_msg)
         if self.local_controller is not None:  # one process: straight to the controller too
             self.local_controller(self.state_msg)
-        if self.seq % self.signal_every == 0:
-            for name, pub in self.signal_pubs.items():
-                pub.publish(Float64(data=getattr(s, name)))
-            for name, pub in self.flag_pubs.items():
-                pub.publish(Bool(data=getattr(s, name)))
         if self.lockstep:
             self.last_sent = self._now()
 
@@ -499,6 +501,11 @@ class PlantNode(Node):
             self.get_logger().warning(f"the recorder wrote state {self.recorder_seq:.0f} of "
                                       f"{self.seq} within {STOP_WAIT} s; stopping anyway")
         self.done.set_result(True)
+
+    def recorded_to_end(self) -> bool:
+        """The awaited recorder has written every sample up to the last one (its report
+        covers state, command and controller status)."""
+        return bool(self.values["wait_for_recorder"]) and self.recorder_seq >= self.seq
 
     def run_summary(self) -> str:
         """One line on the run so far: speed, answers, late periods, wake-up latency."""
@@ -540,6 +547,9 @@ class PlantNode(Node):
     def close(self) -> None:
         """Before the process goes, let reliable subscribers (the recorder) take the samples
         they have not acknowledged yet: at most ACK_WAIT s (a dead reader does not hold us)."""
+        if self.recorded_to_end():
+            return  # the recorder has reported the last state (so every sample) written;
+        #         an acknowledgement would only come with the writers' next heartbeat (~1 s)
         deadline = wall.monotonic() + ACK_WAIT
         for publisher in self._sample_publishers().values():
             left = deadline - wall.monotonic()

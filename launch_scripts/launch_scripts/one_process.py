@@ -40,6 +40,7 @@ class InProcessLink:
         plant.local_controller = self._poster(controller._on_state)
         controller.local_plant = self._poster(plant._on_command)
         plant.controller_seen = True  # it is here: no greeting over DDS needed
+        controller.handed_over = plant.recorded_to_end
         if plant.running and plant.lockstep:  # started before the link: state 0 again
             plant._publish()
 
