@@ -20,6 +20,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+if not (os.environ.get("FASTDDS_DEFAULT_PROFILES_FILE")
+        or os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")):  # the rig's discovery timing
+    os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(
+        ROOT / "clutch_msgs_config" / "clutch_msgs_config" / "config" / "fastdds.xml")
 os.environ.setdefault("PYTHONUNBUFFERED", "1")
 
 _used_domains: set[int] = set()

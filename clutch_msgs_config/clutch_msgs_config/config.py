@@ -45,6 +45,20 @@ def config_dir() -> Path:
     return Path(str(resources.files("clutch_msgs_config") / "config"))
 
 
+def fastdds_profile() -> Path:
+    """The rig's Fast DDS profile (faster discovery on a loaded machine; config/fastdds.xml)."""
+    return config_dir() / "fastdds.xml"
+
+
+def dds_environment(env: dict[str, str]) -> dict[str, str]:
+    """``env`` with the rig's discovery settings where it has none of its own: this host only
+    (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and the rig's Fast DDS profile."""
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if not (env.get("FASTDDS_DEFAULT_PROFILES_FILE") or env.get("FASTRTPS_DEFAULT_PROFILES_FILE")):
+        env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(fastdds_profile())
+    return env
+
+
 def default_param_files() -> list[Path]:
     return [config_dir() / name for name in ("vehicle.yaml", "plant.yaml", "controller.yaml")]
 

@@ -33,7 +33,11 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from clutch_msgs_config.config import dds_environment
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+
+DDS_VARIABLES = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_DEFAULT_PROFILES_FILE",
+                 "FASTRTPS_DEFAULT_PROFILES_FILE")
 
 DRAIN = 0.5  # s between the plant's exit and the shutdown: the last messages reach the bag
 
@@ -117,7 +121,8 @@ def generate_launch_description():
         *(DeclareLaunchArgument(name, default_value=default, choices=choices,
                                 description=description)
           for name, default, choices, description in ARGUMENTS),
-        SetEnvironmentVariable("ROS_AUTOMATIC_DISCOVERY_RANGE",
-                               os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")),
+        *(SetEnvironmentVariable(name, value) for name, value in
+          dds_environment({k: v for k, v in os.environ.items()
+                           if k in DDS_VARIABLES}).items()),
         OpaqueFunction(function=_rig),
     ])

@@ -31,7 +31,13 @@ from typing import Any
 
 import yaml
 
-from clutch_msgs_config.config import ConfigError, Scenario, default_param_files, load_scenario
+from clutch_msgs_config.config import (
+    ConfigError,
+    Scenario,
+    dds_environment,
+    default_param_files,
+    load_scenario,
+)
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 
 EXIT_CONFIG = 2
@@ -59,8 +65,7 @@ def find_executable(package: str, executable: str) -> list[str]:
 
 def rig_environment(domain_id: int | None = None) -> dict[str, str]:
     """Environment for the rig's processes: this host only, own domain if given."""
-    env = dict(os.environ)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env = dds_environment(dict(os.environ))
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("PYTHONUNBUFFERED", "1")
