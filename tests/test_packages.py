@@ -40,10 +40,11 @@ ROS_PACKAGES = {"rclpy", "std_msgs", "std_srvs", "rosgraph_msgs", "rcl_interface
 
 def imports_of(package: str) -> dict[str, str]:
     """Top-level modules imported anywhere in the package (module -> first file), setup.py
-    (a build file) excluded."""
+    (a build file) and setuptools' build/ and *.egg-info output excluded."""
     found: dict[str, str] = {}
     for path in sorted((ROOT / package).rglob("*.py")):
-        if path.name == "setup.py" or any(p.endswith(".egg-info") for p in path.parts):
+        if path.name == "setup.py" or any(
+                p.endswith(".egg-info") or p == "build" for p in path.parts):
             continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
