@@ -20,8 +20,9 @@ of vehicle acceleration Δa = Δ r_w / i (i = gear ratio × final drive).
 Δ is SPEC's figure, not a measurement of the vehicle: in the compliant driveline of SPEC §2
 the slip rate in the last steps before lock-up is mostly the light clutch disc (J_c) swinging
 on the damper, and the torque step that reaches the driveline scales with J_c, not J_1. On
-the standard launch Δ = 28 rad/s^2 stands for a 0.61 m/s^2 vehicle step, while the
-transmitted clutch torque steps by -1.3 N*m at lock-up and the vehicle jerk within ±50 ms is
+the standard launch with the paper's controller (preset ``paper``) Δ = 38.2 rad/s^2 stands
+for a 0.84 m/s^2 vehicle step, while the transmitted clutch torque steps by -0.8 N*m at
+lock-up (7.20 -> 6.38 N*m; -1.3 N*m below its ramp) and the vehicle jerk at lock-up is
 1.3 m/s^3: ``jerk_at_lock`` and ``accel_peak_to_peak`` are the measured vehicle side.
 
 No-lurch bound C. The clutch-control literature we could read states the no-lurch condition
