@@ -246,7 +246,6 @@ def write_long_run(path: Path, minutes: float) -> tuple[int, float]:
 
     (s_head, s_pack), (c_head, c_pack), (r_head, r_pack), f_head, clock_head = _templates()
     samples = int(minutes * 60_000) + 1
-    n = len(itf.STATE_LABELS)
     start = time.perf_counter()
     count = 0
     with BagWriter(path) as writer:
@@ -260,19 +259,25 @@ def write_long_run(path: Path, minutes: float) -> tuple[int, float]:
         for k in range(samples):
             t = k * 1e-3
             slip = max(0.0, 100.0 * (1.0 - k / lock)) + 0.05 * math.sin(2 * math.pi * 7.3 * t)
-            values = [0.0] * n
-            values[:11] = (k, t, 100.0 + 0.1 * math.sin(t), 100.0 - slip, 99.0 - slip,
-                           (100.0 - slip) / 13.65, slip, 20.0 + math.cos(t), 300.0 * (1 - slip
-                                                                                   / 100.0),
-                           25.0, 30.0)
-            values[11] = float(slip <= 0.05)
+            state = dict.fromkeys(itf.STATE_LABELS, 0.0)  # by label: the layout grows
+            state.update(seq=k, time=t, engine_speed=100.0 + 0.1 * math.sin(t),
+                         clutch_speed=100.0 - slip, gearbox_speed=99.0 - slip,
+                         wheel_speed=(100.0 - slip) / 13.65, slip_speed=slip,
+                         clutch_torque=20.0 + math.cos(t),
+                         wheel_torque=300.0 * (1 - slip / 100.0), engine_torque=25.0,
+                         clutch_capacity=30.0, clutch_stuck=float(slip <= 0.05),
+                         plate_temperature=20.0, slip_rate_at_lock=math.nan,
+                         friction_coefficient=0.3)
+            values = [state[label] for label in itf.STATE_LABELS]
+            status = dict.fromkeys(itf.CONTROLLER_STATUS_LABELS, 0.0)
+            status.update(seq=k, time=t, slip_speed_ref=slip, engine_speed_ref=100.0)
             ns = k * 1_000_000
             writer.write(itf.CLOCK_TOPIC, ns, clock_head + struct.pack("<iI", k // 1000,
                                                                         (k % 1000) * 10**6))
             writer.write(itf.STATE_TOPIC, ns, s_head + s_pack.pack(*values))
             writer.write(itf.COMMAND_TOPIC, ns, c_head + c_pack.pack(k, 25.0, 20.0 + t))
-            writer.write(itf.CONTROLLER_STATUS_TOPIC, ns,
-                         r_head + r_pack.pack(k, t, slip, 100.0, 0.0, 0.0, 0.0, 0.0))
+            writer.write(itf.CONTROLLER_STATUS_TOPIC, ns, r_head + r_pack.pack(
+                *(status[label] for label in itf.CONTROLLER_STATUS_LABELS)))
             count += 4
             if k % 10 == 0:
                 for name, topic in itf.SIGNAL_TOPICS.items():  # each signal by its label
