@@ -55,18 +55,26 @@ def run(seconds: float, domain: int, loaded: bool, sets: list[str] = ()) -> dict
     def started() -> bool:
         return any("simulation started" in p.read_text() for p in work.glob("*/plant.log"))
 
-    def setter() -> None:  # a parameter set every second, through the services, once the
-        value = 1.52       # run has started (the controller exists)
+    def setter() -> None:  # a parameter set started every second, through the services,
+        value = 1.52       # once the run has started (the controller exists); each call is
+        calls: list[subprocess.Popen] = []  # a new process that may take longer than 1 s
         while not stop.wait(0.05) and not started():
             pass
         while not stop.wait(1.0):
             value = 1.53 if value == 1.52 else 1.52
-            done = subprocess.run([str(LIB / "launch_scripts" / "clutch-param"), "set",
-                                   "/clutch_controller", "slip_pid.p", str(value)], env=env,
-                                  capture_output=True, text=True, timeout=30)
-            param_sets["done" if done.returncode == 0 else "failed"] += 1
-            if done.returncode:
-                param_sets["last_error"] = (done.stderr or done.stdout).strip()[-200:]
+            calls.append(subprocess.Popen(
+                [str(LIB / "launch_scripts" / "clutch-param"), "set", "/clutch_controller",
+                 "slip_pid.p", str(value)], env=env, stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT, text=True))
+        for call in calls:
+            try:
+                output, _ = call.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                call.kill()
+                output, _ = call.communicate()
+            param_sets["done" if call.returncode == 0 else "failed"] += 1
+            if call.returncode:
+                param_sets["last_error"] = output.strip()[-200:]
 
     rig = subprocess.Popen([str(LIB / "launch_scripts" / "clutch-rig"), "--mode", "realtime",
                             "--duration", str(seconds), "--runs-dir", str(work),
