@@ -458,6 +458,26 @@ def test_report_of_a_read_only_bag_goes_to_the_working_folder(small_bag, small_d
 
 
 
+
+def test_report_without_plotly_says_so_in_one_line(small_bag, tmp_path):
+    """An install that lacks a Python dependency (a ROS install without the README's
+    dependency step): the analysis is printed, report.json and the figures are written,
+    report.html is not, one line names the missing module, exit 1, no leftovers."""
+    out_dir = tmp_path / "out"
+    code = ("import sys; sys.modules['plotly'] = None\n"  # import plotly now fails
+            "from clutch_bag.report import main\n"
+            f"raise SystemExit(main([{str(small_bag)!r}, '-o', {str(out_dir)!r}]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 1, out.stderr
+    assert "t_lock" in out.stdout
+    assert out.stderr.count("\n") == 1 and "'plotly' is missing" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
+    assert (out_dir / "report.json").stat().st_size > 100
+    assert (out_dir / "speeds.png").is_file()
+    assert sorted(p.name for p in out_dir.iterdir()) == sorted(
+        ["report.json", "speeds.png", "slip.png", "torques.png"])
+
 # ------------------------------------------------------------------ every failure point
 def _check_every_reader(bag: Path, writer: BagWriter, accepted: int) -> int:
     """Every reader returns the same messages, which are those the writer says are on

@@ -12,7 +12,8 @@ batches straight from their CDR bytes into column arrays (every message's layout
 checked against the first one, decoded by rosbags; any other goes through rosbags), so the
 run is never held as messages. Outputs go to ``-o DIR`` (default: the first bag's folder;
 when that cannot be written, e.g. a read-only bag, to ``./<bag>_report``). A bad bag gets
-one line on stderr and exit code 2; outputs that cannot be written get one line.
+one line on stderr and exit code 2; outputs that cannot be written (a full disk, a missing
+plotting library) get one line and exit code 1.
 """
 
 from __future__ import annotations
@@ -528,7 +529,7 @@ def _write_page(reports: Sequence[RunReport], out_dir: Path) -> Path:
         else:
             html_report.write_comparison(reports, tmp)
         tmp.replace(page)
-    except OSError:
+    except Exception:  # OSError, or an ImportError of the plotting library half-way
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
@@ -588,16 +589,26 @@ def main(args: list[str] | None = None) -> int:
     json_path = Path(options.json) if options.json else out_dir / "report.json"
     written = [json_path]
     page = None
+    stage = "report.json"
     try:
         write_json(json_path, reports)
         if not options.no_plots:
+            stage = "figures"
             written += plot(reports, out_dir)
         if not options.no_html:
+            stage = "report.html"
             page = _write_page(reports, out_dir)
     except OSError as exc:
         where = exc.filename or out_dir
         print(f"clutch-report: outputs not written: {where}: {write_error_reason(exc)} "
               f"({exc.strerror or exc}); the report above is complete", file=sys.stderr)
+        return EXIT_OUTPUT_FAILED
+    except ImportError as exc:  # an install without the package's Python dependencies
+        module = (exc.name or str(exc)).split(".")[0]
+        print(f"clutch-report: {stage} not written: Python module {module!r} is missing "
+              f"(install the dependencies: README, 'On a ROS 2 install'); written: "
+              f"{', '.join(str(p) for p in written)}; the report above is complete",
+              file=sys.stderr)
         return EXIT_OUTPUT_FAILED
     print(f"\nreport: {json_path}")
     for figure in written[1:]:
