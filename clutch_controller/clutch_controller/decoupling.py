@@ -821,22 +821,28 @@ def control_reset_batch(x, u):
         control_reset(x[r], u[r])
 
 
-def first_mode_period(vehicle: VehicleParams) -> float:
-    """Period (s) of the first mode of the slipping driveline of SPEC §2 (the clutch side:
-    disc, damper, gearbox, driveshaft, wheels; the clutch torque an input), from the
-    eigenvalues of its linearisation (7.38 Hz, 0.136 s with the defaults)."""
+def clutch_side_model(vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """The slipping clutch side of SPEC §2 linearised, (A, B) (states: disc speed, damper
+    twist, gearbox speed, driveshaft twist, wheel speed; input: the clutch torque, N*m)."""
     v = vehicle
     jw = v.mass * v.wheel_radius ** 2 + v.wheel_inertia
     jc, jg, k1, c1, k2, c2, i = (v.clutch_inertia, v.gearbox_inertia, v.damper_stiffness,
                                  v.damper_damping, v.driveshaft_stiffness,
                                  v.driveshaft_damping, v.ratio)
-    # states: disc speed, damper twist, gearbox speed, driveshaft twist, wheel speed
     a = np.array([
         [-c1 / jc, -k1 / jc, c1 / jc, 0.0, 0.0],
         [1.0, 0.0, -1.0, 0.0, 0.0],
         [c1 / jg, k1 / jg, -(c1 + c2 / i ** 2) / jg, -k2 / (i * jg), c2 / (i * jg)],
         [0.0, 0.0, 1.0 / i, 0.0, -1.0],
         [0.0, 0.0, c2 / (i * jw), k2 / jw, -c2 / jw]])
+    return a, np.array([1.0 / jc, 0.0, 0.0, 0.0, 0.0])
+
+
+def first_mode_period(vehicle: VehicleParams) -> float:
+    """Period (s) of the first mode of the slipping driveline of SPEC §2 (the clutch side,
+    the clutch torque an input), from the eigenvalues of its linearisation
+    (7.38 Hz, 0.136 s with the defaults)."""
+    a, _ = clutch_side_model(vehicle)
     modes = [abs(e.imag) for e in np.linalg.eigvals(a) if abs(e.imag) > 1e-9]
     return float(2.0 * np.pi / min(modes)) if modes else 0.0
 

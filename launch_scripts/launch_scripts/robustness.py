@@ -39,6 +39,7 @@ import numpy as np
 
 from clutch_bag import progress
 from clutch_bag.metrics import LaunchMetrics, launch_metrics
+from clutch_controller.decoupling import clutch_side_model
 from clutch_msgs_config.config import (
     ConfigError,
     config_dir,
@@ -285,23 +286,6 @@ def plot(path: Path, results: Mapping[str, Sequence[Outcome]]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def clutch_side_model(vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
-    """The slipping clutch side of SPEC §2 linearised (states: disc speed, damper twist,
-    gearbox speed, driveshaft twist, wheel speed; input: the clutch torque, N*m)."""
-    v = vehicle
-    jw = v.mass * v.wheel_radius ** 2 + v.wheel_inertia
-    jc, jg, k1, c1, k2, c2, i = (v.clutch_inertia, v.gearbox_inertia, v.damper_stiffness,
-                                 v.damper_damping, v.driveshaft_stiffness,
-                                 v.driveshaft_damping, v.ratio)
-    a = np.array([
-        [-c1 / jc, -k1 / jc, c1 / jc, 0.0, 0.0],
-        [1.0, 0.0, -1.0, 0.0, 0.0],
-        [c1 / jg, k1 / jg, -(c1 + c2 / i ** 2) / jg, -k2 / (i * jg), c2 / (i * jg)],
-        [0.0, 0.0, 1.0 / i, 0.0, -1.0],
-        [0.0, 0.0, c2 / (i * jw), k2 / jw, -c2 / jw]])
-    return a, np.array([1.0 / jc, 0.0, 0.0, 0.0, 0.0])
 
 
 def model_mismatch(vehicle: VehicleParams, omega: np.ndarray) -> dict[str, np.ndarray]:
