@@ -108,6 +108,7 @@ from clutch_controller.pid import (
     pid_track,
 )
 from clutch_msgs_config.interface import NO_KILL_REASONS
+from clutch_msgs_config.numba_cache import stamp_module_kernels
 from clutch_msgs_config.vehicle import GRAVITY, ROAD_FIELDS, VehicleParams, road_load, stacked
 
 # lock-up is declared only once the slip reference is below this many lock thresholds
@@ -819,6 +820,11 @@ def control_batch(time, speeds, c, x, u):
 def control_reset_batch(x, u):
     for r in range(x.shape[0]):
         control_reset(x[r], u[r])
+
+
+# the cached kernels bake in pid.py's code and both files' layout constants
+stamp_module_kernels(globals(), ("clutch_controller.pid", "clutch_msgs_config.vehicle",
+                                 "clutch_msgs_config.interface"))
 
 
 def clutch_side_model(vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:

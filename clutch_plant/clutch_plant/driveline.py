@@ -72,6 +72,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
+from clutch_msgs_config.numba_cache import stamp_module_kernels
 from clutch_msgs_config.vehicle import (
     GRAVITY,
     KERNEL_FIELDS,
@@ -400,6 +401,8 @@ def advance_parallel(x, status, engine_cmd, capacity_cmd, params, dt, substeps, 
         advance_rig(x[r], status[r], engine_cmd[r], capacity_cmd[r], params[r], dt, substeps,
                     out[r])
 PARALLEL_FROM = 64  # rigs in a batch from which the threaded kernel pays off
+# the cached kernels bake in vehicle.py's parameter layout (KERNEL_FIELDS indices)
+stamp_module_kernels(globals(), ("clutch_msgs_config.vehicle",))
 
 
 @dataclass(frozen=True)

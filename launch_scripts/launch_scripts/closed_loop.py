@@ -23,8 +23,6 @@ re-sent or held-back state carries the same sample), so they are accepted and
 
 from __future__ import annotations
 
-import importlib
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
@@ -49,6 +47,7 @@ from clutch_controller.decoupling import (
 from clutch_controller.pid import Gains
 from clutch_msgs_config.config import Scenario, load_scenario
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+from clutch_msgs_config.numba_cache import stamp_with_sources
 from clutch_msgs_config.params import PLANT, PROCESS, specs_by_name
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import (
@@ -254,23 +253,8 @@ def run_batch_parallel(x, status, out, plant_params, step, substeps, period, sam
                 sensor_params, sensor_state, rings, codes, trace, scratch, measured)
 
 
-def _stamp_with_sources(dispatcher, modules) -> None:
-    """numba's cache of a function is stale only when the function's own file changes; the
-    compiled code it calls in other files is baked into it. Stamp the cache with those
-    files too (size and mtime, as numba stamps its own), so an edit of the plant, the
-    sensors or the controller recompiles the loop instead of running the old code."""
-    cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
-    if cache_file is None or not hasattr(cache_file, "_source_stamp"):
-        return  # NUMBA_DISABLE_JIT, or another numba: nothing cached to guard
-    stamps = []
-    for name in modules:
-        stat = os.stat(importlib.import_module(name).__file__)
-        stamps.append((stat.st_mtime, stat.st_size))
-    cache_file._source_stamp = (cache_file._source_stamp, *stamps)
-
-
 for _dispatcher in (run_rig, run_batch, run_batch_parallel):
-    _stamp_with_sources(_dispatcher, ("clutch_plant.driveline", "clutch_plant.faults",
+    stamp_with_sources(_dispatcher, ("clutch_plant.driveline", "clutch_plant.faults",
                                       "clutch_controller.decoupling", "clutch_controller.pid",
                                       "clutch_msgs_config.vehicle"))
 
