@@ -208,6 +208,44 @@ def test_real_time_settings_say_what_is_in_force():
     assert len(got["warnings"]) == sum(v.startswith("refused") for v in status.values())
 
 
+CPU_LATENCY = r"""
+import json, sys
+from clutch_msgs_config.realtime import CPU_DMA_LATENCY, apply_process_settings
+status = apply_process_settings({"process.cpu_dma_latency": int(sys.argv[1])})
+try:
+    with open(CPU_DMA_LATENCY, "rb") as device:  # the aggregate request now in force
+        held = int.from_bytes(device.read(4), "little", signed=True)
+except OSError:
+    held = None
+print(json.dumps({"status": status["cpu_latency"], "held": held}))
+"""
+
+
+def _cpu_latency_in_child(microseconds: int) -> dict:
+    out = subprocess.run([sys.executable, "-c", CPU_LATENCY, str(microseconds)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def test_a_cpu_latency_request_is_held_while_the_process_runs():
+    got = _cpu_latency_in_child(7)
+    if got["status"].startswith("refused"):  # no /dev/cpu_dma_latency or not root: said so
+        assert got["held"] is None or got["held"] != 7
+        return
+    assert got["status"].startswith("7 us (PM QoS request"), got
+    assert got["held"] == 7                  # the kernel's aggregate is our request
+    after = _cpu_latency_in_child(-1)        # -1 touches nothing: the request went with us
+    assert after["status"] == "as the system sets it" and after["held"] != 7
+
+
+def test_a_refused_cpu_latency_request_says_why():
+    from clutch_msgs_config.realtime import _request_cpu_latency
+
+    text = _request_cpu_latency(0, device="/nonexistent/cpu_dma_latency")
+    assert text.startswith("refused (No such file or directory)"), text
+
+
 def test_a_refused_real_time_setting_falls_back_and_is_logged_once():
     cpus = max(os.sched_getaffinity(0)) + 1  # a CPU this machine does not have
     got = _apply_in_child({"process.cpus": str(cpus)})

@@ -372,6 +372,10 @@ PROCESS: tuple[ParamSpec, ...] = (
           "any)", read_only=True),
     _spec("process.lock_memory", False, "mlockall(MCL_CURRENT | MCL_FUTURE): no page faults "
           "to disk in the loop", read_only=True),
+    _spec("process.cpu_dma_latency", -1, "PM QoS request on /dev/cpu_dma_latency held while "
+          "the node runs: the CPUs avoid idle states slower to wake than this (0: poll; "
+          "-1: leave as the system sets it; the rig uses 0 in realtime mode)", "us", min=-1,
+          max=100000, read_only=True),
     _spec("process.gc", "default", "Python garbage collector: default; freeze (start-up "
           "objects frozen, young collections only); disable (frozen and off in the callbacks, "
           "collected once a second by the diagnostics timer)", read_only=True,

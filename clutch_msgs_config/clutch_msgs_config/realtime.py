@@ -3,8 +3,11 @@
 ``apply_process_settings`` does what Linux offers where it is permitted, each step with a
 graceful fallback: SCHED_FIFO for every thread of the process (``os.sched_setscheduler`` on
 each task; threads started later inherit it), CPU affinity (``os.sched_setaffinity``),
-``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes, and the Python garbage collector
-frozen or disabled. It returns one line per setting ("what is in force"), for the node's log
+``mlockall(MCL_CURRENT | MCL_FUTURE)`` through ctypes, a PM QoS request on
+``/dev/cpu_dma_latency`` (the CPUs stay out of idle states slower to leave than that, as
+cyclictest asks by default; on a VM with the haltpoll cpuidle driver it keeps a vCPU polling
+instead of halting into the hypervisor), and the Python garbage collector frozen or
+disabled. It returns one line per setting ("what is in force"), for the node's log
 and /diagnostics; a refusal is reported there once, never raised.
 
 ``LatencyStats`` summarises wake-up latencies the way the ROS 2 real-time demos do (rttest,
@@ -24,6 +27,8 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+_pm_qos_requests: list = []  # the request holds while its file stays open (process lifetime)
 HISTOGRAM_EDGES_US = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
 
 
@@ -84,6 +89,16 @@ def _lock_memory() -> str:
     return "locked (mlockall current + future)"
 
 
+def _request_cpu_latency(microseconds: int, device: str = CPU_DMA_LATENCY) -> str:
+    try:
+        request = open(device, "wb", buffering=0)  # noqa: SIM115 (held open on purpose)
+        request.write(microseconds.to_bytes(4, "little", signed=True))
+    except OSError as exc:
+        return f"refused ({exc.strerror or exc}): CPU idle states as the system sets them"
+    _pm_qos_requests.append(request)
+    return f"{microseconds} us (PM QoS request on {device})"
+
+
 def apply_process_settings(values: Mapping[str, Any],
                            log: Callable[[str], None] | None = None) -> dict[str, str]:
     """Apply the ``process.*`` parameters to this process; {setting: what is in force}.
@@ -97,6 +112,9 @@ def apply_process_settings(values: Mapping[str, Any],
     status["cpus"] = _set_affinity(cpus) if cpus else "any"
     status["memory"] = (_lock_memory() if values.get("process.lock_memory", False)
                         else "not locked")
+    latency = int(values.get("process.cpu_dma_latency", -1))
+    status["cpu_latency"] = (_request_cpu_latency(latency) if latency >= 0
+                             else "as the system sets it")
     mode = values.get("process.gc", "default")
     if mode in ("freeze", "disable"):
         gc.collect()

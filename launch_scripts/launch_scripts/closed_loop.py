@@ -103,6 +103,7 @@ NODE_ONLY: dict[str, str] = {
     "process.cpus": "scheduling of a node's process, not of the simulation",
     "process.lock_memory": "memory of a node's process, not of the simulation",
     "process.gc": "memory of a node's process, not of the simulation",
+    "process.cpu_dma_latency": "CPU idle states of a node's machine, not of the simulation",
     "publish_signals": "per-signal topics carry copies of the state",
     "signal_rate": "per-signal topics carry copies of the state",
 }

@@ -44,7 +44,7 @@ EXIT_CONFIG = 2
 EXIT_RUN_FAILED = 1
 RECORDER_FIFO = 70  # realtime: the recorder's SCHED_FIFO priority (clutch-record --priority)
 REALTIME_PROCESS = {"process.sched_priority": 80, "process.lock_memory": True,
-                    "process.gc": "freeze"}
+                    "process.gc": "freeze", "process.cpu_dma_latency": 0}
 
 
 def find_executable(package: str, executable: str) -> list[str]:
