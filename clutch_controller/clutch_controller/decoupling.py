@@ -913,16 +913,19 @@ class Settings:
                 return f"{name} must be one of {', '.join(choices)}, got {unknown[0]!r}"
         return None
 
-    def as_columns(self, size: int) -> dict[int, np.ndarray]:
-        """{C_* column: (size,) values}."""
+    def as_columns(self, size: int) -> dict[int, float | np.ndarray]:
+        """{C_* column: a number (every rig) or (size,) values}."""
         out = {}
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in _CHOICES:
                 names = [value] if isinstance(value, str) else list(np.ravel(value))
                 value = [_CHOICES[f.name].index(name) for name in names]
-            out[_SETTING_COLUMNS[f.name]] = np.broadcast_to(
-                np.asarray(value, dtype=float), (size,))
+            # a number stays one (assigning it broadcasts; np.broadcast_to costs ~5 us a
+            # field, most of a controller's construction)
+            out[_SETTING_COLUMNS[f.name]] = (
+                float(value) if isinstance(value, int | float)
+                else np.broadcast_to(np.asarray(value, dtype=float), (size,)))
         return out
 
 

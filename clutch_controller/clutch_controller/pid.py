@@ -30,7 +30,7 @@ gains ``G_*`` (``N_GAINS`` values), state ``PID_*`` (``N_PID_STATE`` values).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -185,20 +185,27 @@ class Gains:
         """Why these gains are unusable, or None when they are fine."""
         for name in ("p", "i", "d"):
             value = getattr(self, name)
-            if not np.all(np.isfinite(value)) or np.any(np.asarray(value) < 0):
+            if not _all(value, lambda v: math.isfinite(v) and v >= 0, lambda v: np.isfinite(v)
+                        & (v >= 0)):
                 return f"gain {name} must be finite and >= 0, got {value}"
         for lo, hi in (("i_clamp_min", "i_clamp_max"), ("u_clamp_min", "u_clamp_max")):
             a, b = getattr(self, lo), getattr(self, hi)
-            if np.any(np.isnan(a)) or np.any(np.isnan(b)) or not np.all(np.asarray(a) < b):
+            if _is_number(a) and _is_number(b):
+                fine = a < b  # False for a NaN
+            else:
+                a_, b_ = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+                fine = not (np.any(np.isnan(a_)) or np.any(np.isnan(b_))) and bool(
+                    np.all(a_ < b_))
+            if not fine:
                 return f"{lo} ({a}) must be below {hi} ({b})"
         strategies = _strategy_names(self.antiwindup_strategy)
         unknown = [s for s in strategies if s not in ANTIWINDUP_STRATEGIES]
         if unknown:
             return (f"antiwindup_strategy must be one of {', '.join(ANTIWINDUP_STRATEGIES)}, "
                     f"got {unknown[0]!r}")
-        if not np.all(np.asarray(self.tracking_time_constant) > 0):
+        if not _all(self.tracking_time_constant, lambda v: v > 0, lambda v: v > 0):
             return "tracking_time_constant must be > 0"
-        if not np.all(np.asarray(self.d_filter_time_constant) >= 0):
+        if not _all(self.d_filter_time_constant, lambda v: v >= 0, lambda v: v >= 0):
             return "d_filter_time_constant must be >= 0"
         return None
 
@@ -219,8 +226,9 @@ class Gains:
             value = getattr(self, f.name)
             if f.name == "antiwindup_strategy":
                 value = [ANTIWINDUP_STRATEGIES.index(s) for s in _strategy_names(value)]
-            out[:, _GAIN_COLUMNS[f.name]] = np.broadcast_to(np.asarray(value, dtype=float),
-                                                            (size,))
+            # a scalar or (size,) values, broadcast by the assignment (np.broadcast_to cost
+            # ~5 us a field, most of a controller's construction)
+            out[:, _GAIN_COLUMNS[f.name]] = value
         return out
 
 
@@ -230,6 +238,19 @@ _GAIN_COLUMNS = {
     "antiwindup_strategy": G_ANTIWINDUP, "tracking_time_constant": G_TRACKING_TIME_CONSTANT,
     "d_filter_time_constant": G_D_FILTER_TIME_CONSTANT,
 }
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _all(value: Any, scalar_rule: Callable[[float], bool],
+         array_rule: Callable[[np.ndarray], np.ndarray]) -> bool:
+    """``scalar_rule`` on a plain number (math, ~20x cheaper than numpy on a scalar), else
+    ``array_rule`` on every element of the array."""
+    if _is_number(value):
+        return bool(scalar_rule(value))
+    return bool(np.all(array_rule(np.asarray(value, dtype=float))))
 
 
 def _strategy_names(value: str | Sequence[str] | Any) -> list[str]:
