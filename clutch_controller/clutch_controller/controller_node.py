@@ -21,27 +21,23 @@ from __future__ import annotations
 
 import math
 import time as wall
-from array import array
 from collections.abc import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray
 
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.realtime import collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
+from clutch_msgs_config.serialized import PackedMultiArray
 from clutch_msgs_config.vehicle import VehicleParams
 
 LOG_EVERY = 2.0
 SAFE_COMMAND_PERIOD = 0.01  # s between safe commands while feedback is stale
-
-
-def _layout(labels: tuple[str, ...]) -> list[MultiArrayDimension]:
-    return [MultiArrayDimension(label=",".join(labels), size=len(labels), stride=len(labels))]
 
 
 class ControllerNode(Node):
@@ -72,10 +68,10 @@ class ControllerNode(Node):
         self.feedback_stale = False
         self.restart_pending = False
         self.plant_safe = False  # the last sample said commands_stale
-        self.command_msg = Float64MultiArray()
-        self.command_msg.layout.dim = _layout(itf.COMMAND_LABELS)
-        self.status_msg = Float64MultiArray()
-        self.status_msg.layout.dim = _layout(itf.CONTROLLER_STATUS_LABELS)
+        # command and status published as bytes serialized once per layout
+        # (clutch_msgs_config.serialized)
+        self.command_packer = PackedMultiArray(itf.COMMAND_LABELS)
+        self.status_packer = PackedMultiArray(itf.CONTROLLER_STATUS_LABELS)
 
         qos = itf.ros_qos(itf.CONTROL_QOS)
         published = itf.ros_qos(itf.PUBLISH_QOS)
@@ -220,16 +216,14 @@ class ControllerNode(Node):
         fixed = self._open_loop()
         engine, clutch = fixed if fixed is not None else (float(cmd.engine_torque[0]),
                                                           float(cmd.clutch_torque[0]))
-        self.command_msg.data = array("d", (seq, engine, clutch))
-        self._send_command()
+        self._send_command((seq, engine, clutch))
         no_kill = int(cmd.no_kill_limit[0])
-        self.status_msg.data = array("d", (
+        self.status_pub.publish(self.status_packer.pack((
             seq, self.last_time if self.last_time is not None else 0.0,
             float(cmd.slip_speed_ref[0]), float(cmd.engine_speed_ref[0]), float(cmd.v1[0]),
             float(cmd.v2[0]), float(cmd.locked[0]), float(self.feedback_stale),
             float(cmd.engine_disturbance[0]), float(cmd.clutch_disturbance[0]),
-            float(no_kill)))
-        self.status_pub.publish(self.status_msg)
+            float(no_kill))))
         if no_kill and seq != self._below_seq:  # each sample once (lockstep re-sends repeat)
             self._below_seq = seq
             self.counters["engine_below_min"] += 1
@@ -261,13 +255,13 @@ class ControllerNode(Node):
     def _publish_safe(self) -> None:
         """seq -1: clutch open, engine torque that holds its reference speed unloaded."""
         hold = self.vehicle.engine_damping * float(self.gate.values["engine_speed_reference"])
-        self.command_msg.data = array("d", (-1.0, hold, 0.0))
-        self._send_command()
+        self._send_command((-1.0, hold, 0.0))
 
-    def _send_command(self) -> None:
-        self.command_pub.publish(self.command_msg)
+    def _send_command(self, values: tuple[float, float, float]) -> None:
+        """Publish the command (seq, engine_torque, clutch_torque)."""
+        self.command_pub.publish(self.command_packer.pack(values))
         if self.local_plant is not None:  # one process: straight to the plant as well
-            self.local_plant(self.command_msg)
+            self.local_plant(self.command_packer.fill(values))
 
     def close(self) -> None:
         """Before the node goes while the plant is still there (one process: both end at

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 import time as wall
-from array import array
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -44,12 +43,13 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Bool, Float64, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Bool, Float64, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.realtime import LatencyStats, collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
+from clutch_msgs_config.serialized import PackedMultiArray
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline, Sample
 from clutch_plant.faults import FaultInjector, FaultSettings
@@ -105,10 +105,9 @@ class PlantNode(Node):
         control_qos = itf.ros_qos(itf.CONTROL_QOS)
         self.state_pub = self.create_publisher(Float64MultiArray, itf.STATE_TOPIC,
                                                itf.ros_qos(itf.PUBLISH_QOS))
-        self.state_msg = Float64MultiArray()
-        self.state_msg.layout.dim = [MultiArrayDimension(
-            label=",".join(itf.STATE_LABELS), size=len(itf.STATE_LABELS),
-            stride=len(itf.STATE_LABELS))]
+        # the state published as bytes serialized once per layout (clutch_msgs_config.serialized)
+        self.state_packer = PackedMultiArray(itf.STATE_LABELS)
+        self.state_msg = self.state_packer.message
         self.signal_pubs = {}
         self.flag_pubs = {}
         rate = values["signal_rate"]
@@ -477,15 +476,15 @@ class PlantNode(Node):
                 pub.publish(Float64(data=getattr(s, name)))
             for name, pub in self.flag_pubs.items():
                 pub.publish(Bool(data=getattr(s, name)))
-        self.state_msg.data = array("d", (
+        values = (
             float(self.seq), s.time, s.engine_speed, s.clutch_speed, s.gearbox_speed,
             s.wheel_speed, s.slip_speed, s.clutch_torque, s.wheel_torque, s.engine_torque,
             s.clutch_capacity, float(s.clutch_stuck), float(s.engine_stalled),
             float(self.stale), s.plate_temperature, s.slip_rate_at_lock,
-            s.friction_coefficient))
-        self.state_pub.publish(self.state_msg)
+            s.friction_coefficient)
+        self.state_pub.publish(self.state_packer.pack(values))
         if self.local_controller is not None:  # one process: straight to the controller too
-            self.local_controller(self.state_msg)
+            self.local_controller(self.state_packer.fill(values))
         if self.lockstep:
             self.last_sent = self._now()
 

@@ -1,0 +1,60 @@
+"""Labelled Float64MultiArray samples serialized without rclpy's per-message conversion.
+
+A rig sample is a ``std_msgs/Float64MultiArray`` whose layout never changes; only its
+doubles do. Its CDR serialization is therefore a fixed prefix (encapsulation header, the
+layout, ``data_offset``, the data length) followed by the doubles. ``PackedMultiArray`` takes
+that prefix once from rclpy's own serializer, checks it (the serialized probe must end with
+exactly its packed doubles), and then builds each sample's bytes with one ``struct`` pack;
+``Publisher.publish(bytes)`` sends them as they are (rcl's serialized publish). Readers get
+the same bytes as from ``publish(msg)``. Measured on the 2-core VM (benchmarks/bench_lockstep.py):
+a 17-double state costs ~4.4 us filled and published as a message, ~1.7 us packed and
+published as bytes.
+"""
+
+from __future__ import annotations
+
+import struct
+from array import array
+from collections.abc import Sequence
+
+
+class PackedMultiArray:
+    """Serialize labelled Float64MultiArray samples of ``len(labels)`` doubles.
+
+    ``message`` is the same sample as an rclpy message (its layout labelled); ``pack`` gives
+    the CDR bytes of a sample, ``fill`` puts it into ``message`` (for in-process delivery).
+    Where the check fails (a serializer that pads or another byte order) ``pack`` falls back
+    to rclpy's serialization of the message, so the bytes are right either way.
+    """
+
+    def __init__(self, labels: Sequence[str]) -> None:
+        from rclpy.serialization import serialize_message
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+        size = len(labels)
+        self.size = size
+        self.message = Float64MultiArray()
+        self.message.layout.dim = [MultiArrayDimension(label=",".join(labels), size=size,
+                                                       stride=size)]
+        self._doubles = struct.Struct(f"<{size}d")
+        probe = tuple(k + 0.25 for k in range(size))
+        self.message.data = array("d", probe)
+        raw = serialize_message(self.message)
+        tail = self._doubles.pack(*probe)
+        self._serialize = serialize_message
+        self._prefix: bytes | None = raw[:len(raw) - len(tail)] if raw.endswith(tail) else None
+
+    def pack(self, values: Sequence[float]) -> bytes:
+        """The serialized message with these ``size`` doubles."""
+        if len(values) != self.size:
+            raise ValueError(f"{len(values)} values for a layout of {self.size}")
+        if self._prefix is None:
+            self.fill(values)
+            return self._serialize(self.message)
+        return self._prefix + self._doubles.pack(*values)
+
+    def fill(self, values: Sequence[float]):
+        """``message`` with these doubles as its data (a new array: a message handed on
+        before keeps its own)."""
+        self.message.data = array("d", values)
+        return self.message
