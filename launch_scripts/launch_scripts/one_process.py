@@ -24,6 +24,17 @@ from clutch_msgs_config.ros_params import exit_now, run_nodes
 PROCESS_NAME = "one_process_rig"
 
 
+class Snapshot:
+    """A labelled Float64MultiArray sample handed from node to node: ``layout`` and
+    ``data`` (what the nodes' callbacks read of a message)."""
+
+    __slots__ = ("data", "layout")
+
+    def __init__(self, layout, data: array) -> None:
+        self.layout = layout
+        self.data = data
+
+
 class InProcessLink:
     """State and command between two nodes of one process, as rclcpp intra-process: each
     published message is copied into a queue the process loop delivers (never a nested call:
@@ -31,9 +42,6 @@ class InProcessLink:
     the two nodes are removed, so nothing arrives twice."""
 
     def __init__(self, plant, controller) -> None:
-        from std_msgs.msg import Float64MultiArray
-
-        self._message = Float64MultiArray
         self.queue: deque[tuple[Callable, object]] = deque()
         plant.destroy_subscription(plant.command_sub)
         controller.destroy_subscription(controller.state_sub)
@@ -46,10 +54,10 @@ class InProcessLink:
 
     def _poster(self, deliver: Callable) -> Callable:
         def post(msg) -> None:
-            copy = self._message()
-            copy.layout = msg.layout  # not changed by the publishers after creation
-            copy.data = array("d", msg.data)
-            self.queue.append((deliver, copy))
+            # the sample as it is now: the publishers never change a layout after creation
+            # and give every sample a new data array (PackedMultiArray.fill), so holding
+            # both is a copy (an rclpy message copy cost ~2.5 us a sample)
+            self.queue.append((deliver, Snapshot(msg.layout, msg.data)))
         return post
 
     def run_pending(self, limit: int = 64) -> int:
