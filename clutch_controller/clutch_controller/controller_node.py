@@ -4,7 +4,10 @@ Subscribes to ``/clutch_rig/state``; for every new sample (its ``seq``) it runs 
 decoupling controller once and publishes ``/clutch_rig/command`` (answering that ``seq``, the
 lockstep handshake) and ``/clutch_rig/controller_status``. A repeated ``seq`` (a lockstep
 re-send) gets the same command again without stepping the loops. Time is the plant's sample
-time, so runs are deterministic in lockstep and need no clock of the controller's own.
+time, so runs are deterministic in lockstep and need no clock of the controller's own. With
+``use_sim_time`` the node's ROS time (its /diagnostics and parameter-event stamps) is set from
+each state's sample time, which is the time of the plant's /clock for that sample: the node
+does not subscribe to /clock (one DDS message fewer per period).
 
 Every gain, limit and reference is a parameter; changes through the parameter services
 (``ros2 param set``) act at the next sample. Safe reactions:
@@ -26,6 +29,7 @@ from collections.abc import Callable
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray
 
 from clutch_controller.decoupling import DecouplingController, Settings
@@ -82,6 +86,13 @@ class ControllerNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
         self.state_sub = self.create_subscription(Float64MultiArray, itf.STATE_TOPIC,
                                                   self._on_state, qos)
+        # use_sim_time: the ROS time is the plant's sample time taken from each state (the
+        # plant publishes /clock k with the same time just before state k), not from rclpy's
+        # /clock subscription: one DDS message fewer to take per period on the critical path
+        self._ros_clock = self.get_clock()
+        for subscription in list(self.subscriptions):
+            if subscription.topic_name == itf.CLOCK_TOPIC:
+                self.destroy_subscription(subscription)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(SAFE_COMMAND_PERIOD, self._watchdog, clock=steady)
         self.create_timer(1.0, self._diagnose, clock=steady)
@@ -141,6 +152,9 @@ class ControllerNode(Node):
             if self.controller.last is not None:
                 self._publish(self.last_seq if self.last_seq is not None else -1.0)
             return
+        if time >= 0.0 and self._ros_clock.ros_time_is_active:  # ROS time = sample time
+            self._ros_clock.set_ros_time_override(
+                Time(nanoseconds=round(time * 1e9), clock_type=ClockType.ROS_TIME))
         now = wall.monotonic()
         applying = ("clutch_capacity" in index and data[index["clutch_capacity"]] > 1.0
                     and abs(speeds[0] - speeds[1]) > 1.0)
