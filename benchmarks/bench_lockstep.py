@@ -15,8 +15,8 @@
    CPU of one side per round trip.
 3. The rig itself (the standard launch in lockstep, start-up excluded): wall time per period
    and each process's CPU per period, two processes and one, with and without the recorder,
-   and without the 100 Hz signal topics or the controller's /clock (``use_sim_time`` false)
-   to see what those cost. Each case is the best of ``--repeats`` runs.
+   and without the 100 Hz signal topics, to see what those cost. Each case is the best of
+   ``--repeats`` runs.
 Figures on a machine shared with other jobs vary by 2x between runs; compare rows of one run.
 """
 
@@ -293,7 +293,7 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def rig_run(domain: int, seconds: float, *, one_process: bool, record: bool,
-            signals: bool = True, controller_sim_time: bool = True) -> dict[str, float]:
+            signals: bool = True) -> dict[str, float]:
     """One lockstep run of the standard launch: wall us per period and each process's CPU
     us per period, from the plant's start to its stop time."""
     from launch_scripts.rig import find_executable, plan_rig, write_params_file
@@ -302,7 +302,6 @@ def rig_run(domain: int, seconds: float, *, one_process: bool, record: bool,
                     one_process=one_process,
                     sets=() if signals else ("clutch_plant:publish_signals=false",))
     nodes = plan.node_parameters()
-    nodes["clutch_controller"]["use_sim_time"] = controller_sim_time
     env = _env(domain)
     with tempfile.TemporaryDirectory(prefix="bench-lockstep-") as work:
         params = write_params_file(Path(work) / "params.yaml", nodes)
@@ -361,14 +360,10 @@ RIG_CASES = {
     "two processes": {"one_process": False, "record": False},
     "two processes, no signal topics": {"one_process": False, "record": False,
                                         "signals": False},
-    "two processes, controller without /clock": {"one_process": False, "record": False,
-                                                 "controller_sim_time": False},
     "one process, recorded": {"one_process": True, "record": True},
     "one process": {"one_process": True, "record": False},
     "one process, no signal topics": {"one_process": True, "record": False,
                                       "signals": False},
-    "one process, controller without /clock": {"one_process": True, "record": False,
-                                               "controller_sim_time": False},
 }
 
 
