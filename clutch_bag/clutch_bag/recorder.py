@@ -27,8 +27,10 @@ value, or ``fifo:N`` for SCHED_FIFO) and says in its log and on ``/diagnostics``
 Flow control for the plant (``wait_for_recorder``): the recorder reports on
 ``/clutch_rig/recorder_progress`` how far it has written (the least last seq over the state,
 command and controller-status topics), which plant topics it records and which of them have
-a publisher matched, every ``RECORDER_PROGRESS_EVERY`` states and every 50 ms; the plant
-starts when both ends of each of those topics are matched, and a lockstep plant never runs
+a publisher matched (the state only once the command and controller-status publishers the
+graph shows have matched as well, so the answer to state 0 is recorded; 2 s at most), every
+``RECORDER_PROGRESS_EVERY`` states and every 50 ms; the plant starts when both ends of each
+of those topics are matched, and a lockstep plant never runs
 more than ``record_lead_max`` samples ahead. A sample the transport dropped on its way here
 (reliable: repaired at the writer's next heartbeat) thus holds the loop until it is repaired
 instead of being overwritten in the writer's history meanwhile.
@@ -82,6 +84,7 @@ KNOWN_TOPICS = {
     itf.CLOCK_TOPIC: (itf.CLOCK, itf.CLOCK_QOS),
 }
 SEQ_TOPICS = (itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC)
+ANSWER_MATCH_WAIT = 2.0  # s a graph-visible command/status publisher may hold the start back
 SUBSCRIPTION_DEPTH = 1000   # room for a late executor at 1 kHz without losing a sample
 DEFAULT_PRIORITY = "-10"    # nice value: ahead of ordinary processes, never starving them
 EXIT_RECORDING_STOPPED = 3
@@ -223,6 +226,7 @@ class RecorderNode(Node):
         self._seq_written: dict[str, float] = {}
         self._states_unreported = 0
         self._seq_peek: dict[str, tuple[int, int]] = {}  # topic -> (raw length, offset)
+        self._answers_unmatched_since: float | None = None
         self.create_timer(0.1, self._discover, clock=steady)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(0.05, self._report_progress, clock=steady)
@@ -328,6 +332,27 @@ class RecorderNode(Node):
                 self._seq_peek[topic] = (len(raw), offset)
         return seq
 
+    def _answers_matched(self) -> bool:
+        """The state counts as matched only once every publisher the graph shows of the
+        command and controller-status topics this recorder records has matched its reader
+        too, so the answer to state 0 is in the bag (the plant starts on our report). A
+        publisher that does not match within ANSWER_MATCH_WAIT (incompatible QoS) stops
+        holding the start back."""
+        import time as wall
+
+        waiting = False
+        for topic in (itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC):
+            sub = self.subscriptions_by_topic.get(topic)
+            if sub is not None and self.count_publishers(topic) > sub.get_publisher_count():
+                waiting = True
+        if not waiting:
+            self._answers_unmatched_since = None
+            return True
+        now = wall.monotonic()
+        if self._answers_unmatched_since is None:
+            self._answers_unmatched_since = now
+        return now - self._answers_unmatched_since > ANSWER_MATCH_WAIT
+
     def _report_progress(self) -> None:
         """Publish how far the bag is written (the least last seq over the state, command
         and status topics) and which plant topics are recorded and matched."""
@@ -335,7 +360,8 @@ class RecorderNode(Node):
             return
         matched = [t for t in self.plant_topics
                    if (sub := self.subscriptions_by_topic.get(t)) is not None
-                   and sub.get_publisher_count() > 0]
+                   and sub.get_publisher_count() > 0
+                   and (t != itf.STATE_TOPIC or self._answers_matched())]
         self._states_unreported = 0
         self.progress_msg.data = [min(self._seq_written.values(), default=-1.0),
                                   float(itf.topic_mask(self.plant_topics)),
