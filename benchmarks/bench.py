@@ -7,8 +7,9 @@ Rows and their baselines (all measured now, on this machine, under its present l
   Python loop (``bench_closed_loop.previous_loop``), CPU time of one core;
 - sweep, 1,000 x 3 s launches on every core: compiled (simulation only) against the former
   loop over one batch of 250, scaled;
-- lockstep over DDS, plant and controller in two processes, recorded: the plant's own
-  simulated/wall time from its first sample to its stop time (start-up excluded);
+- lockstep over DDS, plant and controller in two processes, recorded (the baseline) and
+  ``--no-record``: the plant's own simulated/wall time from its first sample to its stop
+  time (start-up excluded);
 - lockstep in one process (``clutch-rig --one-process``), recorded, and without a recorder:
   against the two-process lockstep;
 - ``make run``: ``clutch-rig`` on the 3 s standard launch, start to report and offline
@@ -146,11 +147,14 @@ def main() -> int:
         "one_run_x": nan, "one_run_old_x": nan, "sweep_rate": nan, "sweep_old_rate": nan})
     seconds = 5.0 if quick else 10.0
     two = _measure("lockstep, two processes", lambda: lockstep_run(seconds), nan)
+    two_bare = _measure("lockstep, two processes, no recorder",
+                        lambda: lockstep_run(seconds, "--no-record"), nan)
     one = _measure("lockstep, one process", lambda: lockstep_run(seconds, "--one-process"),
                    nan)
     bare = _measure("lockstep, one process, no recorder",
                     lambda: one_process_without_recorder(seconds), nan)
-    figures["lockstep"] = {"two_processes_x": two, "one_process_x": one,
+    figures["lockstep"] = {"two_processes_x": two, "two_processes_no_recorder_x": two_bare,
+                           "one_process_x": one,
                            "one_process_no_recorder_x": bare}
     figures["make_run_s"] = run_s = _measure("make run", make_run, nan)
     rt_seconds = 5.0 if quick else 10.0
@@ -164,8 +168,10 @@ def main() -> int:
         [10_000, 20_000, 30_000, 50_000] if quick else [10_000, 20_000, 30_000, 40_000,
                                                         50_000, 70_000]),
         {"recorder": nan, "bare": nan})
-    report = _measure("report on a long run", lambda: bench_bag.report_streaming([1.0])[0],
-                      {"read_rate": nan, "raw_rate": nan, "peak_ratio": nan})
+    report = _measure("report on a long run",
+                      lambda: bench_bag.report_streaming([1.0 if quick else 10.0])[0],
+                      {"read_rate": nan, "raw_rate": nan, "peak_ratio": nan,
+                       "above_interpreter_ratio": nan, "minutes": nan})
     figures["recorder_ceiling"], figures["report"] = ceiling, report
     load["end"] = os.getloadavg()[0]
 
@@ -190,6 +196,8 @@ def main() -> int:
          f"per-period loop {off['sweep_old_rate']:,.0f}",
          f"{off['sweep_rate'] / off['sweep_old_rate']:,.0f}x"),
         ("lockstep, two processes (recorded)", f"{two:.2f}x real time", "(baseline)", ""),
+        ("lockstep, two processes, no recorder", f"{two_bare:.2f}x real time",
+         f"two processes recorded {two:.2f}x", f"{two_bare / two:.1f}x"),
         ("lockstep, one process (recorded)", f"{one:.2f}x real time", f"two processes "
          f"{two:.2f}x", f"{one / two:.1f}x"),
         ("lockstep, one process, no recorder", f"{bare:.2f}x real time", f"two processes "
@@ -197,15 +205,19 @@ def main() -> int:
         ("make run (3 s launch, report, offline)", f"{run_s:.1f} s wall", "3 s simulated",
          f"{run_s / 3.0:.2f}x"),
         ("real time 1 kHz, quiet", rt_text(quiet), "(baseline)", ""),
-        ("real time 1 kHz, loaded", rt_text(loaded), "quiet",
+        ("real time 1 kHz, loaded", rt_text(loaded) + f"; clutch-param sets "
+         f"{loaded.get('param_sets', 0)} done, {loaded.get('param_sets_failed', 0)} failed",
+         "quiet",
          f"p99 {loaded.get('p99_us', 0) / max(quiet.get('p99_us', 1), 1):.1f}x"),
         ("recorder under load (real time)", f"{lost(loaded)} states lost of "
          f"{int(loaded.get('periods', 0)) + 1}", f"quiet: {lost(quiet)} lost", ""),
         ("recorder zero-loss ceiling", f"{ceiling['recorder']:,.0f} msg/s",
          f"bare subscriber {ceiling['bare']:,.0f}",
          f"{ceiling['recorder'] / max(ceiling['bare'], 1):.2f}x"),
-        ("report, 1 min run at 1 kHz", f"{report['read_rate']:,.0f} msg/s, memory "
-         f"{report['peak_ratio']:.1f}x bag", f"rosbags raw read {report['raw_rate']:,.0f}",
+        (f"report, {report['minutes']:.0f} min run at 1 kHz",
+         f"{report['read_rate']:,.0f} msg/s, peak memory {report['peak_ratio']:.1f}x bag "
+         f"({report['above_interpreter_ratio']:.1f}x above the interpreter)",
+         f"rosbags raw read {report['raw_rate']:,.0f}",
          f"{report['read_rate'] / report['raw_rate']:.2f}x"),
     ]
     print("\n| what | figure | baseline (same run) | ratio |\n|---|---|---|---|")

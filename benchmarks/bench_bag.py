@@ -288,16 +288,22 @@ def write_long_run(path: Path, minutes: float) -> tuple[int, float]:
 
 
 REPORT_CHILD = r'''
-import resource, sys, time
+import sys, time
 from clutch_bag import report
+
+def peak_kb():
+    # VmHWM: this process's own peak; ru_maxrss would carry the high-water mark of the
+    # parent it was forked from (the benchmark, hundreds of MB after the other rows)
+    with open("/proc/self/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmHWM:"))
+
 if sys.argv[1] == "imports":
     import numpy, matplotlib  # what the report loads before it reads
-    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, 0.0)
+    print(peak_kb(), 0.0)
     raise SystemExit
 start = time.perf_counter()
 run = report.analyse(sys.argv[1])
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, time.perf_counter() - start,
-      run.metrics.samples)
+print(peak_kb(), time.perf_counter() - start, run.metrics.samples)
 '''
 
 
@@ -341,7 +347,8 @@ def report_streaming(lengths: list[float]) -> list[dict[str, float]]:
               f"{base_kb / 1024:.0f} MB)")
         figures.append({"minutes": minutes, "messages": total, "bag_mb": size / 1e6,
                         "read_rate": total / float(read_s), "raw_rate": raw / raw_s,
-                        "peak_ratio": peak / size})
+                        "peak_ratio": peak / size,
+                        "above_interpreter_ratio": (peak - base_kb * 1024) / size})
         shutil.rmtree(work, ignore_errors=True)
     return figures
 
