@@ -103,6 +103,27 @@ def one_process_without_recorder(seconds: float) -> float:
         return _plant_speed(out.stdout + out.stderr)
 
 
+def two_processes_without_recorder(seconds: float) -> float:
+    """Plant and controller nodes as two processes, no recorder (``clutch-rig --no-record``
+    still records, to a folder it deletes)."""
+    from launch_scripts.rig import plan_rig, write_params_file
+
+    plan = plan_rig("standard_launch", duration=seconds, record=False)
+    with tempfile.TemporaryDirectory(prefix="bench-two-") as work:
+        params = write_params_file(Path(work) / "params.yaml", plan.node_parameters())
+        args = ["--ros-args", "--params-file", str(params)]
+        controller = subprocess.Popen(
+            [str(LIB / "clutch_controller" / "controller_node"), *args], env=_env(),
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            out = subprocess.run([str(LIB / "clutch_plant" / "plant_node"), *args],
+                                 env=_env(), capture_output=True, text=True, timeout=300)
+        finally:
+            controller.terminate()
+            controller.wait(30)
+        return _plant_speed(out.stdout + out.stderr)
+
+
 def make_run() -> float:
     """Wall time of ``clutch-rig`` on the standard launch, as ``make run`` runs it."""
     with tempfile.TemporaryDirectory(prefix="bench-run-") as work:
@@ -148,7 +169,7 @@ def main() -> int:
     seconds = 5.0 if quick else 10.0
     two = _measure("lockstep, two processes", lambda: lockstep_run(seconds), nan)
     two_bare = _measure("lockstep, two processes, no recorder",
-                        lambda: lockstep_run(seconds, "--no-record"), nan)
+                        lambda: two_processes_without_recorder(seconds), nan)
     one = _measure("lockstep, one process", lambda: lockstep_run(seconds, "--one-process"),
                    nan)
     bare = _measure("lockstep, one process, no recorder",
