@@ -364,6 +364,21 @@ def _governor(x, v2, v2_applied, slipping):
         x[X_REFERENCE_RATE] = 1.0
 
 
+
+@kernel
+def _write_command(x, u, engine_torque, clutch_torque, slip_ref, engine_ref, v1, v2):
+    """Both laws' command row ``u`` of a step (N*m, rad/s, rad/s^2) and the slip reference
+    kept in ``x``; each law adds its own estimates and the no-kill report."""
+    x[X_SLIP_REF] = slip_ref
+    u[U_ENGINE_TORQUE] = engine_torque
+    u[U_CLUTCH_TORQUE] = clutch_torque
+    u[U_SLIP_REF] = slip_ref
+    u[U_ENGINE_REF] = engine_ref
+    u[U_V1] = v1
+    u[U_V2] = v2
+    u[U_LOCKED] = x[X_LOCKED]
+    u[U_STALL_GUARD] = x[X_STALL_GUARD]
+
 @kernel
 def _decoupling_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     enabled = c[C_ENABLED] > 0.5
@@ -393,16 +408,7 @@ def _decoupling_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     if slipping:
         pid_track(c, C_SLIP_GAINS, x, X_SLIP_PID, v2_applied)
     _governor(x, v2, v2_applied, slipping)
-    x[X_SLIP_REF] = slip_ref
-
-    u[U_ENGINE_TORQUE] = engine_torque
-    u[U_CLUTCH_TORQUE] = clutch_torque
-    u[U_SLIP_REF] = slip_ref
-    u[U_ENGINE_REF] = engine_ref
-    u[U_V1] = v1
-    u[U_V2] = v2
-    u[U_LOCKED] = x[X_LOCKED]
-    u[U_STALL_GUARD] = x[X_STALL_GUARD]
+    _write_command(x, u, engine_torque, clutch_torque, slip_ref, engine_ref, v1, v2)
     _no_kill_report(c, x, u, engine_speed, enabled)
 
 
@@ -763,16 +769,7 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         x[X_REFERENCE_RATE] = min(max(v2_applied / v2, 0.0), 1.0)
     else:
         x[X_REFERENCE_RATE] = 1.0
-    x[X_SLIP_REF] = slip_ref
-
-    u[U_ENGINE_TORQUE] = engine_torque
-    u[U_CLUTCH_TORQUE] = clutch_torque
-    u[U_SLIP_REF] = slip_ref
-    u[U_ENGINE_REF] = engine_ref
-    u[U_V1] = v1
-    u[U_V2] = v2
-    u[U_LOCKED] = x[X_LOCKED]
-    u[U_STALL_GUARD] = x[X_STALL_GUARD]
+    _write_command(x, u, engine_torque, clutch_torque, slip_ref, engine_ref, v1, v2)
     u[U_ENGINE_DISTURBANCE] = engine_error
     u[U_CLUTCH_DISTURBANCE] = clutch_error
     _no_kill_report(c, x, u, engine_est, enabled)
