@@ -39,7 +39,7 @@ test: env browser
 lint: env
 	$(VENV)/bin/ruff check .
 
-# ONE table with every row of issue 10 (~4 min), each against its baseline in the same run
+# ONE table with every row of issue 10 (~6 min), each against its baseline in the same run
 bench: env
 	$(VENV)/bin/python benchmarks/bench.py
 

@@ -21,7 +21,7 @@ Rows and their baselines (all measured now, on this machine, under its present l
   bare subscriber (``bench_bag.recorder_ceiling``);
 - report on a long run (``bench_bag.report_streaming``): read + judge against a raw rosbags
   read, peak memory against the bag's size.
-The load generator is built in and ends with its run; the whole table takes ~4 min (quiet
+The load generator is built in and ends with its run; the whole table takes ~6 min (quiet
 machine; ``--quick``: ~2 min). Figures taken while other jobs load the machine are not final:
 the load average is printed beside them.
 """

@@ -69,7 +69,11 @@ ARGUMENTS = (
 
 
 def _rig(context):
-    from launch_scripts.rig import plan_from_launch_arguments, write_launch_parameters
+    from launch_scripts.rig import (
+        RECORDER_FIFO,
+        plan_from_launch_arguments,
+        write_launch_parameters,
+    )
 
     value = {name: LaunchConfiguration(name).perform(context) for name, *_ in ARGUMENTS}
     plan = plan_from_launch_arguments(
@@ -98,8 +102,11 @@ def _rig(context):
                                         "-p", f"use_sim_time:={sim_time}"],
                          output="screen")]
     if plan.record:
+        recorder = ["-o", value["bag"]]
+        if plan.mode == "realtime":  # below the nodes' SCHED_FIFO 80, as clutch-rig does
+            recorder += ["--priority", f"fifo:{RECORDER_FIFO}"]
         actions.append(Node(
-            package="clutch_bag", executable="recorder", arguments=["-o", value["bag"]],
+            package="clutch_bag", executable="recorder", arguments=recorder,
             ros_arguments=["-p", f"use_sim_time:={sim_time}"],
             output="screen"))
 
