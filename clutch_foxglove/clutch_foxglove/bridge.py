@@ -86,6 +86,11 @@ def _to_ros_value(parameter) -> Any:
     return value
 
 
+
+def _full_name(name: str, namespace: str) -> str:
+    """'/ns/name' of a node (the ROS graph gives the two apart)."""
+    return ("/" + namespace.strip("/") + "/" + name).replace("//", "/")
+
 class _Listener:
     """Server callbacks (run on the SDK's threads): hand work to the node, answer from it."""
 
@@ -122,6 +127,8 @@ class FoxgloveBridge(Node):
         self.requests: queue.Queue[tuple[str, str]] = queue.Queue()
         self.lock = threading.Lock()
         self.cache: dict[str, dict[str, Any]] = {}         # node -> {parameter: value}
+        # node -> GIDs of its /parameter_events writers: new ones mean a restarted node
+        self.endpoints: dict[str, frozenset[tuple[int, ...]]] = {}
         self.loading: dict[str, float] = {}                # node -> monotonic start of a read
         self.channels: dict[str, Any] = {}                 # topic -> foxglove.Channel
         self.watchers: dict[str, int] = {}                 # topic -> subscribed clients
@@ -155,13 +162,22 @@ class FoxgloveBridge(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic not in self.channels and types and served(topic, self.patterns):
                 self._advertise(topic, types[0])
-        present = {("/" + ns.strip("/") + "/" + name).replace("//", "/")
-                   for name, ns in self.get_node_names_and_namespaces()}
+        present = {_full_name(name, ns) for name, ns in self.get_node_names_and_namespaces()}
+        writers: dict[str, set[tuple[int, ...]]] = {}
+        for info in self.get_publishers_info_by_topic(itf.PARAMETER_EVENTS_TOPIC):
+            writers.setdefault(_full_name(info.node_name, info.node_namespace), set()).add(
+                tuple(info.endpoint_gid))
         for node in self.targets:
-            if node not in present:
+            now = frozenset(writers.get(node, ()))
+            # a restarted node is read afresh: gone from the graph, or back under its name
+            # with new endpoints before a look at the graph could miss it (~0.6 s)
+            if node not in present or (now and self.endpoints.get(node, now) != now):
                 with self.lock:
-                    self.cache.pop(node, None)  # a restarted node is read afresh
-            elif node not in self.cache and (
+                    self.cache.pop(node, None)
+                self.endpoints.pop(node, None)
+            if node in present and now:
+                self.endpoints[node] = now
+            if node in present and node not in self.cache and (
                     wall.monotonic() - self.loading.get(node, -1e9) > SERVICE_TIMEOUT):
                 self._load(node)  # not read yet, or the last read got no answer
 
