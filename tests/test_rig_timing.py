@@ -76,7 +76,7 @@ class RecorderStandIn:
                                                     itf.ros_qos(itf.PROGRESS_QOS))
         self.msg = Float64MultiArray()
         self.msg.layout.dim = [MultiArrayDimension(
-            label=",".join(itf.RECORDER_PROGRESS_LABELS), size=3, stride=3)]
+            label=",".join(itf.RECORDER_PROGRESS_LABELS), size=4, stride=4)]
         probe.node.create_subscription(Float64MultiArray, itf.STATE_TOPIC, self._on,
                                        itf.ros_qos(itf.CONTROL_QOS))
 
@@ -97,7 +97,7 @@ class RecorderStandIn:
     def report(self, seq: float) -> None:
         # this "recorder" records the state topic only, and has matched it
         mask = float(itf.topic_mask([itf.STATE_TOPIC]))
-        self.msg.data = [float(seq), mask, mask]
+        self.msg.data = [float(seq), mask, mask, -1.0]  # no signal topics recorded
         self.progress.publish(self.msg)
 
 

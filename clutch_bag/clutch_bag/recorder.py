@@ -84,6 +84,7 @@ KNOWN_TOPICS = {
     itf.CLOCK_TOPIC: (itf.CLOCK, itf.CLOCK_QOS),
 }
 SEQ_TOPICS = (itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC)
+SIGNAL_TOPICS = frozenset((*itf.SIGNAL_TOPICS.values(), *itf.FLAG_TOPICS.values()))
 ANSWER_MATCH_WAIT = 2.0  # s a graph-visible command/status publisher may hold the start back
 SUBSCRIPTION_DEPTH = 1000   # room for a late executor at 1 kHz without losing a sample
 DEFAULT_PRIORITY = "-10"    # nice value: ahead of ordinary processes, never starving them
@@ -207,6 +208,8 @@ class RecorderNode(Node):
         from diagnostic_msgs.msg import DiagnosticArray
 
         self._diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
+        # messages written on each recorded signal/flag topic (the plant's end waits for them)
+        self._signals_written: dict[str, int] = {}
         for topic, (msgtype, spec) in KNOWN_TOPICS.items():  # no wait for discovery
             if self._wanted(topic):
                 self._subscribe(topic, msgtype, [qos_dict(
@@ -276,6 +279,7 @@ class RecorderNode(Node):
         now = self._clock_handle.get_now
         last_seq: dict[bytes, int] = {}     # publisher GID -> last publication seq
         track = self._on_sample if topic in SEQ_TOPICS else None
+        counted = self._signals_written if topic in SIGNAL_TOPICS else None
 
         def on_message(data, info=None, topic: str = topic) -> None:
             if info is None:   # the EventsExecutor hands (message, info) as one tuple
@@ -293,12 +297,16 @@ class RecorderNode(Node):
                 return
             if track is not None:
                 track(topic, data)
+            elif counted is not None:
+                counted[topic] += 1
 
         subscription = self.create_subscription(cls, topic, on_message, sub_qos, raw=True)
         # rclpy takes a callback with a defaulted second parameter as message-only; ask
         # for the message info (publication sequence numbers) explicitly
         subscription._callback_type = Subscription.CallbackType.WithMessageInfo
         self.subscriptions_by_topic[topic] = subscription
+        if counted is not None:
+            counted.setdefault(topic, 0)
         self.lost.setdefault(topic, 0)
         self.get_logger().info(f"recording {topic} [{msgtype}]")
 
@@ -365,7 +373,8 @@ class RecorderNode(Node):
         self._states_unreported = 0
         self.progress_msg.data = [min(self._seq_written.values(), default=-1.0),
                                   float(itf.topic_mask(self.plant_topics)),
-                                  float(itf.topic_mask(matched))]
+                                  float(itf.topic_mask(matched)),
+                                  float(min(self._signals_written.values(), default=-1))]
         self.progress_pub.publish(self.progress_msg)
 
     def _on_lost(self, topic: str, count: int) -> None:

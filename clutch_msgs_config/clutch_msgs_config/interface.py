@@ -112,6 +112,9 @@ RECORDER_PROGRESS_LABELS: tuple[str, ...] = (
                         # status (-1: none yet): every sample up to it is in the bag
     "recorded_topics",  # bit i set: the recorder records PLANT_TOPICS[i]
     "matched_topics",   # bit i set: its subscription to PLANT_TOPICS[i] has a publisher
+    "signals_written",  # the least number of messages written over the signal and flag
+                        # topics it records (-1: it records none): topics are delivered
+                        # apart, so state k written does not mean the signals before it are
 )
 RECORDER_PROGRESS_EVERY = 50
 

@@ -126,6 +126,8 @@ class PlantNode(Node):
         # topics it records and has matched (bit masks over itf.PLANT_TOPICS; None: no
         # recorder has reported yet)
         self.recorder_seq = -1.0
+        self.recorder_signals = -1.0  # messages the recorder wrote per signal topic (-1: none)
+        self.signals_published = 0    # samples whose signal topics this plant published
         self.recorder_masks: tuple[int, int] | None = None
         self.held = False  # lockstep: answered, but waiting for the recorder to catch up
         self.controller_seen = False  # a command arrived before the start
@@ -185,6 +187,7 @@ class PlantNode(Node):
         if len(msg.data) < len(itf.RECORDER_PROGRESS_LABELS):
             return
         self.recorder_seq = msg.data[0]
+        self.recorder_signals = msg.data[3]
         self.recorder_masks = (int(msg.data[1]), int(msg.data[2]))
         if self.stopping is not None:
             self._finish()
@@ -472,6 +475,7 @@ class PlantNode(Node):
         # every other topic of a sample goes before its state: a recorder that has written
         # state k has every message of samples <= k (one writer process, one order)
         if self.seq % self.signal_every == 0:
+            self.signals_published += bool(self.signal_pubs or self.flag_pubs)
             for name, pub in self.signal_pubs.items():
                 pub.publish(Float64(data=getattr(s, name)))
             for name, pub in self.flag_pubs.items():
@@ -493,18 +497,26 @@ class PlantNode(Node):
         bag ends with it; ``STOP_WAIT`` s at most."""
         if self.done.done():
             return
-        if (self.values["wait_for_recorder"] and self.recorder_seq < self.seq
+        if (self.values["wait_for_recorder"] and not self._recorder_has_all()
                 and self._now() - self.stopping < STOP_WAIT):
             return  # the next progress report (or the resend timer) calls again
-        if self.values["wait_for_recorder"] and self.recorder_seq < self.seq:
-            self.get_logger().warning(f"the recorder wrote state {self.recorder_seq:.0f} of "
-                                      f"{self.seq} within {STOP_WAIT} s; stopping anyway")
+        if self.values["wait_for_recorder"] and not self._recorder_has_all():
+            self.get_logger().warning(
+                f"the recorder wrote state {self.recorder_seq:.0f} of {self.seq} and "
+                f"{self.recorder_signals:.0f} of {self.signals_published} signal samples "
+                f"within {STOP_WAIT} s; stopping anyway")
         self.done.set_result(True)
 
     def recorded_to_end(self) -> bool:
         """The awaited recorder has written every sample up to the last one (its report
         covers state, command and controller status)."""
-        return bool(self.values["wait_for_recorder"]) and self.recorder_seq >= self.seq
+        return bool(self.values["wait_for_recorder"]) and self._recorder_has_all()
+
+    def _recorder_has_all(self) -> bool:
+        """The recorder's last report: every state, command and status up to the last
+        sample, and (when it records them) every sample of the signal topics."""
+        return self.recorder_seq >= self.seq and (
+            self.recorder_signals < 0 or self.recorder_signals >= self.signals_published)
 
     def run_summary(self) -> str:
         """One line on the run so far: speed, answers, late periods, wake-up latency."""
