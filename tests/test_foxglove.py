@@ -89,19 +89,34 @@ def rig(tmp_path_factory):
         assert procs.started["bridge"].poll() is None, procs.log("bridge")
         time.sleep(0.1)
     assert url, procs.log("bridge")
+    # both nodes up (a loaded machine may take seconds to start one) before a client looks
+    while time.monotonic() < deadline and not (
+            "plant up" in procs.log("plant") and "controller up" in procs.log("controller")):
+        time.sleep(0.1)
+    assert "controller up" in procs.log("controller"), _logs(procs)
     probe = ProbeNode(procs.domain, "foxglove_probe")
     yield procs, url, probe
     probe.close()
     procs.stop_all()
 
 
+RIG_TOPICS = {itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC,
+              itf.DIAGNOSTICS_TOPIC, *itf.SIGNAL_TOPICS.values(), *itf.FLAG_TOPICS.values()}
+
+
+def _logs(procs: Processes) -> str:
+    return "\n".join(f"--- {name}\n{procs.log(name)[-3000:]}" for name in procs.started)
+
+
 @pytest.fixture
 def client(rig):
-    _, url, _ = rig
+    procs, url, _ = rig
     c = FoxgloveClient(url)
-    # the bridge looks at the ROS graph once a second: wait for the rig's channels
-    assert c.receive(lambda: {itf.STATE_TOPIC, itf.SIGNAL_TOPICS["engine_speed"]}
-                     <= set(c.channels), 30), c.json
+    # the bridge looks at the ROS graph once a second; discovery of two processes' ~20
+    # endpoints takes seconds on a loaded machine: wait for every channel of the rig
+    if not c.receive(lambda: RIG_TOPICS <= set(c.channels), 60):
+        pytest.fail(f"channels missing after 60 s: {sorted(RIG_TOPICS - set(c.channels))}\n"
+                    f"{_logs(procs)}")
     yield c
     c.close()
 
@@ -135,9 +150,7 @@ def test_server_info_says_parameters_and_binds_to_localhost(rig, client):
     assert (state["encoding"], state["schemaEncoding"]) == ("cdr", "ros2msg")
     assert state["schemaName"] == itf.FLOAT64_MULTI_ARRAY
     assert "float64[] data" in state["schema"]
-    rig_topics = {itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC, itf.DIAGNOSTICS_TOPIC,
-                  *itf.SIGNAL_TOPICS.values(), *itf.FLAG_TOPICS.values()}
-    assert client.receive(lambda: rig_topics <= set(client.channels), 15), client.channels
+    assert RIG_TOPICS <= set(client.channels)  # every topic of the rig is a channel
 
 
 def test_engine_speed_and_state_arrive_as_the_plant_publishes_them(rig, client):
