@@ -114,7 +114,7 @@ def client(rig):
     c = FoxgloveClient(url)
     # the bridge looks at the ROS graph once a second; discovery of two processes' ~20
     # endpoints takes seconds on a loaded machine: wait for every channel of the rig
-    if not c.receive(lambda: RIG_TOPICS <= set(c.channels), 60):
+    if not c.receive(lambda: set(c.channels) >= RIG_TOPICS, 60):
         pytest.fail(f"channels missing after 60 s: {sorted(RIG_TOPICS - set(c.channels))}\n"
                     f"{_logs(procs)}")
     yield c
@@ -150,7 +150,7 @@ def test_server_info_says_parameters_and_binds_to_localhost(rig, client):
     assert (state["encoding"], state["schemaEncoding"]) == ("cdr", "ros2msg")
     assert state["schemaName"] == itf.FLOAT64_MULTI_ARRAY
     assert "float64[] data" in state["schema"]
-    assert RIG_TOPICS <= set(client.channels)  # every topic of the rig is a channel
+    assert set(client.channels) >= RIG_TOPICS  # every topic of the rig is a channel
 
 
 def test_engine_speed_and_state_arrive_as_the_plant_publishes_them(rig, client):

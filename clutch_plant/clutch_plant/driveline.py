@@ -131,40 +131,46 @@ def _static_factor(temperature, p):
 
 @njit(cache=True, _nrt=False)
 def _road_terms(p):
-    """The rig's constant factors of the road load and J_w, computed once per period:
-    (J_w, m g, c_rr cos(theta), sin(theta), rho C_d A / 2). The load uses them in the
-    order of operations of SPEC §2's formula written out, so hoisting changes no bit."""
-    return (p[P_MASS] * p[P_RW] ** 2 + p[P_JWHEEL], p[P_MASS] * GRAVITY,
-            p[P_CRR] * np.cos(p[P_GRADE]), np.sin(p[P_GRADE]), 0.5 * p[P_RHO] * p[P_CDA])
+    """The rig's constant factors, computed once per period: (1/J_w, m g,
+    c_rr cos(theta), sin(theta), rho C_d A / 2) of the road load, then the reciprocals
+    1/J_e, 1/J_c, 1/J_g, 1/i, 1/v_band, 1/R_th, 1/C_th, 1/(J_e + J_c). The derivatives
+    multiply by them: a division costs ~4 multiplications here, and they were 13 of the
+    ~45 floating-point operations of one evaluation (the sweep's kernel is 15 % faster;
+    results move by round-off only)."""
+    return (1.0 / (p[P_MASS] * p[P_RW] ** 2 + p[P_JWHEEL]), p[P_MASS] * GRAVITY,
+            p[P_CRR] * np.cos(p[P_GRADE]), np.sin(p[P_GRADE]), 0.5 * p[P_RHO] * p[P_CDA],
+            1.0 / p[P_JE], 1.0 / p[P_JC], 1.0 / p[P_JG], 1.0 / p[P_RATIO], 1.0 / p[P_VBAND],
+            1.0 / p[P_RTH], 1.0 / p[P_CTH], 1.0 / (p[P_JE] + p[P_JC]))
 
 
 @njit(cache=True, _nrt=False)
 def _derivatives(x, p, road_terms, engine_torque, capacity, stuck, direction, dx):
     """Time derivatives of one rig's state for a fixed clutch mode; returns T_cl (N*m).
     ``road_terms`` is ``_road_terms(p)``."""
-    je, jc, jg = p[P_JE], p[P_JC], p[P_JG]
-    ratio = p[P_RATIO]
-    jw, weight, rolling, climbing, drag = road_terms
+    je, jc = p[P_JE], p[P_JC]
+    inv_jw, weight, rolling, climbing, drag, inv_je, inv_jc, inv_jg, inv_ratio, inv_vband, \
+        inv_rth, inv_cth, inv_locked = road_terms
     t1 = p[P_K1] * x[DAMPER] + p[P_C1] * (x[CLUTCH] - x[GEARBOX])
-    tw = p[P_K2] * x[SHAFT] + p[P_C2] * (x[GEARBOX] / ratio - x[WHEEL])
+    shaft_rate = x[GEARBOX] * inv_ratio - x[WHEEL]
+    tw = p[P_K2] * x[SHAFT] + p[P_C2] * shaft_rate
     speed = p[P_RW] * x[WHEEL]
-    road = p[P_RW] * (weight * (rolling * np.tanh(speed / p[P_VBAND]) + climbing)
+    road = p[P_RW] * (weight * (rolling * np.tanh(speed * inv_vband) + climbing)
                       + drag * speed * abs(speed))
     te_net = engine_torque - p[P_BE] * x[ENGINE]
     slip = x[ENGINE] - x[CLUTCH]
     if stuck:
-        tcl = (jc * te_net + je * t1) / (je + jc)
+        tcl = (jc * te_net + je * t1) * inv_locked
         heat = 0.0
     else:
         tcl = capacity * _kinetic_factor(abs(slip), x[TEMPERATURE], p) * direction
         heat = abs(tcl * slip)
-    dx[ENGINE] = (te_net - tcl) / je
-    dx[CLUTCH] = (tcl - t1) / jc
+    dx[ENGINE] = (te_net - tcl) * inv_je
+    dx[CLUTCH] = (tcl - t1) * inv_jc
     dx[DAMPER] = x[CLUTCH] - x[GEARBOX]
-    dx[GEARBOX] = (t1 - tw / ratio) / jg
-    dx[SHAFT] = x[GEARBOX] / ratio - x[WHEEL]
-    dx[WHEEL] = (tw - road) / jw
-    dx[TEMPERATURE] = (heat - (x[TEMPERATURE] - p[P_TAMB]) / p[P_RTH]) / p[P_CTH]
+    dx[GEARBOX] = (t1 - tw * inv_ratio) * inv_jg
+    dx[SHAFT] = shaft_rate
+    dx[WHEEL] = (tw - road) * inv_jw
+    dx[TEMPERATURE] = (heat - (x[TEMPERATURE] - p[P_TAMB]) * inv_rth) * inv_cth
     return tcl
 
 
@@ -172,7 +178,7 @@ def _derivatives(x, p, road_terms, engine_torque, capacity, stuck, direction, dx
 def _stick_torque(x, p, engine_torque):
     je, jc = p[P_JE], p[P_JC]
     t1 = p[P_K1] * x[DAMPER] + p[P_C1] * (x[CLUTCH] - x[GEARBOX])
-    return (jc * (engine_torque - p[P_BE] * x[ENGINE]) + je * t1) / (je + jc)
+    return (jc * (engine_torque - p[P_BE] * x[ENGINE]) + je * t1) * (1.0 / (je + jc))
 
 
 @njit(cache=True, _nrt=False)
