@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import re
 import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -234,3 +235,28 @@ def test_page_renders_every_plot_without_console_errors(browser, pages, page, tm
     png = browser.get_screenshot_as_png()
     (tmp_path / f"{page}.png").write_bytes(png)
     assert _not_blank(png)
+
+
+def _report_process(bag: Path, out: Path) -> subprocess.Popen:
+    from launch_scripts.rig import find_executable
+
+    return subprocess.Popen([*find_executable("clutch_bag", "report"), str(bag), "-o",
+                             str(out), "--start-on-stdin"], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_a_report_started_on_stdin_reports_after_go(tmp_path):
+    bag = write_run_bag(tmp_path / "run", simulate("standard_launch", duration=1.0))
+    process = _report_process(bag, tmp_path / "out")
+    out, err = process.communicate("go\n", timeout=120)
+    assert process.returncode == 0, err
+    assert "report:" in out and (tmp_path / "out" / "report.html").exists()
+    assert (tmp_path / "out" / "speeds.png").exists()
+
+
+def test_a_report_started_on_stdin_and_left_writes_nothing(tmp_path):
+    bag = write_run_bag(tmp_path / "run", simulate("standard_launch", duration=1.0))
+    process = _report_process(bag, tmp_path / "out")
+    out, err = process.communicate("", timeout=120)   # the rig failed: input just ends
+    assert (process.returncode, out, err) == (0, "", "")
+    assert not (tmp_path / "out").exists()

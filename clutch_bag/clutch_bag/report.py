@@ -547,7 +547,57 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--no-html", action="store_true", help="no report.html / "
                         "comparison.html (self-contained pages with interactive plots)")
+    parser.add_argument("--start-on-stdin", action="store_true", help="load the plotting "
+                        "libraries, then wait for a line on standard input: 'go' makes the "
+                        "report, anything else (or the input's end) exits 0 without one "
+                        "(clutch-rig starts its report this way, beside the run)")
     return parser
+
+
+def preload_plotting() -> None:
+    """Import and warm up what ``plot`` and the HTML page use (~1 s here, most of it lazy
+    imports and font loading on the first figure) ahead of time; a missing package is left
+    for the stage that needs it to report."""
+    import io
+
+    with contextlib.suppress(ImportError):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(2, 1))
+        ax.plot([0.0, 1.0], [0.0, 1.0], label="warm-up")
+        ax.axvspan(0.2, 0.3, alpha=0.2)
+        ax.legend()
+        fig.savefig(io.BytesIO(), format="png")
+        plt.close(fig)
+    with contextlib.suppress(ImportError):
+        import plotly.graph_objects as go
+
+        fig = go.Figure(go.Scatter(x=[0.0, 1.0], y=[0.0, 1.0], mode="lines"))
+        fig.add_vrect(x0=0.2, x1=0.3, opacity=0.15, line_width=0)
+        fig.add_vline(x=0.5, annotation_text="warm-up")
+        fig.update_layout(title="warm-up", template="plotly_white")
+        fig.to_html(full_html=False, include_plotlyjs=False)
+
+
+def _wait_for_go() -> bool:
+    """``--start-on-stdin``: load the libraries at SCHED_IDLE (only on CPU time nothing
+    else wants: the rig's processes are not delayed), wait for 'go', then report at normal
+    priority where that is permitted."""
+    idle = hasattr(os, "SCHED_IDLE")
+    if idle:
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError:
+            idle = False
+    preload_plotting()
+    go = sys.stdin.readline().strip() == "go"
+    if idle:
+        with contextlib.suppress(OSError):  # unprivileged: RLIMIT_NICE may refuse it
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return go
 
 
 def _writable(folder: Path) -> bool:
@@ -563,6 +613,8 @@ def _read_only(folder: Path) -> bool:
 
 def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(args)
+    if options.start_on_stdin and not _wait_for_go():
+        return 0
     reports = []
     for path in options.bags:
         try:

@@ -16,6 +16,7 @@ environment says otherwise; ``--domain-id`` isolates parallel rigs.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shlex
 import shutil
@@ -299,6 +300,40 @@ def _parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
     return sets
 
 
+class _ReportProcess:
+    """``clutch-report`` of the run's bag in its own process, started with the rig: it
+    loads its libraries (~1 s here: Python, matplotlib, plotly) at SCHED_IDLE, on CPU time
+    the rig leaves idle, and reports once ``make()`` says the bag is closed. Left without
+    ``make()`` it exits without a report."""
+
+    def __init__(self, bag_dir: Path, out_dir: Path) -> None:
+        self.process = subprocess.Popen(
+            [*find_executable("clutch_bag", "report"), str(bag_dir), "-o", str(out_dir),
+             "--start-on-stdin"], stdin=subprocess.PIPE, text=True,
+            start_new_session=True)  # Ctrl-C stops the rig, not the report
+
+    def make(self) -> int:
+        """Make the report now (its lines on our stdout); its exit code."""
+        sys.stdout.flush()
+        with contextlib.suppress(BrokenPipeError):
+            self.process.stdin.write("go\n")
+        self.process.stdin.close()
+        return self.process.wait()
+
+    def __enter__(self) -> _ReportProcess:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        if self.process.poll() is None:
+            with contextlib.suppress(BrokenPipeError):
+                self.process.stdin.close()  # end of input: no report
+            try:
+                self.process.wait(10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+
+
 class _Offline:
     """The offline simulator's report of the plan's scenario, computed in a child process
     while the rig stops and the bag's report is made (two cores: no wall time added)."""
@@ -346,14 +381,25 @@ def main(args: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"clutch-rig: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    scenario, duration = plan.scenario, plan.duration
-
+    scenario = plan.scenario
     stamp = wall.strftime("%Y%m%d-%H%M%S")
     run_dir = Path(options.runs_dir) / f"{stamp}_{scenario.name}_{options.mode}"
     if options.no_record:
         run_dir = Path(tempfile.mkdtemp(prefix="clutch-rig-"))
     run_dir.mkdir(parents=True, exist_ok=True)
     params_file = write_params_file(run_dir / "params.yaml", plan.node_parameters())
+    bag_dir = run_dir / "bag"
+    with _ReportProcess(bag_dir, run_dir) as report:
+        code = _run(options, plan, run_dir, params_file, report)
+    if options.no_record:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    return code
+
+
+def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file: Path,
+         report: _ReportProcess) -> int:
+    """The rig's processes, then the bag's report and the offline comparison."""
+    duration = plan.duration
     bag_dir = run_dir / "bag"
     env = rig_environment(options.domain_id)
     rig = Rig(env, run_dir)
@@ -419,15 +465,11 @@ def main(args: list[str] | None = None) -> int:
             if name != "foxglove":  # no live view is no reason to drop the run
                 return EXIT_RUN_FAILED
     print(f"clutch-rig: run finished in {elapsed:.1f} s wall", flush=True)
-    from clutch_bag import report
-
-    code = report.main([str(bag_dir), "-o", str(run_dir)])
+    code = report.make()
     if code == 0 and offline is not None:
         print(offline.result())
     if offline is not None:
         offline.cancel()
-    if options.no_record:
-        shutil.rmtree(run_dir, ignore_errors=True)
     return code
 
 
