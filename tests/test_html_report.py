@@ -34,26 +34,28 @@ def _array(labels, row) -> bytes:
     return bytes(store.serialize_cdr(msg, itf.FLOAT64_MULTI_ARRAY))
 
 
-def _parameter_event(node: str, name: str, value: float) -> bytes:
+def _parameter_event(node: str, name: str, value: float, declared: bool = False) -> bytes:
+    """A /parameter_events message: ``name`` changed, or ``declared`` (a node starting)."""
     store = typestore()
     types = store.types
     empty = {"bool_value": False, "integer_value": 0, "string_value": "",
              "byte_array_value": np.zeros(0, np.uint8), "bool_array_value": np.zeros(0, bool),
              "integer_array_value": np.zeros(0, np.int64), "double_array_value": np.zeros(0),
              "string_array_value": []}
+    param = types["rcl_interfaces/msg/Parameter"](
+        name=name, value=types["rcl_interfaces/msg/ParameterValue"](
+            type=3, double_value=value, **empty))  # 3: PARAMETER_DOUBLE
     event = types["rcl_interfaces/msg/ParameterEvent"](
         stamp=types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), node=node,
-        new_parameters=[], deleted_parameters=[],
-        changed_parameters=[types["rcl_interfaces/msg/Parameter"](
-            name=name, value=types["rcl_interfaces/msg/ParameterValue"](
-                type=3, double_value=value, **empty))])  # 3: PARAMETER_DOUBLE
+        new_parameters=[param] if declared else [], deleted_parameters=[],
+        changed_parameters=[] if declared else [param])
     return bytes(store.serialize_cdr(event, "rcl_interfaces/msg/ParameterEvent"))
 
 
 def write_run_bag(path: Path, run, changes=()) -> Path:
     """A bag as the recorder writes one, from an offline run: state, command and controller
-    status per sample, both nodes' parameters, and ``changes`` (time, name, value) on
-    /parameter_events."""
+    status per sample, both nodes' parameters, and ``changes`` (time, name, value[,
+    declared]) on /parameter_events."""
     trace = run.trace
     status = {"seq": None, "time": None, "slip_speed_ref": "slip_speed_ref",
               "engine_speed_ref": "engine_speed_ref", "locked": "locked"}
@@ -67,9 +69,10 @@ def write_run_bag(path: Path, run, changes=()) -> Path:
         for k, t in enumerate(trace["time"]):
             stamp = int(round(t * 1e9))
             while pending and pending[0][0] <= t:
-                _, name, value = pending.pop(0)
+                _, name, value, *declared = pending.pop(0)
                 writer.write(itf.PARAMETER_EVENTS_TOPIC, stamp,
-                             _parameter_event(f"/{itf.CONTROLLER_NODE}", name, value))
+                             _parameter_event(f"/{itf.CONTROLLER_NODE}", name, value,
+                                              *declared))
             values = {"seq": k, **{n: trace[n][k] for n in itf.STATE_LABELS
                                    if n in trace and n != "seq"}}
             state = [values.get(n, 0.0) for n in itf.STATE_LABELS]
@@ -260,3 +263,16 @@ def test_a_report_started_on_stdin_and_left_writes_nothing(tmp_path):
     out, err = process.communicate("", timeout=120)   # the rig failed: input just ends
     assert (process.returncode, out, err) == (0, "", "")
     assert not (tmp_path / "out").exists()
+
+
+def test_declarations_are_changes_only_when_they_change_a_value(tmp_path):
+    run = simulate("standard_launch", duration=1.0)
+    p = float(run.controller_values["slip_pid.p"])
+    i = float(run.controller_values["slip_pid.i"])
+    bag = write_run_bag(tmp_path / "run", run, changes=[
+        (0.0, "slip_pid.p", p, True),         # the controller declaring what is in force
+        (0.2, "slip_pid.i", i + 1.0, True),   # ... started again with another gain
+        (0.4, "slip_pid.p", p + 0.5)])        # ros2 param set
+    changes = [(round(c["log_time"], 3), c["name"], c["value"])
+               for c in report.analyse(bag).changes]
+    assert changes == [(0.2, "slip_pid.i", i + 1.0), (0.4, "slip_pid.p", p + 0.5)]

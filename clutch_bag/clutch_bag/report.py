@@ -23,7 +23,7 @@ import contextlib
 import json
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -208,19 +208,39 @@ def _answer_gaps(answer_seq: np.ndarray, state_seq: np.ndarray | None,
     return gaps
 
 
-def parameter_changes(messages: Iterable[BagMessage]) -> list[dict[str, Any]]:
-    """Parameter changes recorded on /parameter_events: time, node, name, value."""
+def _same_value(a: Any, b: Any) -> bool:
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same_value(x, y) for x, y in zip(a, b, strict=True))
+    return type(a) is type(b) and a == b  # 1 is no 1.0: a type change is a change
+
+
+def parameter_changes(messages: Iterable[BagMessage],
+                      at_start: Mapping[str, Mapping[str, Any]] | None = None
+                      ) -> list[dict[str, Any]]:
+    """Parameter changes recorded on /parameter_events: time, node, name, value.
+
+    A changed parameter is a change. A declared one (``new_parameters``: a node starting,
+    or starting again) is a change only when its value differs from the value known for it
+    (``at_start``, the recorder's reading of each node, then the events before it): the
+    declarations of a node that started after the recorder are not changes of the run."""
+    known = {node.strip("/"): dict(values) for node, values in (at_start or {}).items()}
     changes = []
     for message in messages:
         event = typestore().deserialize_cdr(message.data, message.msgtype)
-        for param in list(event.new_parameters) + list(event.changed_parameters):
-            v = param.value
-            value = {1: v.bool_value, 2: v.integer_value, 3: v.double_value,
-                     4: v.string_value}.get(v.type)
-            if v.type == 8:
-                value = list(v.double_array_value)
-            changes.append({"log_time": message.log_time_ns * 1e-9, "node": event.node,
-                            "name": param.name, "value": value})
+        node = known.setdefault(event.node.strip("/"), {})
+        for declared, params in ((True, event.new_parameters),
+                                 (False, event.changed_parameters)):
+            for param in params:
+                v = param.value
+                value = {1: v.bool_value, 2: v.integer_value, 3: v.double_value,
+                         4: v.string_value}.get(v.type)
+                if v.type == 8:
+                    value = [float(x) for x in v.double_array_value]
+                if declared and param.name in node and _same_value(node[param.name], value):
+                    continue
+                node[param.name] = value
+                changes.append({"log_time": message.log_time_ns * 1e-9, "node": event.node,
+                                "name": param.name, "value": value})
     return [c for c in changes if c["name"] != "use_sim_time"]
 
 
@@ -352,7 +372,7 @@ def analyse(path: str | Path) -> RunReport:
     recorder = {k: _number(v) for k, v in reader.metadata.get(RECORDER_METADATA, {}).items()}
     return RunReport(bag=Path(path), truncated=reader.truncated, problems=problems,
                      counts=dict(reader.counts), metrics=metrics, gains=gains,
-                     changes=[c for c in parameter_changes(events)
+                     changes=[c for c in parameter_changes(events, params)
                               if c["node"].endswith(itf.CONTROLLER_NODE)], trace=trace,
                      lost=lost, warnings=warnings, recorder=recorder)
 
