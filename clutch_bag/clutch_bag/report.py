@@ -603,20 +603,25 @@ def preload_plotting() -> None:
 
 
 def _wait_for_go() -> bool:
-    """``--start-on-stdin``: load the libraries at SCHED_IDLE (only on CPU time nothing
-    else wants: the rig's processes are not delayed), wait for 'go', then report at normal
-    priority where that is permitted."""
-    idle = hasattr(os, "SCHED_IDLE")
-    if idle:
-        try:
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-        except OSError:
-            idle = False
-    preload_plotting()
+    """``--start-on-stdin``: load the libraries in a thread at SCHED_IDLE (only on CPU time
+    nothing else wants: the rig's processes are not delayed), wait for 'go', then report.
+    Only that thread is idle (Linux schedules threads): the report itself runs at normal
+    priority, which an unprivileged process could not get back once it left it."""
+    import threading
+
+    def preload() -> None:
+        if hasattr(os, "SCHED_IDLE"):
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        preload_plotting()
+
+    loader = threading.Thread(target=preload, name="clutch-report-preload", daemon=True)
+    loader.start()
     go = sys.stdin.readline().strip() == "go"
-    if idle:
-        with contextlib.suppress(OSError):  # unprivileged: RLIMIT_NICE may refuse it
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    if go and loader.is_alive():  # not done yet: at normal priority where permitted
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(loader.native_id, os.SCHED_OTHER, os.sched_param(0))
+        loader.join()  # pyplot is not for two threads at once
     return go
 
 
