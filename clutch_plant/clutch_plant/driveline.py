@@ -134,9 +134,9 @@ def _road_terms(p):
     """The rig's constant factors, computed once per period: (1/J_w, m g,
     c_rr cos(theta), sin(theta), rho C_d A / 2) of the road load, then the reciprocals
     1/J_e, 1/J_c, 1/J_g, 1/i, 1/v_band, 1/R_th, 1/C_th, 1/(J_e + J_c). The derivatives
-    multiply by them: a division costs ~4 multiplications here, and they were 13 of the
-    ~45 floating-point operations of one evaluation (the sweep's kernel is 15 % faster;
-    results move by round-off only)."""
+    multiply by them instead of dividing 13 times per evaluation (a division has several
+    times a multiplication's latency): the sweep's kernel took 9-16 % less CPU (2.08 ->
+    1.75-1.90 ms a 3 s launch, one core); results move by round-off only."""
     return (1.0 / (p[P_MASS] * p[P_RW] ** 2 + p[P_JWHEEL]), p[P_MASS] * GRAVITY,
             p[P_CRR] * np.cos(p[P_GRADE]), np.sin(p[P_GRADE]), 0.5 * p[P_RHO] * p[P_CDA],
             1.0 / p[P_JE], 1.0 / p[P_JC], 1.0 / p[P_JG], 1.0 / p[P_RATIO], 1.0 / p[P_VBAND],
