@@ -51,3 +51,27 @@ def test_fill_gives_a_new_array_each_time():
 def test_a_sample_of_the_wrong_size_is_refused():
     with pytest.raises(ValueError, match="2 values for a layout of 3"):
         PackedMultiArray(itf.COMMAND_LABELS).pack((1.0, 2.0))
+
+
+@pytest.mark.parametrize("make, values", [
+    ("float64", [(0.0,), (-0.0,), (1.5,), (math.nan,), (math.inf,), (-1e300,), (5e-324,)]),
+    ("clock", [(0, 0), (1, 999_999_999), (2_147_483_647, 4_294_967_295), (-1, 5)]),
+])
+def test_packed_fields_equal_rclpy_serialization(make, values):
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64
+
+    from clutch_msgs_config import serialized
+
+    packer = getattr(serialized, f"packed_{make}")()
+    for fields in values:
+        if make == "clock":
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = fields
+        else:
+            msg = Float64(data=fields[0])
+        packed = packer.pack(*fields)
+        assert isinstance(packed, bytes)  # the fast path, not the fall-back
+        assert packed == serialize_message(msg)
+        back = deserialize_message(packed, type(msg))
+        assert back == msg or math.isnan(fields[0])  # NaN != NaN

@@ -49,7 +49,7 @@ from std_srvs.srv import Trigger
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.realtime import LatencyStats, collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
-from clutch_msgs_config.serialized import PackedMultiArray
+from clutch_msgs_config.serialized import PackedMultiArray, packed_clock, packed_float64
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline, Sample
 from clutch_plant.faults import FaultInjector, FaultSettings
@@ -121,7 +121,9 @@ class PlantNode(Node):
         self.clock_pub = (self.create_publisher(ClockMsg, itf.CLOCK_TOPIC,
                                                 itf.ros_qos(itf.CLOCK_QOS))
                           if self.lockstep else None)
-        self.clock_msg = ClockMsg()
+        # /clock and the Float64 signals go out as bytes too (clutch_msgs_config.serialized)
+        self.clock_packer = packed_clock()
+        self.float64_packer = packed_float64()
         # flow control against the recorder: the last state seq it wrote, and which plant
         # topics it records and has matched (bit masks over itf.PLANT_TOPICS; None: no
         # recorder has reported yet)
@@ -469,15 +471,15 @@ class PlantNode(Node):
         if s is None:
             return
         if self.clock_pub is not None:  # before the state: a bag's log time >= sample time
-            stamp = self.clock_msg.clock
-            stamp.sec, stamp.nanosec = divmod(int(round(s.time * 1e9)), 1_000_000_000)
-            self.clock_pub.publish(self.clock_msg)
+            self.clock_pub.publish(self.clock_packer.pack(
+                *divmod(int(round(s.time * 1e9)), 1_000_000_000)))
         # every other topic of a sample goes before its state: a recorder that has written
         # state k has every message of samples <= k (one writer process, one order)
         if self.seq % self.signal_every == 0:
             self.signals_published += bool(self.signal_pubs or self.flag_pubs)
+            pack = self.float64_packer.pack
             for name, pub in self.signal_pubs.items():
-                pub.publish(Float64(data=getattr(s, name)))
+                pub.publish(pack(getattr(s, name)))
             for name, pub in self.flag_pubs.items():
                 pub.publish(Bool(data=getattr(s, name)))
         values = (
