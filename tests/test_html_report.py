@@ -7,6 +7,7 @@ import io
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -241,14 +242,13 @@ def test_page_renders_every_plot_without_console_errors(browser, pages, page, tm
 
 
 def _report_process(bag: Path, out: Path) -> subprocess.Popen:
-    from launch_scripts.rig import find_executable
-
-    return subprocess.Popen([*find_executable("clutch_bag", "report"), str(bag), "-o",
-                             str(out), "--start-on-stdin"], stdin=subprocess.PIPE,
+    """clutch-rig's report worker, started before its bag is closed."""
+    return subprocess.Popen([sys.executable, "-m", "clutch_bag.report_worker", str(bag), "-o",
+                             str(out)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def test_a_report_started_on_stdin_reports_after_go(tmp_path):
+def test_a_report_worker_reports_after_go(tmp_path):
     bag = write_run_bag(tmp_path / "run", simulate("standard_launch", duration=1.0))
     process = _report_process(bag, tmp_path / "out")
     out, err = process.communicate("go\n", timeout=120)
@@ -257,7 +257,7 @@ def test_a_report_started_on_stdin_reports_after_go(tmp_path):
     assert (tmp_path / "out" / "speeds.png").exists()
 
 
-def test_a_report_started_on_stdin_and_left_writes_nothing(tmp_path):
+def test_a_report_worker_left_without_go_writes_nothing(tmp_path):
     bag = write_run_bag(tmp_path / "run", simulate("standard_launch", duration=1.0))
     process = _report_process(bag, tmp_path / "out")
     out, err = process.communicate("", timeout=120)   # the rig failed: input just ends

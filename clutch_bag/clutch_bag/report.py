@@ -567,17 +567,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument("--no-html", action="store_true", help="no report.html / "
                         "comparison.html (self-contained pages with interactive plots)")
-    parser.add_argument("--start-on-stdin", action="store_true", help="load the plotting "
-                        "libraries, then wait for a line on standard input: 'go' makes the "
-                        "report, anything else (or the input's end) exits 0 without one "
-                        "(clutch-rig starts its report this way, beside the run)")
     return parser
 
 
 def preload_plotting() -> None:
-    """Import and warm up what ``plot`` and the HTML page use (~1 s here, most of it lazy
-    imports and font loading on the first figure) ahead of time; a missing package is left
-    for the stage that needs it to report."""
+    """Import and warm up what ``plot`` and the HTML page use (~0.5 s here, much of it lazy
+    imports and font loading on the first figure) ahead of time (``report_worker``); a
+    missing package is left for the stage that needs it to report."""
     import io
 
     with contextlib.suppress(ImportError):
@@ -602,29 +598,6 @@ def preload_plotting() -> None:
         fig.to_html(full_html=False, include_plotlyjs=False)
 
 
-def _wait_for_go() -> bool:
-    """``--start-on-stdin``: load the libraries in a thread at SCHED_IDLE (only on CPU time
-    nothing else wants: the rig's processes are not delayed), wait for 'go', then report.
-    Only that thread is idle (Linux schedules threads): the report itself runs at normal
-    priority, which an unprivileged process could not get back once it left it."""
-    import threading
-
-    def preload() -> None:
-        if hasattr(os, "SCHED_IDLE"):
-            with contextlib.suppress(OSError):
-                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-        preload_plotting()
-
-    loader = threading.Thread(target=preload, name="clutch-report-preload", daemon=True)
-    loader.start()
-    go = sys.stdin.readline().strip() == "go"
-    if go and loader.is_alive():  # not done yet: at normal priority where permitted
-        with contextlib.suppress(OSError, AttributeError):
-            os.sched_setscheduler(loader.native_id, os.SCHED_OTHER, os.sched_param(0))
-        loader.join()  # pyplot is not for two threads at once
-    return go
-
-
 def _writable(folder: Path) -> bool:
     return folder.is_dir() and os.access(folder, os.W_OK) and not _read_only(folder)
 
@@ -638,8 +611,6 @@ def _read_only(folder: Path) -> bool:
 
 def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(args)
-    if options.start_on_stdin and not _wait_for_go():
-        return 0
     reports = []
     for path in options.bags:
         try:

@@ -301,15 +301,15 @@ def _parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
 
 
 class _ReportProcess:
-    """``clutch-report`` of the run's bag in its own process, started with the rig: it
-    loads its libraries (~1 s here: Python, matplotlib, plotly) at SCHED_IDLE, on CPU time
-    the rig leaves idle, and reports once ``make()`` says the bag is closed. Left without
-    ``make()`` it exits without a report."""
+    """``clutch-report`` of the run's bag in its own process (``clutch_bag.report_worker``),
+    started with the rig: it loads the report and its libraries (~1 s of CPU here) at
+    SCHED_IDLE, on CPU time the rig leaves idle, and reports once ``make()`` says the bag is
+    closed. Left without ``make()`` it exits without a report."""
 
     def __init__(self, bag_dir: Path, out_dir: Path) -> None:
         self.process = subprocess.Popen(
-            [*find_executable("clutch_bag", "report"), str(bag_dir), "-o", str(out_dir),
-             "--start-on-stdin"], stdin=subprocess.PIPE, text=True,
+            [sys.executable, "-m", "clutch_bag.report_worker", str(bag_dir), "-o",
+             str(out_dir)], stdin=subprocess.PIPE, text=True,
             start_new_session=True)  # Ctrl-C stops the rig, not the report
 
     def make(self) -> int:
