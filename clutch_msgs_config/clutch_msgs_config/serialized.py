@@ -18,6 +18,16 @@ from array import array
 from collections.abc import Sequence
 
 
+def _fixed_prefix(message, fields: struct.Struct, probe: Sequence) -> bytes | None:
+    """The bytes rclpy's serialization of ``message`` (holding ``probe``) has before the
+    ``fields``-packed probe, or None when it does not end with exactly those bytes."""
+    from rclpy.serialization import serialize_message
+
+    raw = serialize_message(message)
+    tail = fields.pack(*probe)
+    return raw[:len(raw) - len(tail)] if raw.endswith(tail) else None
+
+
 class PackedMultiArray:
     """Serialize labelled Float64MultiArray samples of ``len(labels)`` doubles.
 
@@ -39,10 +49,8 @@ class PackedMultiArray:
         self._doubles = struct.Struct(f"<{size}d")
         probe = tuple(k + 0.25 for k in range(size))
         self.message.data = array("d", probe)
-        raw = serialize_message(self.message)
-        tail = self._doubles.pack(*probe)
         self._serialize = serialize_message
-        self._prefix: bytes | None = raw[:len(raw) - len(tail)] if raw.endswith(tail) else None
+        self._prefix = _fixed_prefix(self.message, self._doubles, probe)
 
     def pack(self, values: Sequence[float]) -> bytes:
         """The serialized message with these ``size`` doubles."""
@@ -74,15 +82,11 @@ class PackedFields:
     """
 
     def __init__(self, message, fmt: str, fill, probe: Sequence) -> None:
-        from rclpy.serialization import serialize_message
-
         self.message = message
         self._fill = fill
         self._fields = struct.Struct(fmt)
         fill(message, probe)
-        raw = serialize_message(message)
-        tail = self._fields.pack(*probe)
-        self._prefix: bytes | None = raw[:len(raw) - len(tail)] if raw.endswith(tail) else None
+        self._prefix = _fixed_prefix(message, self._fields, probe)
 
     def pack(self, *values):
         """The serialized message with these field values (or the filled message)."""
