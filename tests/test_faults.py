@@ -91,9 +91,15 @@ def test_controller_killed_mid_engagement_plant_opens_clutch_then_resumes(procs,
     rows = listener.rows[n_before - 1:]
     stale_at = next(i for i, r in enumerate(rows) if r["commands_stale"] > 0.5)
     opened_at = next(i for i in range(stale_at, len(rows)) if rows[i]["clutch_capacity"] == 0.0)
-    # command_timeout 0.1 s after the last command, then the capacity ramps out at 2000 N m/s
-    # (the probe's newest row may trail the plant by a few tens of ms on a busy machine)
-    held = rows[stale_at]["time"] - rows[0]["time"]
+    # command_timeout 0.1 s after the last command, then the capacity ramps out at 2000 N m/s.
+    # The plant's sample time at the kill: at least the probe's newest row then, and at least
+    # each later row's time less the wall time from the kill to its arrival (on a busy
+    # machine the probe's rows may trail the plant by a few hundred ms)
+    arrived = listener.received[n_before - 1:]
+    at_kill = max([rows[0]["time"]] + [r["time"] - (t - killed)
+                                       for r, t in zip(rows, arrived, strict=False)
+                                       if t >= killed])
+    held = rows[stale_at]["time"] - at_kill
     assert 0.09 <= held <= 0.1 + 0.15, held
     ramp = rows[opened_at]["time"] - rows[stale_at]["time"]
     assert ramp <= rows[max(stale_at - 1, 0)]["clutch_capacity"] / 2000.0 + 0.01, ramp

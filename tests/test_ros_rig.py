@@ -187,6 +187,7 @@ class StateListener:
         from std_msgs.msg import Float64MultiArray
 
         self.rows: list[dict[str, float]] = []
+        self.received: list[float] = []  # monotonic time each row arrived here
         self.diagnostics: list = []
         probe.node.create_subscription(Float64MultiArray, itf.STATE_TOPIC, self._on,
                                        itf.ros_qos(itf.CONTROL_QOS))
@@ -196,6 +197,7 @@ class StateListener:
     def _on(self, msg) -> None:
         labels = itf.labels_of(msg.layout.dim[0].label)
         self.rows.append(dict(zip(labels, msg.data, strict=True)))
+        self.received.append(time.monotonic())
 
 
 def test_hostile_commands_never_reach_the_integrator(procs, probe):
