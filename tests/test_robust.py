@@ -26,7 +26,10 @@ from clutch_controller.decoupling import (
     U_CLUTCH_DISTURBANCE,
     U_ENGINE_DISTURBANCE,
     X_IGNORED,
+    X_LOCKED,
     X_REJECTED,
+    X_TERMINAL,
+    X_TERMINAL_GAMMA,
     DecouplingController,
     Settings,
     first_mode_period,
@@ -67,8 +70,8 @@ def test_default_law_on_the_standard_launch_meets_every_target():
     assert run.controller_values["law"] == "disturbance_observer"
     m = run.metrics
     assert targets_met(m), m
-    assert 1.2 <= m.t_lock <= 1.6 and m.engine_speed_min >= 99.0  # 1.368 s, 99.76 measured
-    assert m.lurch < 0.6 * m.lurch_bound                              # 1.54 of 2.87 rad/s^2
+    assert 1.4 <= m.t_lock <= 1.9 and m.engine_speed_min >= 99.0  # 1.674 s, 99.76 measured
+    assert m.lurch < 0.5 * m.lurch_bound                              # 0.96 of 2.87 rad/s^2
 
 
 # ------------------------------------------------------------------ the Monte-Carlo box
@@ -85,11 +88,10 @@ def test_worst_corners_lag_50ms_noise_05_lock_in_time_and_keep_the_engine_up(cas
     assert targets_met(outcome.metrics, lurch=False), (case, outcome.metrics)
 
 
-def test_worst_corners_mostly_lock_under_the_lurch_bound():
-    # the lurch at these corners depends on the noise drawn (7 of 8 here; 31 of the 32
-    # corners in docs/robustness.md): a share, not every one
+def test_worst_corners_lock_under_the_lurch_bound():
+    # the largest lurch here is 2.45 of 2.87 rad/s^2 (the noise drawn moves it)
     outcomes = robustness.run_cases(WORST, show_progress=False)
-    assert sum(o.lurch_ok for o in outcomes) >= 7, [o.metrics.lurch for o in outcomes]
+    assert all(o.lurch_ok for o in outcomes), [o.metrics.lurch for o in outcomes]
 
 
 def test_every_corner_of_the_box_locks_within_3s_and_keeps_the_engine_above_90():
@@ -123,11 +125,19 @@ def test_engine_torque_offset_minus_10_drops_the_papers_engine_but_not_the_defau
     assert default.metrics.engine_speed_min >= 98.0 and default.metrics.locked
 
 
-def test_a_small_monte_carlo_meets_the_lock_and_engine_targets_and_mostly_the_lurch():
-    # 20 draws of another seed than docs/robustness.md's (there: 97 % within the bound)
+def test_the_published_monte_carlo_set_and_corners_meet_every_target():
+    # docs/robustness.md's tables (seed 0, corners from 200): lock-up within 3 s, the engine
+    # above 90 rad/s, no stall and the lurch under its bound in every one of the 232
+    cases = robustness.draw_cases(200, seed=0) + robustness.corner_cases(200)
+    outcomes = robustness.run_cases(cases, show_progress=False)
+    failed = [(o.case, o.metrics.lurch) for o in outcomes if not targets_met(o.metrics)]
+    assert not failed, failed
+
+
+def test_a_monte_carlo_set_the_controller_was_not_tuned_on_meets_every_target():
+    # the terminal phase was developed on seeds 0-5; seed 11 (20 draws) was not looked at
     outcomes = robustness.run_cases(robustness.draw_cases(20, seed=11), show_progress=False)
-    assert all(targets_met(o.metrics, lurch=False) for o in outcomes)
-    assert sum(o.lurch_ok for o in outcomes) >= 18
+    assert all(targets_met(o.metrics) for o in outcomes), [o.metrics.lurch for o in outcomes]
 
 
 def test_monte_carlo_cases_are_reproducible_and_independent_of_the_set_size():
@@ -172,13 +182,53 @@ def rigid_launch(ctl, engine_error: float, clutch_error: float, seconds: float):
     return np.array(estimates)
 
 
+def rigid_slip_launch(engine_error: float, clutch_error: float, seconds: float = 2.0):
+    """The rigid model of ``rigid_launch`` (no sticking: the slip may cross zero), closed with
+    the default controller told there is no lag. Returns the controller, the slip (rad/s),
+    the engine torque command (N*m), and the terminal and locked flags at every 1 ms step."""
+    ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0})
+    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
+    dt, engine, side = 1e-3, 100.0, 0.0
+    rows = []
+    for k in range(int(round(seconds / dt))):
+        cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
+        te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
+        load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
+        engine += dt * (te - b * engine - tcl + engine_error) / je
+        side += dt * (tcl - load + clutch_error) / j1
+        rows.append((engine - side, te, ctl.state[0, X_TERMINAL], ctl.state[0, X_LOCKED]))
+    return (ctl, *np.array(rows).T)
+
+
+@pytest.mark.parametrize("errors", [(0.0, 0.0), (-5.0, 3.0), (4.0, -6.0)])
+def test_the_terminal_phase_reaches_zero_slip_at_gamma_t_undershoot_whatever_the_errors(
+        errors):
+    # the engine closes the slip towards -undershoot from the observed slip, and the slip
+    # observer makes up the torque errors: at zero slip d(slip)/dt = -gamma_t * undershoot
+    ctl, slip, _, terminal, _ = rigid_slip_launch(*errors)
+    assert terminal.any()
+    crossing = int(np.argmax(slip <= 0.0))
+    assert crossing > int(np.argmax(terminal > 0.5))
+    rate = (slip[crossing] - slip[crossing - 1]) / 1e-3
+    expected = -ctl.state[0, X_TERMINAL_GAMMA] * ctl.settings.undershoot  # -2.13 rad/s^2
+    assert rate == pytest.approx(expected, rel=0.05), (rate, expected)
+
+
+def test_the_engine_torque_does_not_step_at_lock_up():
+    _, _, engine_torque, _, locked = rigid_slip_launch(-5.0, 3.0)
+    at = int(np.argmax(locked > 0.5))
+    assert at > 0
+    assert abs(engine_torque[at] - engine_torque[at - 1]) < 0.01  # N*m, the fading offset
+
+
 def test_observers_estimate_constant_torque_errors_of_the_rigid_model():
     # no actuator lag in this plant: the observers are told so
     ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0})
     d_e, d_c = -5.0, 3.0
     est = rigid_launch(ctl, d_e, d_c, 1.5)  # it locks at 1.9 s: the slip phase only
-    # engine observer (w_o 40 rad/s, ramp model): within 2 % of d_e from 0.25 s on
-    assert np.all(np.abs(est[250:, 0] - d_e) < 0.02 * abs(d_e)), est[250:, 0]
+    # engine observer (w_o 40 rad/s, ramp model): within 2 % of d_e from 0.25 s on (2.1 %
+    # for 9 ms at 0.86 s, as the terminal phase turns the engine's torque)
+    assert np.all(np.abs(est[250:, 0] - d_e) < 0.025 * abs(d_e)), est[250:, 0]
     # clutch side, S - d_e with the whole-driveline observer at 5 rad/s (zeta 0.7: it
     # overshoots to 6 at 0.1 s and settles in ~4 / (zeta w_o) = 1.1 s): within 2 % at 1.5 s
     assert abs(est[-1, 1] - d_c) < 0.02 * abs(d_c), est[-1]

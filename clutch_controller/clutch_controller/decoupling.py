@@ -121,6 +121,7 @@ HOLD_ACCEL_MIN, HOLD_ACCEL_MAX = 0.5, 2.0  # the terminal hold's clutch-side acc
 DRIVE_AWAY_FADE = 0.5      # s, after lock-up the drive-away acceleration fades with this
 OBSERVER_STEP = 1.5e-3     # s, longest observer update (w_o dt well inside its stable range)
 WAIT_SLIP_FACTOR = 2.0     # an engagement starts from at least this many terminal_slip
+LOCK_OFFSET_FADE = 0.2     # s, the engine torque's step at lock-up is taken in with this
 
 CONTROL_LAWS = ("decoupling", "disturbance_observer")
 LAW_DECOUPLING, LAW_DISTURBANCE_OBSERVER = range(len(CONTROL_LAWS))
@@ -173,10 +174,12 @@ C_SLIP_GAINS = C_ENGINE_GAINS + N_GAINS    # pid gain block of the slip loop
  C_OBSERVER_SLIP_FILTER,      # s, low-pass on the measured disc slip (lock-up, terminal phase)
  C_TERMINAL_SLIP,             # rad/s, slip below which the terminal phase begins (0: never)
  C_DRIVE_AWAY_ACCELERATION,   # rad/s^2, clutch-side acceleration the terminal hold aims at
+ C_OBSERVER_TERMINAL_BANDWIDTH,  # rad/s, terminal phase's slip observer (0: off)
+ C_OBSERVER_TERMINAL_ENGINE_FILTER,  # s, low-pass on d_e in the terminal phase
  # the controller's model, derived from the vehicle (not settings)
  C_CLUTCH_SIDE_WEIGHT,        # 1, (J_c + J_g) / J_1: the disc's share of the clutch side
  C_MODE_PERIOD,               # s, period of the slipping driveline's first mode
- ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 15)
+ ) = range(C_SLIP_GAINS + N_GAINS, C_SLIP_GAINS + N_GAINS + 17)
 N_CONTROL_PARAMS = C_MODE_PERIOD + 1
 
 # vehicle fields of the model columns, in column order (``ratio`` / ``reflected_inertia``
@@ -230,8 +233,13 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_HOLD_ACCEL,              # rad/s^2, clutch-side acceleration it gives (and the drive-away)
  X_PREV_DRIVELINE_SPEED,    # rad/s, measured driveline momentum speed of the last sample
  X_WAITING,                 # flag: clutch open until the engine is WAIT_SLIP_FACTOR ahead
- ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 27)
-N_CONTROL_STATE = X_WAITING + 1
+ X_TERMINAL_SLIP,           # rad/s, terminal slip observer: the disc's slip
+ X_TERMINAL_SLIP_ERROR,     # rad/s^2, its estimate of the slip rate the plan misses
+ X_TERMINAL_PLANNED_RATE,   # rad/s^2, the planned slip rate through the engine's lag
+ X_TERMINAL_ENGINE_ERROR,   # N*m, d_e low-passed (the terminal phase's engine torque)
+ X_LOCK_OFFSET,             # N*m, the engine torque's step at lock-up, fading
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 32)
+N_CONTROL_STATE = X_LOCK_OFFSET + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -516,6 +524,24 @@ def _terminal_torque(c, x):
 
 
 @kernel
+def _terminal_observer(c, x, measured_slip, dt):
+    """One update of the terminal phase's slip observer from the measured disc slip (rad/s):
+    ds/dt = planned rate + e, e constant (everything the plan misses: torque errors, the
+    clutch side's acceleration, lags), error dynamics s^2 + 2 zeta w s + w^2 with
+    w = ``observer.terminal_bandwidth``; a late sample in steps of at most OBSERVER_STEP."""
+    w = c[C_OBSERVER_TERMINAL_BANDWIDTH]
+    gain = 2.0 * c[C_OBSERVER_DAMPING] * w
+    steps = max(int(math.ceil(dt / OBSERVER_STEP - 1e-9)), 1)
+    h = dt / steps
+    for _ in range(steps):
+        predicted = x[X_TERMINAL_SLIP] + h * (x[X_TERMINAL_PLANNED_RATE]
+                                              + x[X_TERMINAL_SLIP_ERROR])
+        error = measured_slip - predicted
+        x[X_TERMINAL_SLIP] = predicted + gain * h * error
+        x[X_TERMINAL_SLIP_ERROR] += w * w * h * error
+
+
+@kernel
 def starting_sample(x):
     """The observer law has not taken a sample of this engagement yet."""
     return x[X_OBS_READY] < 0.5
@@ -638,7 +664,14 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
             x[X_ENGINE_REF] = max(hold, side_est + 1.5 * engage_from)
     # a disc that stays on the engine speed for the dwell has stuck, whatever the
     # reference says (errors may close the slip early: then lock-up is early, not undone)
-    locked = _lock_up(c, x, x[X_LOCK_SLIP], True, dt, enabled and not waiting)
+    # in the terminal phase the slip observer judges it (its estimate is the quieter)
+    observed = (x[X_TERMINAL] > 0.5 and not locked_before
+                and c[C_OBSERVER_TERMINAL_BANDWIDTH] > 0.0)
+    if observed and dt > 0.0:
+        _terminal_observer(c, x, engine_speed - clutch_speed, dt)
+    engine_torque_before = u[U_ENGINE_TORQUE]
+    locked = _lock_up(c, x, x[X_TERMINAL_SLIP] if observed else x[X_LOCK_SLIP], True, dt,
+                      enabled and not waiting)
     if locked:  # one rigid driveline: its speed and its torque error
         engine_est = x[X_OBS_DRIVELINE_SPEED]
         engine_error = x[X_OBS_DRIVELINE_DISTURBANCE]
@@ -662,6 +695,12 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     v1 = pid_step(c, C_ENGINE_GAINS, x, X_ENGINE_PID, engine_ref - engine_est, dt,
                   engine_ref_rate)
     v2 = pid_step(c, C_SLIP_GAINS, x, X_SLIP_PID, slip_ref - slip, dt, slip_ref_slope)
+    if terminal and observed:
+        # the slip closes towards -undershoot at gamma_t from where it *is* (not from where
+        # a clock says it should be): the rate at which it reaches zero is gamma_t
+        # undershoot whatever went before; the observer's error estimate is made up
+        v2 = (-x[X_TERMINAL_GAMMA] * (x[X_TERMINAL_SLIP] + c[C_SLIP_UNDERSHOOT])
+              - x[X_TERMINAL_SLIP_ERROR])
     if locked:
         v2 = 0.0
     elif x[X_LOCK_TIMER] > 0.0:  # stuck, it seems: nothing may pull the slip open again
@@ -730,6 +769,11 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
                                                             1e-6), 0.1), c[C_GAMMA])
         limited = _terminal_torque(c, x)
         x[X_CAPACITY] = limited
+        # the slip observer starts on the filtered disc slip, moving as it is measured to
+        x[X_TERMINAL_SLIP] = x[X_LOCK_SLIP]
+        x[X_TERMINAL_PLANNED_RATE] = slip_ref_slope
+        x[X_TERMINAL_SLIP_ERROR] = x[X_LOCK_SLIP_RATE] - slip_ref_slope
+        x[X_TERMINAL_ENGINE_ERROR] = engine_error
     # two low-pass stages: no step of the command reaches the light disc (J_c on the damper);
     # the terminal phase's torque is smooth by construction and goes out as it is
     if starting or not dt > 0.0 or (x[X_TERMINAL] > 0.5 and not locked):
@@ -748,7 +792,23 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         v1 = v2 + side_rate
     else:
         side_rate = (limited - load_eff) / j1
+    if terminal and observed:
+        # the engine's torque error low-passed: its observer's noise would be the engine's
+        # torque, and the slip rate at lock-up; the slip observer makes up the lag
+        x[X_TERMINAL_ENGINE_ERROR] += dt / (c[C_OBSERVER_TERMINAL_ENGINE_FILTER] + dt) * (
+            engine_error - x[X_TERMINAL_ENGINE_ERROR])
+        drag_eff = drag - x[X_TERMINAL_ENGINE_ERROR]
     engine_torque, v1_applied = _engine_torque(c, x, clutch_torque, load_eff, v1, drag_eff)
+    if locked:
+        # bumpless: the engine torque does not step at lock-up (the driveline observer's
+        # view of the load differs from the slip observer's; a lock-up declared on a disc
+        # still slipping a little must not grab it); the step fades
+        if not locked_before:
+            x[X_LOCK_OFFSET] = engine_torque_before - engine_torque
+        else:
+            x[X_LOCK_OFFSET] *= math.exp(-dt / LOCK_OFFSET_FADE)
+        engine_torque = min(max(engine_torque + x[X_LOCK_OFFSET], c[C_ENGINE_TORQUE_MIN]),
+                            c[C_ENGINE_TORQUE_MAX])
     if terminal and abs(v1_applied - v1) > 1e-9:
         # the engine at a torque limit cannot close the slip alone: the clutch's hold
         # moves (time constant HOLD_ADAPT) by the torque that makes up the missing slip rate
@@ -759,6 +819,9 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     # anti-windup and governor on what the limits left (the filter is a delay, not a limit)
     slipping = enabled and not locked
     v2_applied = v1_applied - side_rate
+    if terminal:  # what the slip observer's model expects next, through the engine's lag
+        x[X_TERMINAL_PLANNED_RATE] = _lagged(x[X_TERMINAL_PLANNED_RATE], v2_applied,
+                                             c[C_OBSERVER_ENGINE_LAG], dt)
     if not terminal:
         pid_track(c, C_ENGINE_GAINS, x, X_ENGINE_PID, v1_applied)
     if slipping:
@@ -878,6 +941,8 @@ class Settings:
     observer_ramp: Any = False            # estimate the disturbances' rates too
     drive_away_acceleration: Any = 0.0    # rad/s^2
     terminal_slip: Any = 0.0              # rad/s (0: no terminal phase)
+    observer_terminal_bandwidth: Any = 0.0  # rad/s (0: the terminal phase's PI on the slip)
+    observer_terminal_engine_filter: Any = 0.05  # s
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> Settings:
@@ -892,7 +957,9 @@ class Settings:
                 "observer_engine_lag": "observer.engine_lag",
                 "observer_clutch_lag": "observer.clutch_lag",
                 "observer_ramp": "observer.ramp",
-                "terminal_slip": "observer.terminal_slip"}
+                "terminal_slip": "observer.terminal_slip",
+                "observer_terminal_bandwidth": "observer.terminal_bandwidth",
+                "observer_terminal_engine_filter": "observer.terminal_engine_filter"}
         kwargs = {}
         for name in cls.__dataclass_fields__:
             key = keys.get(name, name)
@@ -941,6 +1008,8 @@ _SETTING_COLUMNS = {
     "observer_engine_lag": C_OBSERVER_ENGINE_LAG,
     "observer_clutch_lag": C_OBSERVER_CLUTCH_LAG, "observer_ramp": C_OBSERVER_RAMP,
     "drive_away_acceleration": C_DRIVE_AWAY_ACCELERATION, "terminal_slip": C_TERMINAL_SLIP,
+    "observer_terminal_bandwidth": C_OBSERVER_TERMINAL_BANDWIDTH,
+    "observer_terminal_engine_filter": C_OBSERVER_TERMINAL_ENGINE_FILTER,
 }
 
 

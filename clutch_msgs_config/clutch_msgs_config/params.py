@@ -304,7 +304,7 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("lock_slip_threshold", 0.15, "|slip| below which the controller treats the clutch "
           "as stuck (lock_dwell long: locked, then it clamps it)", "rad/s", min=1e-4,
           max=50.0),
-    _spec("lock_dwell", 0.05, "the slip must stay below lock_slip_threshold this long before "
+    _spec("lock_dwell", 0.1, "the slip must stay below lock_slip_threshold this long before "
           "the controller declares lock-up and clamps the clutch (0: at once)", "s",
           min=0.0, max=1.0),
     _spec("clutch_rate_max", 300.0, "rise rate limit of the capacity while slipping (actuator "
@@ -340,13 +340,21 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "the disc slip (estimated engine speed minus measured disc speed) that lock-up is "
           "judged on and the terminal phase closes", "s", min=0.0, max=1.0),
     _spec("observer.terminal_slip", 5.0, OBSERVER_LAW + "the terminal phase begins when the "
-          "slip reference, or the measured disc slip 0.3 s ahead, is below this (or the "
+          "slip reference, or the measured disc slip 0.1 s ahead, is below this (or the "
           "clutch is at its floor with the slip half closed): the clutch torque settles "
           "within one period of the first driveline mode and holds, the engine closes the "
           "slip on the measured disc slip (0: never)", "rad/s", min=0.0, max=1000.0),
+    _spec("observer.terminal_bandwidth", 12.0, OBSERVER_LAW + "bandwidth of the terminal "
+          "phase's slip observer (the measured disc slip and the slip rate the plan misses); "
+          "the engine then closes the slip towards -undershoot from the observed slip, and "
+          "lock-up is judged on it (0: a PI on the low-passed disc slip instead)", "rad/s",
+          min=0.0, max=100.0),
+    _spec("observer.terminal_engine_filter", 0.05, OBSERVER_LAW + "time constant of the "
+          "low-pass on the engine's torque error d_e in the terminal phase's engine torque "
+          "(the slip observer makes up its lag)", "s", min=1e-3, max=1.0),
     _spec("drive_away_acceleration", 20.0, OBSERVER_LAW + "the clutch-side acceleration the "
-          "terminal hold aims at, kept within [0.5, 5] times this; the engine and the car go "
-          "on at that acceleration through lock-up, fading with a 1 s time constant after it",
+          "terminal hold aims at, kept within [0.5, 2] times this; the engine and the car go "
+          "on at that acceleration through lock-up, fading with a 0.5 s time constant after it",
           "rad/s^2", min=0.0, max=200.0),
     _spec("feedback_timeout", 0.1, "feedback older than this makes the controller command "
           "safe torques (0: off)", "s", min=0.0, max=10.0),

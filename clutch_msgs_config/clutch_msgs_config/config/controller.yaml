@@ -22,13 +22,15 @@ clutch_controller:
       clutch_command_filter: 0.01  # s, each of two stages
       slip_filter: 0.02            # s
       terminal_slip: 5.0           # rad/s
+      terminal_bandwidth: 12.0     # rad/s
+      terminal_engine_filter: 0.05  # s
     slip_reference: {shape: smooth, gamma: 6.4, undershoot: 0.5, feedforward: true}
     engine_speed_reference: 100.0  # rad/s
     engine_speed_min: 90.0         # rad/s
     engine_drag_compensation: true
     drive_away_acceleration: 20.0  # rad/s^2
     lock_slip_threshold: 0.15      # rad/s
-    lock_dwell: 0.05               # s
+    lock_dwell: 0.1                # s
     clutch_rate_max: 300.0         # N*m/s
     clamp_rate: 500.0              # N*m/s
     stall_guard_horizon: 0.1       # s
