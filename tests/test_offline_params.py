@@ -171,7 +171,7 @@ def test_a_noisy_rig_measures_the_same_alone_and_in_a_batch():
 def test_repeated_hill_starts_heat_the_plates_and_fade_the_friction():
     # a repeat-restart test on the 12 % grade: the plates keep their heat between launches
     # (the paper's controller: its lock-up slip, where mu_at_lock is read, is the same each
-    # time; the default controller's clutch grabs on the Stribeck rise, docs/robustness.md)
+    # time)
     rows = repeated_launches("hill_start", repeats=3, pause=10.0, files=paper_files())
     starts = [r["plate_temperature_start"] for r in rows]
     mus = [r["mu_at_lock"] for r in rows]

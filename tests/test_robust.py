@@ -3,8 +3,8 @@ targets (SPEC §3, §4b): lock-up within 3 s, the engine never below 90 rad/s, n
 under metrics.py's bound; the paper preset beside it; observers on analytic cases; bad input;
 live retuning over DDS; the no-kill reason on /diagnostics and in the report.
 
-The full 200-launch Monte Carlo is ``clutch-robustness`` (docs/robustness.md, ~20 s); here
-are its worst corners, the issue's cases and a small set of draws.
+``clutch-robustness`` prints the Monte Carlo (docs/robustness.md); here are its published
+set and corners, its worst corners, the issue's cases and a set of draws not tuned on.
 """
 
 from __future__ import annotations
@@ -115,6 +115,14 @@ ISSUE_9 = {  # issue 9 item 3: each left the paper's controller slipping, stalle
 def test_issue_9_cases_meet_every_target(name):
     m = simulate("standard_launch", plant_overrides=ISSUE_9[name], duration=4.0).metrics
     assert targets_met(m), (name, m)
+
+
+def test_default_controller_locks_the_hill_start_under_the_lurch_bound():
+    # 12 % grade, Stribeck friction, fade and lags: the friction rises 22 % as the slip
+    # closes; with a 50 ms lock dwell the default controller declared lock-up on a disc still
+    # slipping and grabbed it (295 rad/s^2). Measured: 1.741 s, 2.06 of 2.87 rad/s^2
+    m = simulate("hill_start").metrics
+    assert targets_met(m), m
 
 
 def test_engine_torque_offset_minus_10_drops_the_papers_engine_but_not_the_defaults():

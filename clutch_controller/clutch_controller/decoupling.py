@@ -47,11 +47,18 @@ Disturbance observer (``_observer_law``; the same decoupling on estimates):
 - terminal phase (slip reference below ``observer.terminal_slip``, or the measured disc slip
   there within ``TERMINAL_LOOKAHEAD``): the clutch torque moves to a hold value within one
   period of the first driveline mode (its rate falling linearly: the mode is not excited) and
-  holds; the engine closes the slip on the low-passed measured disc slip (the engine cannot
-  excite the disc), with an exponential reference that continues the slope; lock-up when the
-  disc slip stays inside ``lock_slip_threshold`` for ``lock_dwell`` (nothing pulls a clutch
-  that seems stuck open meanwhile); after it the engine and car go on at the hold's
-  acceleration, fading (``DRIVE_AWAY_FADE``);
+  holds; the engine closes the slip (the engine cannot excite the disc). A slip observer on
+  the measured disc slip (``observer.terminal_bandwidth``) estimates the slip and the slip
+  rate the plan misses (torque errors, the clutch side's acceleration, lags); the engine
+  closes the slip towards -undershoot at gamma_t (continuing the reference's slope) from
+  the *observed* slip, v2 = -gamma_t (s + undershoot) - e, so the slip reaches zero at
+  gamma_t undershoot whatever went before; d_e enters the engine torque low-passed
+  (``observer.terminal_engine_filter``). Lock-up when the observed slip stays inside
+  ``lock_slip_threshold`` for ``lock_dwell`` (nothing pulls a clutch that seems stuck open
+  meanwhile); the engine torque does not step at lock-up (the step fades with
+  ``LOCK_OFFSET_FADE``); after it the engine and car go on at the hold's acceleration,
+  fading (``DRIVE_AWAY_FADE``). With ``observer.terminal_bandwidth`` 0 a PI on the low-passed
+  disc slip against an exponential reference closes it instead (the earlier design);
 - an engagement that starts with less slip than ``WAIT_SLIP_FACTOR`` terminal_slip (a
   rolling car, a restart) first waits, clutch open, until the engine is that far ahead;
 - the no-kill guard acts on the estimated engine speed and acceleration; a late sample is
