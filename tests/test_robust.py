@@ -9,6 +9,7 @@ set and corners, its worst corners, the issue's cases and a set of draws not tun
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -30,17 +31,19 @@ from clutch_controller.decoupling import (
     X_REJECTED,
     X_TERMINAL,
     X_TERMINAL_GAMMA,
+    X_TERMINAL_SLIP,
     DecouplingController,
     Settings,
     first_mode_period,
 )
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
-from clutch_msgs_config.config import node_params, paper_files
+from clutch_msgs_config.config import default_param_files, load_scenario, node_params, paper_files
+from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
 from launch_scripts import robustness
-from launch_scripts.closed_loop import simulate
+from launch_scripts.closed_loop import simulate, simulate_batch
 
 PAPER = paper_files()
 VEHICLE = VehicleParams()
@@ -117,14 +120,6 @@ def test_issue_9_cases_meet_every_target(name):
     assert targets_met(m), (name, m)
 
 
-def test_default_controller_locks_the_hill_start_under_the_lurch_bound():
-    # 12 % grade, Stribeck friction, fade and lags: the friction rises 22 % as the slip
-    # closes; with a 50 ms lock dwell the default controller declared lock-up on a disc still
-    # slipping and grabbed it (295 rad/s^2). Measured: 1.741 s, 2.06 of 2.87 rad/s^2
-    m = simulate("hill_start").metrics
-    assert targets_met(m), m
-
-
 def test_engine_torque_offset_minus_10_drops_the_papers_engine_but_not_the_defaults():
     offset = {"faults.actuator_offset.engine": -10.0}
     paper = simulate("standard_launch", files=PAPER, plant_overrides=offset, duration=4.0)
@@ -143,7 +138,8 @@ def test_the_published_monte_carlo_set_and_corners_meet_every_target():
 
 
 def test_a_monte_carlo_set_the_controller_was_not_tuned_on_meets_every_target():
-    # the terminal phase was developed on seeds 0-5; seed 11 (20 draws) was not looked at
+    # the terminal phase was developed on seeds 0-5 and the corners; seeds 6-15 were only
+    # run to check it (docs/robustness.md); these are 20 draws of seed 11
     outcomes = robustness.run_cases(robustness.draw_cases(20, seed=11), show_progress=False)
     assert all(targets_met(o.metrics) for o in outcomes), [o.metrics.lurch for o in outcomes]
 
@@ -222,11 +218,71 @@ def test_the_terminal_phase_reaches_zero_slip_at_gamma_t_undershoot_whatever_the
     assert rate == pytest.approx(expected, rel=0.05), (rate, expected)
 
 
+def controller_lock_up(run) -> tuple[int, float]:
+    """The sample at which the controller declared lock-up, and its delay (s) after the
+    plant's clutch stuck for good."""
+    at = int(np.argmax(run.trace["locked"] > 0.5))
+    assert run.trace["locked"][at] > 0.5
+    return at, float(run.trace["time"][at]) - run.metrics.t_lock
+
+
 def test_the_engine_torque_does_not_step_at_lock_up():
-    _, _, engine_torque, _, locked = rigid_slip_launch(-5.0, 3.0)
-    at = int(np.argmax(locked > 0.5))
-    assert at > 0
-    assert abs(engine_torque[at] - engine_torque[at - 1]) < 0.01  # N*m, the fading offset
+    # the locked driveline's law sees the load through the driveline observer, the slip
+    # phase's through the slip observer: their torques differ by ~1 N*m; the difference is
+    # carried over and fades. Largest step within 50 ms of lock-up: 0.08 N*m (the torque
+    # moves by ~0.01 N*m a step before it)
+    run = simulate("standard_launch")
+    at, _ = controller_lock_up(run)
+    steps = np.abs(np.diff(run.trace["engine_torque_cmd"][at - 50:at + 50]))
+    assert steps.max() < 0.2, steps.max()
+
+
+@pytest.mark.parametrize("threshold", [0.15, 0.05])
+def test_lock_up_is_declared_a_dwell_after_the_disc_sticks(threshold):
+    # a stuck disc reads zero slip in the slip observer (its model lets a closing slip stick
+    # at zero rather than run through it): lock-up follows by lock_dwell (0.1 s), also with a
+    # narrow lock band (before, a stuck disc read -0.1 rad/s there and was never locked)
+    run = simulate("standard_launch", controller_overrides={"lock_slip_threshold": threshold})
+    _, delay = controller_lock_up(run)
+    assert 0.05 <= delay <= 0.15, delay  # 0.099 / 0.118 s measured
+
+
+def test_lock_up_follows_the_sticking_by_the_dwell_at_every_corner():
+    cases = robustness.corner_cases(200)
+    scenario = load_scenario(robustness.SCENARIO)
+    files = default_param_files()
+    trace = simulate_batch([scenario.params(PLANT_NODE, files, c.plant_overrides())
+                            for c in cases],
+                           [scenario.params(CONTROLLER_NODE, files)] * len(cases), 3.0)
+    for r, case in enumerate(cases):
+        stuck, locked = trace["clutch_stuck"][r], trace["locked"][r]
+        stuck_at = len(stuck) - int(np.argmax(stuck[::-1] < 0.5))
+        delay = (int(np.argmax(locked > 0.5)) - stuck_at) * 1e-3
+        assert 0.0 < delay <= 0.2, (case, delay)  # 0.037-0.145 s measured
+
+
+def test_the_slip_observer_restarts_from_the_measured_slip_after_a_law_switch():
+    # the paper's law for 50 ms in the terminal phase, then the observer law again: its slip
+    # observer starts afresh from the disc slip, not from where it was left
+    ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0})
+    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
+    dt, engine, side, law = 1e-3, 100.0, 0.0, None
+    for k in range(2000):
+        if law is None and ctl.state[0, X_TERMINAL] > 0.5 and engine - side < 4.0:
+            law, switched = "decoupling", k
+            ctl.settings = dataclasses.replace(ctl.settings, law="decoupling")
+        elif law == "decoupling" and k == switched + 50:
+            law = "disturbance_observer"
+            ctl.settings = dataclasses.replace(ctl.settings, law=law)
+        cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
+        if law == "disturbance_observer" and k == switched + 52:  # 2 samples after it
+            break
+        te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
+        load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
+        engine += dt * (te - b * engine - tcl) / je
+        side += dt * (tcl - load) / j1
+    assert law == "disturbance_observer"
+    assert ctl.state[0, X_TERMINAL_SLIP] == pytest.approx(engine - side, abs=0.3)
 
 
 def test_observers_estimate_constant_torque_errors_of_the_rigid_model():

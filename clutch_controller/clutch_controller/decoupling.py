@@ -55,10 +55,12 @@ Disturbance observer (``_observer_law``; the same decoupling on estimates):
   gamma_t undershoot whatever went before; d_e enters the engine torque low-passed
   (``observer.terminal_engine_filter``). Lock-up when the observed slip stays inside
   ``lock_slip_threshold`` for ``lock_dwell`` (nothing pulls a clutch that seems stuck open
-  meanwhile); the engine torque does not step at lock-up (the step fades with
-  ``LOCK_OFFSET_FADE``); after it the engine and car go on at the hold's acceleration,
-  fading (``DRIVE_AWAY_FADE``). With ``observer.terminal_bandwidth`` 0 a PI on the low-passed
-  disc slip against an exponential reference closes it instead (the earlier design);
+  meanwhile). The slip observer's model lets a closing slip stick at zero, so a stuck disc
+  reads zero slip and lock-up follows the sticking by the dwell. The engine torque does not
+  step at lock-up (the step fades with ``ENGINE_STEP_FADE``); after lock-up the
+  engine and car go on at the hold's acceleration, fading (``DRIVE_AWAY_FADE``). With
+  ``observer.terminal_bandwidth`` 0 a PI on the blended rigid/disc slip against an
+  exponential reference closes it instead (the design before the slip observer);
 - an engagement that starts with less slip than ``WAIT_SLIP_FACTOR`` terminal_slip (a
   rolling car, a restart) first waits, clutch open, until the engine is that far ahead;
 - the no-kill guard acts on the estimated engine speed and acceleration; a late sample is
@@ -128,7 +130,7 @@ HOLD_ACCEL_MIN, HOLD_ACCEL_MAX = 0.5, 2.0  # the terminal hold's clutch-side acc
 DRIVE_AWAY_FADE = 0.5      # s, after lock-up the drive-away acceleration fades with this
 OBSERVER_STEP = 1.5e-3     # s, longest observer update (w_o dt well inside its stable range)
 WAIT_SLIP_FACTOR = 2.0     # an engagement starts from at least this many terminal_slip
-LOCK_OFFSET_FADE = 0.2     # s, the engine torque's step at lock-up is taken in with this
+ENGINE_STEP_FADE = 0.2     # s, the engine torque's step at lock-up fades with this
 
 CONTROL_LAWS = ("decoupling", "disturbance_observer")
 LAW_DECOUPLING, LAW_DISTURBANCE_OBSERVER = range(len(CONTROL_LAWS))
@@ -178,7 +180,8 @@ C_SLIP_GAINS = C_ENGINE_GAINS + N_GAINS    # pid gain block of the slip loop
  C_OBSERVER_ENGINE_LAG,       # s, engine torque lag the observers assume
  C_OBSERVER_CLUTCH_LAG,       # s, clutch actuator lag the observers assume
  C_CLUTCH_COMMAND_FILTER,     # s, time constant of each of two low-pass stages on T_cl
- C_OBSERVER_SLIP_FILTER,      # s, low-pass on the measured disc slip (lock-up, terminal phase)
+ C_OBSERVER_SLIP_FILTER,      # s, low-pass on the measured disc slip (lock-up; the terminal
+                              # phase's slip observer starts from it)
  C_TERMINAL_SLIP,             # rad/s, slip below which the terminal phase begins (0: never)
  C_DRIVE_AWAY_ACCELERATION,   # rad/s^2, clutch-side acceleration the terminal hold aims at
  C_OBSERVER_TERMINAL_BANDWIDTH,  # rad/s, terminal phase's slip observer (0: off)
@@ -244,9 +247,11 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_TERMINAL_SLIP_ERROR,     # rad/s^2, its estimate of the slip rate the plan misses
  X_TERMINAL_PLANNED_RATE,   # rad/s^2, the planned slip rate through the engine's lag
  X_TERMINAL_ENGINE_ERROR,   # N*m, d_e low-passed (the terminal phase's engine torque)
- X_LOCK_OFFSET,             # N*m, the engine torque's step at lock-up, fading
- ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 32)
-N_CONTROL_STATE = X_LOCK_OFFSET + 1
+ X_ENGINE_STEP,             # N*m, the engine torque's step at lock-up (a change of law),
+                            # carried over and fading
+ X_TERMINAL_OBSERVING,      # flag: the slip observer ran at the last sample
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 33)
+N_CONTROL_STATE = X_TERMINAL_OBSERVING + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -541,11 +546,23 @@ def _terminal_observer(c, x, measured_slip, dt):
     steps = max(int(math.ceil(dt / OBSERVER_STEP - 1e-9)), 1)
     h = dt / steps
     for _ in range(steps):
-        predicted = x[X_TERMINAL_SLIP] + h * (x[X_TERMINAL_PLANNED_RATE]
-                                              + x[X_TERMINAL_SLIP_ERROR])
+        rate = x[X_TERMINAL_PLANNED_RATE] + x[X_TERMINAL_SLIP_ERROR]
+        predicted = x[X_TERMINAL_SLIP] + h * rate
+        if rate < 0.0:  # a closing slip sticks at zero, it does not run through it
+            predicted = max(predicted, min(x[X_TERMINAL_SLIP], 0.0))
         error = measured_slip - predicted
         x[X_TERMINAL_SLIP] = predicted + gain * h * error
         x[X_TERMINAL_SLIP_ERROR] += w * w * h * error
+
+
+@kernel
+def _terminal_observer_start(x, slope):
+    """Start the slip observer on the filtered disc slip, moving as it is measured to (the
+    plan: the reference's ``slope``, rad/s^2; the rest is the error)."""
+    x[X_TERMINAL_SLIP] = x[X_LOCK_SLIP]
+    x[X_TERMINAL_PLANNED_RATE] = slope
+    x[X_TERMINAL_SLIP_ERROR] = x[X_LOCK_SLIP_RATE] - slope
+    x[X_TERMINAL_OBSERVING] = 1.0
 
 
 @kernel
@@ -644,7 +661,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     engine_error = x[X_OBS_ENGINE_DISTURBANCE]
     clutch_error = x[X_OBS_DRIVELINE_DISTURBANCE] - engine_error
     # the loop closes on the rigid slip (engine against the momentum speed: the first mode
-    # is not fed back); lock-up is judged on the disc's slip (X_LOCK_SLIP), which sticks
+    # is not fed back); lock-up is judged on the disc's slip, which sticks (X_LOCK_SLIP, or
+    # in the terminal phase the slip observer's X_TERMINAL_SLIP)
     slip = engine_est - side_est
 
     slip_ref, slip_ref_slope = _slip_reference(c, x, dt)
@@ -672,9 +690,11 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     # a disc that stays on the engine speed for the dwell has stuck, whatever the
     # reference says (errors may close the slip early: then lock-up is early, not undone)
     # in the terminal phase the slip observer judges it (its estimate is the quieter)
-    observed = (x[X_TERMINAL] > 0.5 and not locked_before
+    observed = (x[X_TERMINAL] > 0.5 and not locked_before and not starting
                 and c[C_OBSERVER_TERMINAL_BANDWIDTH] > 0.0)
-    if observed and dt > 0.0:
+    if not observed:
+        x[X_TERMINAL_OBSERVING] = 0.0
+    elif x[X_TERMINAL_OBSERVING] > 0.5 and dt > 0.0:
         _terminal_observer(c, x, engine_speed - clutch_speed, dt)
     engine_torque_before = u[U_ENGINE_TORQUE]
     locked = _lock_up(c, x, x[X_TERMINAL_SLIP] if observed else x[X_LOCK_SLIP], True, dt,
@@ -706,6 +726,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         # the slip closes towards -undershoot at gamma_t from where it *is* (not from where
         # a clock says it should be): the rate at which it reaches zero is gamma_t
         # undershoot whatever went before; the observer's error estimate is made up
+        if x[X_TERMINAL_OBSERVING] < 0.5:  # it starts mid-phase (a law switch, retuning)
+            _terminal_observer_start(x, slip_ref_slope)
         v2 = (-x[X_TERMINAL_GAMMA] * (x[X_TERMINAL_SLIP] + c[C_SLIP_UNDERSHOOT])
               - x[X_TERMINAL_SLIP_ERROR])
     if locked:
@@ -750,8 +772,10 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     # the disc's slip (measured) would be inside the terminal range soon: it runs ahead
     closing_fast = (x[X_LOCK_SLIP] + TERMINAL_LOOKAHEAD * min(x[X_LOCK_SLIP_RATE], 0.0)
                     < c[C_TERMINAL_SLIP] and x[X_SLIP_REF] < 0.5 * x[X_SLIP_START])
-    if (enabled and not locked and not waiting and not x[X_TERMINAL] > 0.5 and dt > 0.0
-            and (x[X_SLIP_REF] < c[C_TERMINAL_SLIP] or closing_fast or at_floor)):
+    entering = (enabled and not locked and not waiting and not x[X_TERMINAL] > 0.5
+                and dt > 0.0
+                and (x[X_SLIP_REF] < c[C_TERMINAL_SLIP] or closing_fast or at_floor))
+    if entering:
         # the terminal phase begins (also early, at the clutch's floor once the slip is
         # half closed: a clutch stronger than it is told cannot close the slip gently): the
         # clutch settles and holds, at least at T_L + J_1 drive_away; the engine closes the
@@ -776,11 +800,9 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
                                                             1e-6), 0.1), c[C_GAMMA])
         limited = _terminal_torque(c, x)
         x[X_CAPACITY] = limited
-        # the slip observer starts on the filtered disc slip, moving as it is measured to
-        x[X_TERMINAL_SLIP] = x[X_LOCK_SLIP]
-        x[X_TERMINAL_PLANNED_RATE] = slip_ref_slope
-        x[X_TERMINAL_SLIP_ERROR] = x[X_LOCK_SLIP_RATE] - slip_ref_slope
         x[X_TERMINAL_ENGINE_ERROR] = engine_error
+        if c[C_OBSERVER_TERMINAL_BANDWIDTH] > 0.0:
+            _terminal_observer_start(x, slip_ref_slope)
     # two low-pass stages: no step of the command reaches the light disc (J_c on the damper);
     # the terminal phase's torque is smooth by construction and goes out as it is
     if starting or not dt > 0.0 or (x[X_TERMINAL] > 0.5 and not locked):
@@ -806,16 +828,17 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
             engine_error - x[X_TERMINAL_ENGINE_ERROR])
         drag_eff = drag - x[X_TERMINAL_ENGINE_ERROR]
     engine_torque, v1_applied = _engine_torque(c, x, clutch_torque, load_eff, v1, drag_eff)
-    if locked:
-        # bumpless: the engine torque does not step at lock-up (the driveline observer's
-        # view of the load differs from the slip observer's; a lock-up declared on a disc
-        # still slipping a little must not grab it); the step fades
-        if not locked_before:
-            x[X_LOCK_OFFSET] = engine_torque_before - engine_torque
-        else:
-            x[X_LOCK_OFFSET] *= math.exp(-dt / LOCK_OFFSET_FADE)
-        engine_torque = min(max(engine_torque + x[X_LOCK_OFFSET], c[C_ENGINE_TORQUE_MIN]),
-                            c[C_ENGINE_TORQUE_MAX])
+    # bumpless: the engine torque does not step at lock-up, where its law changes (the laws'
+    # views of the load differ by a few N*m; a lock-up declared on a disc still slipping a
+    # little must not grab it); the step fades
+    if starting:  # nothing to carry over at an engagement's first sample
+        x[X_ENGINE_STEP] = 0.0
+    elif locked and not locked_before:
+        x[X_ENGINE_STEP] = engine_torque_before - engine_torque
+    else:
+        x[X_ENGINE_STEP] *= math.exp(-dt / ENGINE_STEP_FADE) if dt > 0.0 else 1.0
+    engine_torque = min(max(engine_torque + x[X_ENGINE_STEP], c[C_ENGINE_TORQUE_MIN]),
+                        c[C_ENGINE_TORQUE_MAX])
     if terminal and abs(v1_applied - v1) > 1e-9:
         # the engine at a torque limit cannot close the slip alone: the clutch's hold
         # moves (time constant HOLD_ADAPT) by the torque that makes up the missing slip rate
@@ -871,6 +894,7 @@ def control_rig(time, engine_speed, clutch_speed, wheel_speed, c, x, u):
         _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed)
     else:
         x[X_OBS_READY] = 0.0  # a later switch to the observer law starts it afresh
+        x[X_TERMINAL_OBSERVING] = 0.0
         _decoupling_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed)
     return True
 

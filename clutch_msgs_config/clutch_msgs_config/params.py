@@ -337,8 +337,10 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "two low-pass stages on the clutch capacity command (0: none)", "s", min=0.0,
           max=0.2),
     _spec("observer.slip_filter", 0.02, OBSERVER_LAW + "time constant of the low-pass on "
-          "the disc slip (estimated engine speed minus measured disc speed) that lock-up is "
-          "judged on and the terminal phase closes", "s", min=0.0, max=1.0),
+          "the disc slip (estimated engine speed minus measured disc speed): lock-up is judged "
+          "on it outside the terminal phase, the terminal phase's slip observer starts from "
+          "it (with observer.terminal_bandwidth 0 the terminal phase closes it and lock-up is "
+          "judged on it there too)", "s", min=0.0, max=1.0),
     _spec("observer.terminal_slip", 5.0, OBSERVER_LAW + "the terminal phase begins when the "
           "slip reference, or the measured disc slip 0.1 s ahead, is below this (or the "
           "clutch is at its floor with the slip half closed): the clutch torque settles "
@@ -347,11 +349,13 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("observer.terminal_bandwidth", 12.0, OBSERVER_LAW + "bandwidth of the terminal "
           "phase's slip observer (the measured disc slip and the slip rate the plan misses); "
           "the engine then closes the slip towards -undershoot from the observed slip, and "
-          "lock-up is judged on it (0: a PI on the low-passed disc slip instead)", "rad/s",
-          min=0.0, max=100.0),
+          "lock-up is judged on it (0: a PI on the blended rigid and low-passed disc slip "
+          "against an exponential reference, lock-up judged on the low-passed disc slip)",
+          "rad/s", min=0.0, max=100.0),
     _spec("observer.terminal_engine_filter", 0.05, OBSERVER_LAW + "time constant of the "
           "low-pass on the engine's torque error d_e in the terminal phase's engine torque "
-          "(the slip observer makes up its lag)", "s", min=1e-3, max=1.0),
+          "(the slip observer makes up its lag; only with observer.terminal_bandwidth > 0)",
+          "s", min=1e-3, max=1.0),
     _spec("drive_away_acceleration", 20.0, OBSERVER_LAW + "the clutch-side acceleration the "
           "terminal hold aims at, kept within [0.5, 2] times this; the engine and the car go "
           "on at that acceleration through lock-up, fading with a 0.5 s time constant after it",
