@@ -21,7 +21,11 @@ from test_ros_rig import PlantStandIn, get_param, set_param
 from clutch_bag.report import no_kill_note
 from clutch_controller.decoupling import (
     C_LAW,
+    C_OBSERVER_DAMPING,
+    C_OBSERVER_TERMINAL_BANDWIDTH,
     LAW_DISTURBANCE_OBSERVER,
+    N_CONTROL_PARAMS,
+    N_CONTROL_STATE,
     NO_KILL_CLUTCH_OPEN,
     NO_KILL_NONE,
     U_CLUTCH_DISTURBANCE,
@@ -31,9 +35,12 @@ from clutch_controller.decoupling import (
     X_REJECTED,
     X_TERMINAL,
     X_TERMINAL_GAMMA,
+    X_TERMINAL_PLANNED_RATE,
     X_TERMINAL_SLIP,
+    X_TERMINAL_SLIP_ERROR,
     DecouplingController,
     Settings,
+    _terminal_observer,
     first_mode_period,
 )
 from clutch_controller.pid import Gains
@@ -216,6 +223,22 @@ def test_the_terminal_phase_reaches_zero_slip_at_gamma_t_undershoot_whatever_the
     rate = (slip[crossing] - slip[crossing - 1]) / 1e-3
     expected = -ctl.state[0, X_TERMINAL_GAMMA] * ctl.settings.undershoot  # -2.13 rad/s^2
     assert rate == pytest.approx(expected, rel=0.05), (rate, expected)
+
+
+@pytest.mark.parametrize("dt", [1e-3, 0.03, 0.06])
+def test_the_slip_observer_tracks_a_closing_slip_sampled_late(dt):
+    # a slip closing at -2 rad/s^2 that the plan puts at -1: s_hat on the slip and e_hat on
+    # the -1 it misses, also when samples come 30 or 60 ms apart (sub-steps against the slip
+    # interpolated between samples; with the newest sample at every sub-step s_hat lagged by
+    # 0.05 rad/s at 60 ms)
+    c = np.zeros(N_CONTROL_PARAMS)
+    c[C_OBSERVER_TERMINAL_BANDWIDTH], c[C_OBSERVER_DAMPING] = 12.0, 0.7
+    x = np.zeros(N_CONTROL_STATE)
+    x[X_TERMINAL_SLIP], x[X_TERMINAL_PLANNED_RATE], x[X_TERMINAL_SLIP_ERROR] = 5.0, -1.0, -1.0
+    for k in range(1, int(round(1.0 / dt)) + 1):
+        _terminal_observer(c, x, 5.0 - 2.0 * (k - 1) * dt, 5.0 - 2.0 * k * dt, dt)
+    assert x[X_TERMINAL_SLIP] == pytest.approx(5.0 - 2.0 * k * dt, abs=0.005)
+    assert x[X_TERMINAL_SLIP_ERROR] == pytest.approx(-1.0, abs=0.01)
 
 
 def controller_lock_up(run) -> tuple[int, float]:

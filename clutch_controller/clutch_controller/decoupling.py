@@ -250,8 +250,9 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_ENGINE_STEP,             # N*m, the engine torque's step at lock-up (a change of law),
                             # carried over and fading
  X_TERMINAL_OBSERVING,      # flag: the slip observer ran at the last sample
- ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 33)
-N_CONTROL_STATE = X_TERMINAL_OBSERVING + 1
+ X_PREV_CLUTCH_SPEED,       # rad/s, measured disc speed of the last sample
+ ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 34)
+N_CONTROL_STATE = X_PREV_CLUTCH_SPEED + 1
 
 # ---------------------------------------------------------------- command, one row per rig
 N_CONTROL_OUT = 11
@@ -536,21 +537,22 @@ def _terminal_torque(c, x):
 
 
 @kernel
-def _terminal_observer(c, x, measured_slip, dt):
-    """One update of the terminal phase's slip observer from the measured disc slip (rad/s):
-    ds/dt = planned rate + e, e constant (everything the plan misses: torque errors, the
-    clutch side's acceleration, lags), error dynamics s^2 + 2 zeta w s + w^2 with
-    w = ``observer.terminal_bandwidth``; a late sample in steps of at most OBSERVER_STEP."""
+def _terminal_observer(c, x, slip_before, measured_slip, dt):
+    """One update of the terminal phase's slip observer from the measured disc slip (rad/s;
+    ``slip_before`` at the last sample): ds/dt = planned rate + e, e constant (everything the
+    plan misses: torque errors, the clutch side's acceleration, lags), error dynamics
+    s^2 + 2 zeta w s + w^2 with w = ``observer.terminal_bandwidth``; a late sample in steps
+    of at most OBSERVER_STEP against the slip interpolated since the last one."""
     w = c[C_OBSERVER_TERMINAL_BANDWIDTH]
     gain = 2.0 * c[C_OBSERVER_DAMPING] * w
     steps = max(int(math.ceil(dt / OBSERVER_STEP - 1e-9)), 1)
     h = dt / steps
-    for _ in range(steps):
+    for k in range(1, steps + 1):
         rate = x[X_TERMINAL_PLANNED_RATE] + x[X_TERMINAL_SLIP_ERROR]
         predicted = x[X_TERMINAL_SLIP] + h * rate
         if rate < 0.0:  # a closing slip sticks at zero, it does not run through it
             predicted = max(predicted, min(x[X_TERMINAL_SLIP], 0.0))
-        error = measured_slip - predicted
+        error = slip_before + (k / steps) * (measured_slip - slip_before) - predicted
         x[X_TERMINAL_SLIP] = predicted + gain * h * error
         x[X_TERMINAL_SLIP_ERROR] += w * w * h * error
 
@@ -601,6 +603,7 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         x[X_OBS_ENGINE_SPEED] = engine_speed
         x[X_OBS_DRIVELINE_SPEED] = driveline_speed
         x[X_PREV_ENGINE_SPEED] = engine_speed
+        x[X_PREV_CLUTCH_SPEED] = clutch_speed
         x[X_PREV_DRIVELINE_SPEED] = driveline_speed
         x[X_OBS_ENGINE_DISTURBANCE] = 0.0
         x[X_OBS_DRIVELINE_DISTURBANCE] = 0.0
@@ -695,7 +698,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     if not observed:
         x[X_TERMINAL_OBSERVING] = 0.0
     elif x[X_TERMINAL_OBSERVING] > 0.5 and dt > 0.0:
-        _terminal_observer(c, x, engine_speed - clutch_speed, dt)
+        _terminal_observer(c, x, x[X_PREV_ENGINE_SPEED] - x[X_PREV_CLUTCH_SPEED],
+                           engine_speed - clutch_speed, dt)
     engine_torque_before = u[U_ENGINE_TORQUE]
     locked = _lock_up(c, x, x[X_TERMINAL_SLIP] if observed else x[X_LOCK_SLIP], True, dt,
                       enabled and not waiting)
@@ -748,6 +752,7 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         x[X_ENGINE_RATE] = (x[X_OBS_ENGINE_INPUT] - drag_gain * engine_est
                             - x[X_OBS_CLUTCH_INPUT] + engine_error) / je
     x[X_PREV_ENGINE_SPEED] = engine_speed
+    x[X_PREV_CLUTCH_SPEED] = clutch_speed
     x[X_PREV_DRIVELINE_SPEED] = driveline_speed
     deficit = _guard_deficit(c, x, engine_est, enabled)
     if waiting:
@@ -883,6 +888,7 @@ def control_rig(time, engine_speed, clutch_speed, wheel_speed, c, x, u):
         x[X_SLIP_REF] = engine_speed - clutch_speed
         x[X_SLIP_START] = engine_speed - clutch_speed
         x[X_PREV_ENGINE_SPEED] = engine_speed
+        x[X_PREV_CLUTCH_SPEED] = clutch_speed
         dt = 0.0
     else:
         dt = time - x[X_PREV_TIME]
