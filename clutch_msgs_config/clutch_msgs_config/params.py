@@ -346,7 +346,7 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "clutch is at its floor with the slip half closed): the clutch torque settles "
           "within one period of the first driveline mode and holds, the engine closes the "
           "slip on the measured disc slip (0: never)", "rad/s", min=0.0, max=1000.0),
-    _spec("observer.terminal_bandwidth", 12.0, OBSERVER_LAW + "bandwidth of the terminal "
+    _spec("observer.terminal_bandwidth", 8.0, OBSERVER_LAW + "bandwidth of the terminal "
           "phase's slip observer (the measured disc slip and the slip rate the plan misses); "
           "the engine then closes the slip towards -undershoot from the observed slip, and "
           "lock-up is judged on it (0: a PI on the blended rigid and low-passed disc slip "

@@ -22,7 +22,7 @@ clutch_controller:
       clutch_command_filter: 0.01  # s, each of two stages
       slip_filter: 0.02            # s
       terminal_slip: 5.0           # rad/s
-      terminal_bandwidth: 12.0     # rad/s
+      terminal_bandwidth: 8.0      # rad/s
       terminal_engine_filter: 0.05  # s
     slip_reference: {shape: smooth, gamma: 6.4, undershoot: 0.5, feedforward: true}
     engine_speed_reference: 100.0  # rad/s
