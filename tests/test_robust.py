@@ -254,9 +254,9 @@ def controller_lock_up(run) -> tuple[int, float]:
 
 def test_the_engine_torque_does_not_step_at_lock_up():
     # the locked driveline's law sees the load through the driveline observer, the slip
-    # phase's through the slip observer: their torques differ by ~1 N*m; the difference is
-    # carried over and fades. Largest step within 50 ms of lock-up: 0.08 N*m (the torque
-    # moves by ~0.01 N*m a step before it)
+    # phase's through the slip observer: their torques differ (2.2 N*m here, up to 6.8 at the
+    # corners); the difference is carried over and fades. Largest step within 50 ms of
+    # lock-up: 0.08 N*m (the torque moves by ~0.01 N*m a step before it)
     run = simulate("standard_launch")
     at, _ = controller_lock_up(run)
     steps = np.abs(np.diff(run.trace["engine_torque_cmd"][at - 50:at + 50]))
@@ -308,7 +308,32 @@ def test_the_slip_observer_restarts_from_the_measured_slip_after_a_law_switch():
         engine += dt * (te - b * engine - tcl) / je
         side += dt * (tcl - load) / j1
     assert law == "disturbance_observer"
-    assert ctl.state[0, X_TERMINAL_SLIP] == pytest.approx(engine - side, abs=0.3)
+    # (left where it was, it is 0.26 rad/s off here)
+    assert ctl.state[0, X_TERMINAL_SLIP] == pytest.approx(engine - side, abs=0.05)
+
+
+def test_a_slip_observer_switched_on_mid_phase_does_not_lock_on_its_stale_slip():
+    # observer.terminal_bandwidth 0 -> 8 rad/s live, 3 rad/s from lock-up, with lock_dwell 0:
+    # lock-up is judged on the slip the observer starts from, not on the slot's old value
+    ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0,
+                      "observer.terminal_bandwidth": 0.0, "lock_dwell": 0.0})
+    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
+    dt, engine, side, switched = 1e-3, 100.0, 0.0, None
+    for k in range(2000):
+        if switched is None and ctl.state[0, X_TERMINAL] > 0.5 and engine - side < 3.0:
+            switched = k
+            ctl.settings = dataclasses.replace(ctl.settings, observer_terminal_bandwidth=8.0)
+        cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
+        if switched is not None and k >= switched + 5:
+            break
+        te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
+        load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
+        engine += dt * (te - b * engine - tcl) / je
+        side += dt * (tcl - load) / j1
+    assert switched is not None
+    assert not ctl.locked[0]
+    # it starts on the 20 ms low-passed disc slip, which trails a closing slip (0.25 here)
+    assert ctl.state[0, X_TERMINAL_SLIP] == pytest.approx(engine - side, abs=0.5)
 
 
 def test_observers_estimate_constant_torque_errors_of_the_rigid_model():

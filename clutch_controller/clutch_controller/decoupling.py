@@ -55,8 +55,10 @@ Disturbance observer (``_observer_law``; the same decoupling on estimates):
   gamma_t undershoot whatever went before; d_e enters the engine torque low-passed
   (``observer.terminal_engine_filter``). Lock-up when the observed slip stays inside
   ``lock_slip_threshold`` for ``lock_dwell`` (nothing pulls a clutch that seems stuck open
-  meanwhile). The slip observer's model lets a closing slip stick at zero, so a stuck disc
-  reads zero slip and lock-up follows the sticking by the dwell. The engine torque does not
+  meanwhile). The slip observer's model lets a closing slip stick at zero (the prediction is
+  held there, the error estimate is not learnt meanwhile), so a stuck disc reads zero slip
+  and lock-up follows the sticking by the dwell. The observer starts, also mid-phase (a law
+  switch, retuning), on the low-passed disc slip and its rate. The engine torque does not
   step at lock-up (the step fades with ``ENGINE_STEP_FADE``); after lock-up the
   engine and car go on at the hold's acceleration, fading (``DRIVE_AWAY_FADE``). With
   ``observer.terminal_bandwidth`` 0 a PI on the blended rigid/disc slip against an
@@ -249,7 +251,7 @@ X_SLIP_PID = X_ENGINE_PID + N_PID_STATE    # pid state block of the slip loop
  X_TERMINAL_ENGINE_ERROR,   # N*m, d_e low-passed (the terminal phase's engine torque)
  X_ENGINE_STEP,             # N*m, the engine torque's step at lock-up (a change of law),
                             # carried over and fading
- X_TERMINAL_OBSERVING,      # flag: the slip observer ran at the last sample
+ X_TERMINAL_OBSERVING,      # flag: the slip observer has been started in this phase
  X_PREV_CLUTCH_SPEED,       # rad/s, measured disc speed of the last sample
  ) = range(X_SLIP_PID + N_PID_STATE, X_SLIP_PID + N_PID_STATE + 34)
 N_CONTROL_STATE = X_PREV_CLUTCH_SPEED + 1
@@ -550,11 +552,16 @@ def _terminal_observer(c, x, slip_before, measured_slip, dt):
     for k in range(1, steps + 1):
         rate = x[X_TERMINAL_PLANNED_RATE] + x[X_TERMINAL_SLIP_ERROR]
         predicted = x[X_TERMINAL_SLIP] + h * rate
-        if rate < 0.0:  # a closing slip sticks at zero, it does not run through it
-            predicted = max(predicted, min(x[X_TERMINAL_SLIP], 0.0))
+        # a closing slip sticks at zero, it does not run through it: the prediction is held
+        # at zero (or where it is below it), and the error estimate is not learnt then (the
+        # plan's closing rate cannot be met by a stuck disc)
+        held = rate < 0.0 and predicted < min(x[X_TERMINAL_SLIP], 0.0)
+        if held:
+            predicted = min(x[X_TERMINAL_SLIP], 0.0)
         error = slip_before + (k / steps) * (measured_slip - slip_before) - predicted
         x[X_TERMINAL_SLIP] = predicted + gain * h * error
-        x[X_TERMINAL_SLIP_ERROR] += w * w * h * error
+        if not held:
+            x[X_TERMINAL_SLIP_ERROR] += w * w * h * error
 
 
 @kernel
@@ -697,7 +704,10 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
                 and c[C_OBSERVER_TERMINAL_BANDWIDTH] > 0.0)
     if not observed:
         x[X_TERMINAL_OBSERVING] = 0.0
-    elif x[X_TERMINAL_OBSERVING] > 0.5 and dt > 0.0:
+    elif x[X_TERMINAL_OBSERVING] < 0.5:  # it starts mid-phase (a law switch, retuning)
+        _terminal_observer_start(x, slip_ref_slope)
+        x[X_TERMINAL_ENGINE_ERROR] = x[X_OBS_ENGINE_DISTURBANCE]
+    elif dt > 0.0:
         _terminal_observer(c, x, x[X_PREV_ENGINE_SPEED] - x[X_PREV_CLUTCH_SPEED],
                            engine_speed - clutch_speed, dt)
     engine_torque_before = u[U_ENGINE_TORQUE]
@@ -730,8 +740,6 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         # the slip closes towards -undershoot at gamma_t from where it *is* (not from where
         # a clock says it should be): the rate at which it reaches zero is gamma_t
         # undershoot whatever went before; the observer's error estimate is made up
-        if x[X_TERMINAL_OBSERVING] < 0.5:  # it starts mid-phase (a law switch, retuning)
-            _terminal_observer_start(x, slip_ref_slope)
         v2 = (-x[X_TERMINAL_GAMMA] * (x[X_TERMINAL_SLIP] + c[C_SLIP_UNDERSHOOT])
               - x[X_TERMINAL_SLIP_ERROR])
     if locked:
@@ -836,7 +844,7 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     # bumpless: the engine torque does not step at lock-up, where its law changes (the laws'
     # views of the load differ by a few N*m; a lock-up declared on a disc still slipping a
     # little must not grab it); the step fades
-    if starting:  # nothing to carry over at an engagement's first sample
+    if not dt > 0.0:  # nothing to carry over at an engagement's first sample
         x[X_ENGINE_STEP] = 0.0
     elif locked and not locked_before:
         x[X_ENGINE_STEP] = engine_torque_before - engine_torque
@@ -844,6 +852,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         x[X_ENGINE_STEP] *= math.exp(-dt / ENGINE_STEP_FADE) if dt > 0.0 else 1.0
     engine_torque = min(max(engine_torque + x[X_ENGINE_STEP], c[C_ENGINE_TORQUE_MIN]),
                         c[C_ENGINE_TORQUE_MAX])
+    if locked:  # the engine loop is told the acceleration the torque sent gives
+        v1_applied = (engine_torque - drag_eff - load_eff) / jt
     if terminal and abs(v1_applied - v1) > 1e-9:
         # the engine at a torque limit cannot close the slip alone: the clutch's hold
         # moves (time constant HOLD_ADAPT) by the torque that makes up the missing slip rate

@@ -302,8 +302,9 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("engine_drag_compensation", True, "add the model's engine friction b_e*omega_e "
           "to T_e"),
     _spec("lock_slip_threshold", 0.15, "|slip| below which the controller treats the clutch "
-          "as stuck (lock_dwell long: locked, then it clamps it)", "rad/s", min=1e-4,
-          max=50.0),
+          "as stuck (lock_dwell long: locked, then it clamps it); the disturbance_observer "
+          "law judges the low-passed disc slip, in its terminal phase the observed slip",
+          "rad/s", min=1e-4, max=50.0),
     _spec("lock_dwell", 0.1, "the slip must stay below lock_slip_threshold this long before "
           "the controller declares lock-up and clamps the clutch (0: at once)", "s",
           min=0.0, max=1.0),
@@ -339,13 +340,15 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("observer.slip_filter", 0.02, OBSERVER_LAW + "time constant of the low-pass on "
           "the disc slip (estimated engine speed minus measured disc speed): lock-up is judged "
           "on it outside the terminal phase, the terminal phase's slip observer starts from "
-          "it (with observer.terminal_bandwidth 0 the terminal phase closes it and lock-up is "
-          "judged on it there too)", "s", min=0.0, max=1.0),
+          "it (with observer.terminal_bandwidth 0 the terminal phase's PI closes a blend of it "
+          "and the rigid slip, and lock-up is judged on it there too)", "s", min=0.0,
+          max=1.0),
     _spec("observer.terminal_slip", 5.0, OBSERVER_LAW + "the terminal phase begins when the "
           "slip reference, or the measured disc slip 0.1 s ahead, is below this (or the "
           "clutch is at its floor with the slip half closed): the clutch torque settles "
           "within one period of the first driveline mode and holds, the engine closes the "
-          "slip on the measured disc slip (0: never)", "rad/s", min=0.0, max=1000.0),
+          "slip (on the observed disc slip, see observer.terminal_bandwidth; 0: never)",
+          "rad/s", min=0.0, max=1000.0),
     _spec("observer.terminal_bandwidth", 8.0, OBSERVER_LAW + "bandwidth of the terminal "
           "phase's slip observer (the measured disc slip and the slip rate the plan misses); "
           "the engine then closes the slip towards -undershoot from the observed slip, and "
