@@ -565,9 +565,11 @@ def _terminal_observer(c, x, slip_before, measured_slip, dt):
 
 
 @kernel
-def _terminal_observer_start(x, slope):
+def _terminal_observer_start(x, slope, engine_error):
     """Start the slip observer on the filtered disc slip, moving as it is measured to (the
-    plan: the reference's ``slope``, rad/s^2; the rest is the error)."""
+    plan: the reference's ``slope``, rad/s^2; the rest is the error), and the low-pass of the
+    engine's torque error (N*m) on its present value."""
+    x[X_TERMINAL_ENGINE_ERROR] = engine_error
     x[X_TERMINAL_SLIP] = x[X_LOCK_SLIP]
     x[X_TERMINAL_PLANNED_RATE] = slope
     x[X_TERMINAL_SLIP_ERROR] = x[X_LOCK_SLIP_RATE] - slope
@@ -705,8 +707,7 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     if not observed:
         x[X_TERMINAL_OBSERVING] = 0.0
     elif x[X_TERMINAL_OBSERVING] < 0.5:  # it starts mid-phase (a law switch, retuning)
-        _terminal_observer_start(x, slip_ref_slope)
-        x[X_TERMINAL_ENGINE_ERROR] = x[X_OBS_ENGINE_DISTURBANCE]
+        _terminal_observer_start(x, slip_ref_slope, x[X_OBS_ENGINE_DISTURBANCE])
     elif dt > 0.0:
         _terminal_observer(c, x, x[X_PREV_ENGINE_SPEED] - x[X_PREV_CLUTCH_SPEED],
                            engine_speed - clutch_speed, dt)
@@ -813,9 +814,8 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
                                                             1e-6), 0.1), c[C_GAMMA])
         limited = _terminal_torque(c, x)
         x[X_CAPACITY] = limited
-        x[X_TERMINAL_ENGINE_ERROR] = engine_error
         if c[C_OBSERVER_TERMINAL_BANDWIDTH] > 0.0:
-            _terminal_observer_start(x, slip_ref_slope)
+            _terminal_observer_start(x, slip_ref_slope, engine_error)
     # two low-pass stages: no step of the command reaches the light disc (J_c on the damper);
     # the terminal phase's torque is smooth by construction and goes out as it is
     if starting or not dt > 0.0 or (x[X_TERMINAL] > 0.5 and not locked):
@@ -842,14 +842,14 @@ def _observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         drag_eff = drag - x[X_TERMINAL_ENGINE_ERROR]
     engine_torque, v1_applied = _engine_torque(c, x, clutch_torque, load_eff, v1, drag_eff)
     # bumpless: the engine torque does not step at lock-up, where its law changes (the laws'
-    # views of the load differ by a few N*m; a lock-up declared on a disc still slipping a
-    # little must not grab it); the step fades
+    # views of the load differ, by 2-7 N*m in the box; a lock-up declared on a disc still
+    # slipping a little must not grab it); the step fades
     if not dt > 0.0:  # nothing to carry over at an engagement's first sample
         x[X_ENGINE_STEP] = 0.0
     elif locked and not locked_before:
         x[X_ENGINE_STEP] = engine_torque_before - engine_torque
     else:
-        x[X_ENGINE_STEP] *= math.exp(-dt / ENGINE_STEP_FADE) if dt > 0.0 else 1.0
+        x[X_ENGINE_STEP] *= math.exp(-dt / ENGINE_STEP_FADE)
     engine_torque = min(max(engine_torque + x[X_ENGINE_STEP], c[C_ENGINE_TORQUE_MIN]),
                         c[C_ENGINE_TORQUE_MAX])
     if locked:  # the engine loop is told the acceleration the torque sent gives
