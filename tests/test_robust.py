@@ -174,22 +174,30 @@ def test_clutch_robustness_writes_its_table_csv_and_figure(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ the observers
+def rigid_step(cmd, engine: float, side: float, engine_error: float = 0.0,
+               clutch_error: float = 0.0, dt: float = 1e-3) -> tuple[float, float]:
+    """One explicit 1 ms step of the rigid slipping model of SPEC §3 under ``cmd``, with
+    constant unknown torques (N*m) on the engine and the clutch side: the new engine and
+    clutch-side speeds (rad/s)."""
+    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
+    te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
+    load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
+    return (engine + dt * (te - b * engine - tcl + engine_error) / je,
+            side + dt * (tcl - load + clutch_error) / j1)
+
+
 def rigid_launch(ctl, engine_error: float, clutch_error: float, seconds: float):
     """The rigid slipping model of SPEC §3 (what the observers assume) with unknown constant
     torques on the engine and on the clutch side, closed with ``ctl``; the clutch-side speed
     is fed as the disc and the wheel speed (then the momentum speed is it). Returns the
     estimates (d_e, d_c) at every 1 ms step."""
-    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
     dt, engine, side = 1e-3, 100.0, 0.0
     estimates = []
     for k in range(int(round(seconds / dt))):
         cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
         estimates.append((ctl.commands[0, U_ENGINE_DISTURBANCE],
                           ctl.commands[0, U_CLUTCH_DISTURBANCE]))
-        te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
-        load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
-        engine += dt * (te - b * engine - tcl + engine_error) / je
-        side += dt * (tcl - load + clutch_error) / j1
+        engine, side = rigid_step(cmd, engine, side, engine_error, clutch_error)
     return np.array(estimates)
 
 
@@ -198,16 +206,13 @@ def rigid_slip_launch(engine_error: float, clutch_error: float, seconds: float =
     the default controller told there is no lag. Returns the controller, the slip (rad/s),
     the engine torque command (N*m), and the terminal and locked flags at every 1 ms step."""
     ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0})
-    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
     dt, engine, side = 1e-3, 100.0, 0.0
     rows = []
     for k in range(int(round(seconds / dt))):
         cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
-        te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
-        load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
-        engine += dt * (te - b * engine - tcl + engine_error) / je
-        side += dt * (tcl - load + clutch_error) / j1
-        rows.append((engine - side, te, ctl.state[0, X_TERMINAL], ctl.state[0, X_LOCKED]))
+        engine, side = rigid_step(cmd, engine, side, engine_error, clutch_error)
+        rows.append((engine - side, float(cmd.engine_torque[0]), ctl.state[0, X_TERMINAL],
+                     ctl.state[0, X_LOCKED]))
     return (ctl, *np.array(rows).T)
 
 
@@ -291,7 +296,6 @@ def test_the_slip_observer_restarts_from_the_measured_slip_after_a_law_switch():
     # the paper's law for 50 ms in the terminal phase, then the observer law again: its slip
     # observer starts afresh from the disc slip, not from where it was left
     ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0})
-    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
     dt, engine, side, law = 1e-3, 100.0, 0.0, None
     for k in range(2000):
         if law is None and ctl.state[0, X_TERMINAL] > 0.5 and engine - side < 4.0:
@@ -303,10 +307,7 @@ def test_the_slip_observer_restarts_from_the_measured_slip_after_a_law_switch():
         cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
         if law == "disturbance_observer" and k == switched + 52:  # 2 samples after it
             break
-        te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
-        load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
-        engine += dt * (te - b * engine - tcl) / je
-        side += dt * (tcl - load) / j1
+        engine, side = rigid_step(cmd, engine, side)
     assert law == "disturbance_observer"
     # (left where it was, it is 0.26 rad/s off here)
     assert ctl.state[0, X_TERMINAL_SLIP] == pytest.approx(engine - side, abs=0.05)
@@ -317,7 +318,6 @@ def test_a_slip_observer_switched_on_mid_phase_does_not_lock_on_its_stale_slip()
     # lock-up is judged on the slip the observer starts from, not on the slot's old value
     ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0,
                       "observer.terminal_bandwidth": 0.0, "lock_dwell": 0.0})
-    je, j1, b = VEHICLE.engine_inertia, VEHICLE.reflected_inertia, VEHICLE.engine_damping
     dt, engine, side, switched = 1e-3, 100.0, 0.0, None
     for k in range(2000):
         if switched is None and ctl.state[0, X_TERMINAL] > 0.5 and engine - side < 3.0:
@@ -326,10 +326,7 @@ def test_a_slip_observer_switched_on_mid_phase_does_not_lock_on_its_stale_slip()
         cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
         if switched is not None and k >= switched + 5:
             break
-        te, tcl = float(cmd.engine_torque[0]), float(cmd.clutch_torque[0])
-        load = float(VEHICLE.road_load_torque(side / VEHICLE.ratio)) / VEHICLE.ratio
-        engine += dt * (te - b * engine - tcl) / je
-        side += dt * (tcl - load) / j1
+        engine, side = rigid_step(cmd, engine, side)
     assert switched is not None
     assert not ctl.locked[0]
     # it starts on the 20 ms low-passed disc slip, which trails a closing slip (0.25 here)
