@@ -29,7 +29,12 @@ GAIN_DEFAULT = node_params("clutch_controller")["slip_pid.p"]
 
 
 class FoxgloveClient:
-    """The client side of the Foxglove WebSocket protocol, on the `websockets` library."""
+    """The client side of the Foxglove WebSocket protocol, on the `websockets` library.
+
+    foxglove-sdk (0.30.3, and its main branch in 2026-08) queues a channel's advertisement
+    before it enters the client's channel map, so a subscription sent back at once can be
+    refused with "Unknown channel ID" (seen once in a fresh-clone CI run on 2 loaded cores).
+    Such a subscription is sent again, as a robust client would."""
 
     def __init__(self, url: str) -> None:
         from websockets.sync.client import connect
@@ -42,6 +47,13 @@ class FoxgloveClient:
         self.json: list[dict] = []
         self.data: list[tuple[int, int, bytes]] = []
         self.times: list[int] = []
+        self.pending: dict[int, dict] = {}   # channel id -> subscription not yet served
+        self.retries = 0
+
+    def subscribe(self, *subscriptions: dict) -> None:
+        """Subscribe ({"id": ..., "channelId": ...}), again if the server did not know it."""
+        self.pending.update({s["channelId"]: s for s in subscriptions})
+        self.send(op="subscribe", subscriptions=list(subscriptions))
 
     def receive(self, until: Callable[[], bool], timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -54,11 +66,17 @@ class FoxgloveClient:
                 if frame[0] == MESSAGE_DATA:
                     _, sub, log_time = struct.unpack_from("<BIQ", frame)
                     self.data.append((sub, log_time, frame[13:]))
+                    self.pending = {c: s for c, s in self.pending.items() if s["id"] != sub}
                 elif frame[0] == TIME:
                     self.times.append(struct.unpack_from("<Q", frame, 1)[0])
                 continue
             message = json.loads(frame)
             self.json.append(message)
+            unknown = re.fullmatch(r"Unknown channel ID: (\d+)", message.get("message", ""))
+            if message["op"] == "status" and unknown and int(unknown[1]) in self.pending:
+                self.retries += 1
+                time.sleep(0.05)
+                self.send(op="subscribe", subscriptions=[self.pending[int(unknown[1])]])
             if message["op"] == "advertise":
                 self.channels.update({c["topic"]: c for c in message["channels"]})
         return until()
@@ -169,8 +187,7 @@ def test_engine_speed_and_state_arrive_as_the_plant_publishes_them(rig, client):
     try:
         engine_id = client.channels[itf.SIGNAL_TOPICS["engine_speed"]]["id"]
         state_id = client.channels[itf.STATE_TOPIC]["id"]
-        client.send(op="subscribe", subscriptions=[{"id": 1, "channelId": engine_id},
-                                                   {"id": 2, "channelId": state_id}])
+        client.subscribe({"id": 1, "channelId": engine_id}, {"id": 2, "channelId": state_id})
         assert client.receive(lambda: sum(d[0] == 1 for d in client.data) >= 30, 30)
         client.send(op="unsubscribe", subscriptionIds=[1, 2])
         time.sleep(0.3)  # the probe catches up with the last samples
@@ -312,8 +329,7 @@ def test_under_sim_time_messages_carry_the_plants_clock(procs):
         assert client.receive(lambda: itf.STATE_TOPIC in client.channels, 30), (
             sorted(client.channels), procs.log("bridge"))
         assert "time" in client.op("serverInfo")[0]["capabilities"]
-        client.send(op="subscribe", subscriptions=[
-            {"id": 1, "channelId": client.channels[itf.STATE_TOPIC]["id"]}])
+        client.subscribe({"id": 1, "channelId": client.channels[itf.STATE_TOPIC]["id"]})
         assert client.receive(lambda: len(client.data) >= 200 and len(client.times) >= 5,
                               30), (len(client.data), client.times[-3:], procs.log("plant"),
                                     procs.log("controller"), procs.log("bridge"))
