@@ -557,3 +557,21 @@ def test_a_late_sample_does_not_upset_the_observers():
         plant.step(cmd.engine_torque, cmd.clutch_torque)
     assert abs(estimate - before) < 3.0, (before, estimate)  # one 60 ms step: 18.6 N m off
     assert abs(ctl.capacity[0] - cmd.clutch_torque[0]) < 10.0
+
+
+TOLD_LAGS = {"observer.engine_lag": 0.05, "observer.clutch_lag": 0.02}  # realistic's own
+
+
+@pytest.mark.parametrize(("scenario", "told", "t_lock", "lurch", "engine_min"), [
+    ("realistic", {}, 1.595, 26.79, 98.94),
+    ("realistic", TOLD_LAGS, 1.784, 3.509, 95.76),
+    ("hill_start", {}, 1.619, 5.674, 97.04),
+])
+def test_the_stribeck_scenarios_lock_as_documented(scenario, told, t_lock, lurch, engine_min):
+    # docs/robustness.md, "Outside the box": not solved (lurch over the bound, 2.87 rad/s^2),
+    # and the realistic launch with the controller told the scenario's actuator lags
+    m = simulate(scenario, controller_overrides=told).metrics
+    assert m.locked and not m.stalled
+    assert m.lurch > m.lurch_bound
+    assert (m.t_lock, m.lurch, m.engine_speed_min) == pytest.approx(
+        (t_lock, lurch, engine_min), rel=2e-3)
