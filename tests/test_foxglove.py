@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import re
 import struct
@@ -212,10 +213,19 @@ def test_engine_speed_and_state_arrive_as_the_plant_publishes_them(rig, client):
 
 
 def test_getting_parameters_reads_both_nodes(client):
-    client.send(op="getParameters", parameterNames=[], id="all")
-    assert client.receive(lambda: client.op("parameterValues", id="all"), 15)
-    values = {p["name"]: p["value"] for p in client.op("parameterValues", id="all")[0][
-        "parameters"]}
+    # the bridge reads each node's parameters once it sees the node's services (it looks
+    # every second): ask until both nodes are in the answer
+    values: dict = {}
+    for attempt in itertools.count():
+        asked = f"all-{attempt}"
+        client.send(op="getParameters", parameterNames=[], id=asked)
+        assert client.receive(lambda a=asked: client.op("parameterValues", id=a), 15), \
+            client.json
+        values = {p["name"]: p["value"] for p in client.op("parameterValues", id=asked)[0][
+            "parameters"]}
+        if {GAIN, "/clutch_plant.vehicle.gear"} <= set(values) or attempt == 100:
+            break
+        time.sleep(0.3)
     assert values[GAIN] == pytest.approx(GAIN_DEFAULT)
     assert values["/clutch_plant.vehicle.gear"] == 1
     assert values["/clutch_plant.time_mode"] == "realtime"
