@@ -355,3 +355,40 @@ def test_under_sim_time_messages_carry_the_plants_clock(procs):
     period = 1e-3
     assert min(lags) >= -period - 1e-9 and max(lags) < 1.0, (min(lags), max(lags))
     assert client.times == sorted(client.times) and client.times[-1] < 3600e9  # sim, not wall
+
+
+def test_a_gain_set_before_the_bridge_read_the_node_leaves_it_read_in_full(procs):
+    """A value set through the bridge before it has read the node (it reads a node at its
+    next look at the graph, up to a second after the node appears): the node is still read
+    in full afterwards (a cache of the one value set once stayed so)."""
+    procs.start("bridge", "clutch_foxglove", "foxglove_node", "--ros-args", "-p", "port:=0")
+    assert _poll(lambda: "serving ws://" in procs.log("bridge"), 60), procs.log("bridge")
+    client = FoxgloveClient(re.search(r"serving (ws://[\d.]+:\d+)", procs.log("bridge"))[1])
+    try:
+        procs.start("controller", "clutch_controller", "controller_node")
+        assert _poll(lambda: "controller up" in procs.log("controller"), 60)
+        for attempt in range(200):  # until the bridge sees the node's set_parameters
+            asked = f"set-{attempt}"
+            client.send(op="setParameters", id=asked,
+                        parameters=[{"name": GAIN, "value": 2.5, "type": "float64"}])
+            assert client.receive(lambda a=asked: client.op("parameterValues", id=a), 15)
+            if client.op("parameterValues", id=asked)[0]["parameters"]:
+                break
+            time.sleep(0.05)
+        assert client.op("parameterValues", id=asked)[0]["parameters"] == [
+            {"name": GAIN, "value": 2.5, "type": "float64"}]
+        names: set[str] = set()
+        for attempt in range(50):
+            client.send(op="getParameters", parameterNames=[], id=f"get-{attempt}")
+            assert client.receive(
+                lambda a=attempt: client.op("parameterValues", id=f"get-{a}"), 15)
+            names = {p["name"] for p in client.op("parameterValues", id=f"get-{attempt}")[0][
+                "parameters"]}
+            if len(names) > 1:
+                break
+            time.sleep(0.2)
+        prefix = f"/{itf.CONTROLLER_NODE}."
+        assert {p.removeprefix(prefix) for p in names} >= set(
+            node_params("clutch_controller")), sorted(names)
+    finally:
+        client.close()

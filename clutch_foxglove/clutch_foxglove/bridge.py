@@ -334,7 +334,7 @@ class FoxgloveBridge(Node):
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        answered = []
+        answered, unread = [], []
         for parameter in parameters:
             name = parameter.name
             try:
@@ -358,7 +358,11 @@ class FoxgloveBridge(Node):
                 result = future.result().results[0]
                 if result.successful:
                     with self.lock:
-                        self.cache.setdefault(node, {})[param] = _native(value)
+                        known = self.cache.get(node)
+                        if known is not None:
+                            known[param] = _native(value)
+                    if known is None:  # not read yet: a cache of one would stay partial
+                        unread += self._as_foxglove(node, {param: _native(value)})
                 else:
                     raise ValueError(result.reason or "refused")
             except (ValueError, TypeError) as exc:
@@ -367,7 +371,7 @@ class FoxgloveBridge(Node):
                 self.server.publish_status(f"{name} = {parameter.get_value()!r} refused: {exc}",
                                            foxglove.StatusLevel.Error)
             answered.append(name)
-        return self.parameters(answered)
+        return self.parameters(answered) + unread
 
     def close(self) -> None:
         self.server.stop()
