@@ -392,3 +392,122 @@ def test_a_gain_set_before_the_bridge_read_the_node_leaves_it_read_in_full(procs
             node_params("clutch_controller")), sorted(names)
     finally:
         client.close()
+
+
+def test_an_integer_for_a_double_stays_a_double(rig, client):
+    # `ros2 param set ... 3` (no type hint): the node takes it as 3.0, and so does the bridge
+    _, _, probe = rig
+    try:
+        client.send(op="setParameters", id="set-int",
+                    parameters=[{"name": GAIN, "value": 3}])
+        assert client.receive(lambda: client.op("parameterValues", id="set-int"), 15)
+        assert client.op("parameterValues", id="set-int")[0]["parameters"] == [
+            {"name": GAIN, "value": 3.0, "type": "float64"}]
+        assert _get_parameter(probe, itf.CONTROLLER_NODE, "slip_pid.p") == 3.0
+        client.send(op="getParameters", parameterNames=[GAIN], id="get-int")
+        assert client.receive(lambda: client.op("parameterValues", id="get-int"), 15)
+        assert client.op("parameterValues", id="get-int")[0]["parameters"][0]["type"] == \
+            "float64"
+    finally:
+        _set_parameter(probe, itf.CONTROLLER_NODE, "slip_pid.p", GAIN_DEFAULT)
+
+
+def _bridge_alone(procs) -> str:
+    procs.start("bridge", "clutch_foxglove", "foxglove_node", "--ros-args", "-p", "port:=0")
+    assert _poll(lambda: "serving ws://" in procs.log("bridge"), 60), procs.log("bridge")
+    return re.search(r"serving (ws://[\d.]+:\d+)", procs.log("bridge"))[1]
+
+
+def _publish_and_receive(probe, client, publisher, messages, subscription: int) -> list:
+    for message in messages:
+        publisher.publish(message)
+        client.receive(lambda: False, 0.05)
+    return [p for s, _, p in client.data if s == subscription]
+
+
+def _without(probe, topic: str) -> bool:
+    return probe.spin_until(
+        lambda: topic not in dict(probe.node.get_topic_names_and_types()), 20)
+
+
+def test_a_topic_back_with_another_type_gets_a_channel_of_that_type(procs):
+    from std_msgs.msg import Float64, String
+
+    topic = "/clutch_rig/retyped"
+    url = _bridge_alone(procs)
+    probe = ProbeNode(procs.domain, "foxglove_probe")
+    try:
+        publisher = probe.node.create_publisher(Float64, topic, 10)
+        first = FoxgloveClient(url)
+        assert first.receive(lambda: topic in first.channels, 30)
+        assert first.channels[topic]["schemaName"] == "std_msgs/msg/Float64"
+        probe.node.destroy_publisher(publisher)
+        assert _without(probe, topic)
+        publisher = probe.node.create_publisher(String, topic, 10)
+        assert first.receive(lambda: first.op("unadvertise"), 30)  # the Float64 channel goes
+        assert first.receive(lambda: first.channels[topic]["schemaName"] ==
+                             "std_msgs/msg/String", 30), first.channels[topic]
+        first.close()
+        second = FoxgloveClient(url)
+        assert second.receive(lambda: topic in second.channels, 30)
+        assert [c["schemaName"] for m in second.op("advertise") for c in m["channels"]
+                if c["topic"] == topic] == ["std_msgs/msg/String"]
+        second.subscribe({"id": 7, "channelId": second.channels[topic]["id"]})
+        second.receive(lambda: False, 1.0)
+        got = _publish_and_receive(probe, second, publisher,
+                                   [String(data=f"hello {i}") for i in range(40)], 7)
+        second.close()
+        assert got and typestore().deserialize_cdr(got[-1], "std_msgs/msg/String").data \
+            .startswith("hello")
+    finally:
+        probe.close()
+
+
+def test_a_channel_watched_while_its_publisher_was_away_flows_when_it_is_back(procs):
+    from std_msgs.msg import Float64
+
+    topic = "/clutch_rig/restarted"
+    url = _bridge_alone(procs)
+    probe = ProbeNode(procs.domain, "foxglove_probe")
+    client = FoxgloveClient(url)
+    try:
+        publisher = probe.node.create_publisher(Float64, topic, 10)
+        assert client.receive(lambda: topic in client.channels, 30)
+        probe.node.destroy_publisher(publisher)  # the publishing node stops ...
+        assert _without(probe, topic)
+        client.subscribe({"id": 3, "channelId": client.channels[topic]["id"]})  # a panel
+        client.receive(lambda: False, 1.5)
+        publisher = probe.node.create_publisher(Float64, topic, 10)  # ... and comes back
+        probe.spin_for(3.0)
+        got = _publish_and_receive(probe, client, publisher,
+                                   [Float64(data=float(i)) for i in range(100)], 3)
+        assert got, (client.op("status"), procs.log("bridge"))
+    finally:
+        client.close()
+        probe.close()
+
+
+def test_a_best_effort_publisher_that_comes_after_the_subscription_is_heard(procs):
+    # a topic with only a subscriber when the client subscribes (a command topic before its
+    # publisher starts): the bridge subscribes once there is a publisher, with its QoS
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    topic = "/clutch_rig/sensor"
+    url = _bridge_alone(procs)
+    probe = ProbeNode(procs.domain, "foxglove_probe")
+    client = FoxgloveClient(url)
+    try:
+        probe.node.create_subscription(Float64, topic, lambda m: None, 10)
+        assert client.receive(lambda: topic in client.channels, 30)
+        client.subscribe({"id": 4, "channelId": client.channels[topic]["id"]})
+        client.receive(lambda: False, 1.0)
+        publisher = probe.node.create_publisher(
+            Float64, topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        probe.spin_for(3.0)
+        got = _publish_and_receive(probe, client, publisher,
+                                   [Float64(data=float(i)) for i in range(100)], 4)
+        assert got
+    finally:
+        client.close()
+        probe.close()

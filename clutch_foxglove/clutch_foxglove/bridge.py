@@ -73,8 +73,8 @@ def _native(value: Any) -> Any:
 def _to_ros_value(parameter) -> Any:
     """The value a Foxglove client sent, typed as it asked (a float64 hint makes 2 -> 2.0).
 
-    Without a hint the JSON type stands, so an integer for a double is refused by the node,
-    exactly as ``ros2 param set node name 2`` is.
+    Without a hint the JSON type stands, as ``ros2 param set node name 2`` sends it (the
+    rig's nodes take an integer for a double as that double).
     """
     import foxglove
 
@@ -98,10 +98,10 @@ class _Listener:
         self.bridge = bridge
 
     def on_subscribe(self, client, channel) -> None:
-        self.bridge.requests.put(("subscribe", channel.topic))
+        self.bridge.requests.put(("subscribe", channel.topic, channel.id))
 
     def on_unsubscribe(self, client, channel) -> None:
-        self.bridge.requests.put(("unsubscribe", channel.topic))
+        self.bridge.requests.put(("unsubscribe", channel.topic, channel.id))
 
     def on_get_parameters(self, client, param_names: list[str], request_id=None) -> list:
         return self.bridge.parameters(param_names)
@@ -124,13 +124,14 @@ class FoxgloveBridge(Node):
         self.targets = ["/" + n.strip().lstrip("/") for n in values["nodes"].split(",")
                         if n.strip()]
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
-        self.requests: queue.Queue[tuple[str, str]] = queue.Queue()
+        self.requests: queue.Queue[tuple[str, str, int]] = queue.Queue()
         self.lock = threading.Lock()
         self.cache: dict[str, dict[str, Any]] = {}         # node -> {parameter: value}
         # node -> GIDs of its /parameter_events writers: new ones mean a restarted node
         self.endpoints: dict[str, frozenset[tuple[int, ...]]] = {}
         self.loading: dict[str, float] = {}                # node -> monotonic start of a read
         self.channels: dict[str, Any] = {}                 # topic -> foxglove.Channel
+        self.types: dict[str, str] = {}                    # topic -> its channel's type
         self.watchers: dict[str, int] = {}                 # topic -> subscribed clients
         self.subscriptions_by_topic: dict[str, Any] = {}
         self.param_clients: dict[tuple[str, str], Any] = {}
@@ -160,8 +161,24 @@ class FoxgloveBridge(Node):
     # ------------------------------------------------------------------ topics
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic not in self.channels and types and served(topic, self.patterns):
+            if not types or not served(topic, self.patterns):
+                continue
+            if topic in self.channels and self.types.get(topic) != types[0]:
+                # back with another type: the old channel goes (the SDK unadvertises it and
+                # drops its clients' subscriptions), a channel of the new type comes
+                old = self.channels.pop(topic)
+                if old is not None:
+                    old.close()
+                if topic in self.subscriptions_by_topic:
+                    self.destroy_subscription(self.subscriptions_by_topic.pop(topic))
+                self.watchers.pop(topic, None)
+            if topic not in self.channels:
+                self.types[topic] = types[0]
                 self._advertise(topic, types[0])
+        # watched while it had no publisher (a node restarting): subscribe once it has one
+        for topic, count in list(self.watchers.items()):
+            if count > 0 and topic not in self.subscriptions_by_topic:
+                self._subscribe(topic)
         present = {_full_name(name, ns) for name, ns in self.get_node_names_and_namespaces()}
         writers: dict[str, set[tuple[int, ...]]] = {}
         for info in self.get_publishers_info_by_topic(itf.PARAMETER_EVENTS_TOPIC):
@@ -200,9 +217,12 @@ class FoxgloveBridge(Node):
     def _handle_requests(self) -> None:
         while True:
             try:
-                verb, topic = self.requests.get_nowait()
+                verb, topic, channel_id = self.requests.get_nowait()
             except queue.Empty:
                 return
+            channel = self.channels.get(topic)
+            if channel is None or channel.id() != channel_id:
+                continue  # a channel closed since (its topic came back with another type)
             count = self.watchers.get(topic, 0) + (1 if verb == "subscribe" else -1)
             self.watchers[topic] = max(0, count)
             if count > 0 and topic not in self.subscriptions_by_topic:
@@ -215,10 +235,11 @@ class FoxgloveBridge(Node):
 
         channel = self.channels.get(topic)
         types = dict(self.get_topic_names_and_types()).get(topic)
-        if channel is None or not types:
+        publishers = self.get_publishers_info_by_topic(topic)
+        # no publisher yet: wait for one (its QoS decides; _discover comes back every second)
+        if channel is None or not types or not publishers:
             return
         # a best-effort publisher (/clock) only reaches a best-effort subscription
-        publishers = self.get_publishers_info_by_topic(topic)
         best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
                           for p in publishers)
         qos = QoSProfile(depth=itf.CONTROL_QOS.depth, reliability=(
@@ -359,8 +380,10 @@ class FoxgloveBridge(Node):
                 if result.successful:
                     with self.lock:
                         known = self.cache.get(node)
-                        if known is not None:
-                            known[param] = _native(value)
+                        if known is not None:  # an integer taken for a double is a double
+                            as_double = isinstance(known.get(param), float) and isinstance(
+                                value, int) and not isinstance(value, bool)
+                            known[param] = float(value) if as_double else _native(value)
                     if known is None:  # not read yet: a cache of one would stay partial
                         unread += self._as_foxglove(node, {param: _native(value)})
                 else:
