@@ -511,3 +511,38 @@ def test_a_best_effort_publisher_that_comes_after_the_subscription_is_heard(proc
     finally:
         client.close()
         probe.close()
+
+
+def test_a_set_to_a_node_that_does_not_answer_is_refused_after_a_second(procs):
+    # a hung controller (SIGSTOP): the bridge waits SET_TIMEOUT, not the read's 5 s (its
+    # waiting thread also carries the client's data), and says what it knows
+    import signal
+
+    from clutch_foxglove.bridge import SET_TIMEOUT
+
+    procs.start("controller", "clutch_controller", "controller_node")
+    url = _bridge_alone(procs)
+    assert _poll(lambda: "controller up" in procs.log("controller"), 60)
+    client = FoxgloveClient(url)
+    controller = procs.started["controller"]
+    try:
+        asked = "ready"
+        for attempt in range(200):  # until the bridge has the node's set service
+            asked = f"ready-{attempt}"
+            client.send(op="setParameters", id=asked,
+                        parameters=[{"name": GAIN, "value": 2.0, "type": "float64"}])
+            assert client.receive(lambda a=asked: client.op("parameterValues", id=a), 15)
+            if client.op("parameterValues", id=asked)[0]["parameters"]:
+                break
+            time.sleep(0.05)
+        assert client.op("parameterValues", id=asked)[0]["parameters"]
+        errors_before = len(client.op("status"))
+        controller.send_signal(signal.SIGSTOP)
+        client.send(op="setParameters", id="hung",
+                    parameters=[{"name": GAIN, "value": 3.0, "type": "float64"}])
+        assert client.receive(lambda: client.op("parameterValues", id="hung"), 15)
+        errors = [m["message"] for m in client.op("status")[errors_before:]]
+        assert any(f"did not answer within {SET_TIMEOUT:g} s" in e for e in errors), errors
+    finally:
+        controller.send_signal(signal.SIGCONT)
+        client.close()

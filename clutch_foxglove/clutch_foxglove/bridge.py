@@ -36,6 +36,9 @@ from clutch_msgs_config.ros_params import declare_schema, node_main
 NODE_NAME = "clutch_foxglove"
 SERVER_NAME = "clutch_rig"
 SERVICE_TIMEOUT = 5.0      # s to wait for a node's parameter service
+# s a set waits for the node's answer: the SDK's thread waiting here also sends that client's
+# data, and a busy machine has two of them for every client (a hung node would stall them)
+SET_TIMEOUT = 1.0
 DISCOVERY_PERIOD = 1.0     # s between looks at the ROS graph (topics, nodes)
 REQUEST_PERIOD = 0.02      # s between handling the server's (un)subscribe requests
 TIME_PERIOD = 0.05         # s between time messages under sim time
@@ -371,11 +374,12 @@ class FoxgloveBridge(Node):
                 if not client.service_is_ready():
                     raise ValueError(f"{node} has no set_parameters service (not running?)")
                 future = client.call_async(SetParameters.Request(parameters=[message]))
-                deadline = wall.monotonic() + SERVICE_TIMEOUT
+                deadline = wall.monotonic() + SET_TIMEOUT
                 while not future.done() and wall.monotonic() < deadline:
                     wall.sleep(0.001)
                 if not future.done() or future.result() is None:
-                    raise ValueError(f"{node}/set_parameters did not answer")
+                    raise ValueError(f"{node}/set_parameters did not answer within "
+                                     f"{SET_TIMEOUT:g} s (it may still take the value)")
                 result = future.result().results[0]
                 if result.successful:
                     with self.lock:
