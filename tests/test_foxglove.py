@@ -546,3 +546,33 @@ def test_a_set_to_a_node_that_does_not_answer_is_refused_after_a_second(procs):
     finally:
         controller.send_signal(signal.SIGCONT)
         client.close()
+
+
+def test_parameters_of_one_node_set_together_are_checked_together(rig, client):
+    # a lower and an upper clamp moved past each other in one request: set one by one the
+    # first would be refused against the other's old value
+    _, _, probe = rig
+    low, high = "slip_pid.i_clamp_min", "slip_pid.i_clamp_max"
+    defaults = node_params("clutch_controller")
+    new_low, new_high = defaults[high] + 100.0, defaults[high] + 200.0
+    node = f"/{itf.CONTROLLER_NODE}."
+    try:
+        client.send(op="setParameters", id="both", parameters=[
+            {"name": node + low, "value": new_low, "type": "float64"},
+            {"name": node + high, "value": new_high, "type": "float64"}])
+        assert client.receive(lambda: client.op("parameterValues", id="both"), 15)
+        assert not client.op("status"), client.op("status")
+        assert _get_parameter(probe, itf.CONTROLLER_NODE, low) == new_low
+        assert _get_parameter(probe, itf.CONTROLLER_NODE, high) == new_high
+        # together inconsistent: neither is taken, each is refused with the node's reason
+        client.send(op="setParameters", id="crossed", parameters=[
+            {"name": node + low, "value": new_high + 50.0, "type": "float64"},
+            {"name": node + high, "value": new_high + 10.0, "type": "float64"}])
+        assert client.receive(lambda: client.op("parameterValues", id="crossed"), 15)
+        assert client.receive(lambda: len(client.op("status")) >= 2, 5), client.op("status")
+        assert all("must be below" in m["message"] for m in client.op("status"))
+        assert _get_parameter(probe, itf.CONTROLLER_NODE, low) == new_low
+        assert _get_parameter(probe, itf.CONTROLLER_NODE, high) == new_high
+    finally:
+        _set_parameter(probe, itf.CONTROLLER_NODE, low, defaults[low])
+        _set_parameter(probe, itf.CONTROLLER_NODE, high, defaults[high])

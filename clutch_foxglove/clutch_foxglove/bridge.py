@@ -267,10 +267,11 @@ class FoxgloveBridge(Node):
         from rcl_interfaces import srv
 
         for node in self.targets:
-            for kind, service in (("list", srv.ListParameters), ("get", srv.GetParameters),
-                                  ("set", srv.SetParameters)):
-                self.param_clients[(node, kind)] = self.create_client(
-                    service, f"{node}/{kind}_parameters")
+            for kind, service in (("list_parameters", srv.ListParameters),
+                                  ("get_parameters", srv.GetParameters),
+                                  ("set_parameters", srv.SetParameters),
+                                  ("set_parameters_atomically", srv.SetParametersAtomically)):
+                self.param_clients[(node, kind)] = self.create_client(service, f"{node}/{kind}")
 
     def _client(self, node: str, kind: str):
         return self.param_clients[(node, kind)]
@@ -279,7 +280,7 @@ class FoxgloveBridge(Node):
         """Read every parameter of ``node`` (asynchronously, on the executor)."""
         from rcl_interfaces.srv import GetParameters, ListParameters
 
-        lister = self._client(node, "list")
+        lister = self._client(node, "list_parameters")
         if not lister.service_is_ready():
             return
         self.loading[node] = wall.monotonic()
@@ -291,7 +292,7 @@ class FoxgloveBridge(Node):
                 return
             names = sorted(result.result.names)
             request = GetParameters.Request(names=names)
-            self._client(node, "get").call_async(request).add_done_callback(
+            self._client(node, "get_parameters").call_async(request).add_done_callback(
                 lambda f: got_values(names, f))
 
         def got_values(names: list[str], future) -> None:
@@ -353,14 +354,15 @@ class FoxgloveBridge(Node):
         return out
 
     def set_parameters(self, parameters: list) -> list:
-        """Set each parameter through its node's service; returns the values now in force."""
-        import foxglove
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-
-        answered, unread = [], []
+        """Set the parameters through their nodes' services, those of one node together
+        (``set_parameters_atomically`` when several: all or none, checked together, so a
+        lower and an upper clamp can move past each other); returns the values now in force."""
+        answered: list[str] = []
+        unread: list = []
+        by_node: dict[str, list[tuple[str, str, Any, Any]]] = {}
         for parameter in parameters:
-            name = parameter.name
+            name, raw = parameter.name, parameter.get_value()
+            answered.append(name)
             try:
                 node, param = split_name(name)
                 if node not in self.targets:
@@ -369,36 +371,63 @@ class FoxgloveBridge(Node):
                 value = _to_ros_value(parameter)
                 if value is None:
                     raise ValueError("unsetting a parameter is not supported")
-                message = Parameter(param, value=value).to_parameter_msg()
-                client = self._client(node, "set")
-                if not client.service_is_ready():
-                    raise ValueError(f"{node} has no set_parameters service (not running?)")
-                future = client.call_async(SetParameters.Request(parameters=[message]))
-                deadline = wall.monotonic() + SET_TIMEOUT
-                while not future.done() and wall.monotonic() < deadline:
-                    wall.sleep(0.001)
-                if not future.done() or future.result() is None:
-                    raise ValueError(f"{node}/set_parameters did not answer within "
-                                     f"{SET_TIMEOUT:g} s (it may still take the value)")
-                result = future.result().results[0]
-                if result.successful:
-                    with self.lock:
-                        known = self.cache.get(node)
-                        if known is not None:  # an integer taken for a double is a double
-                            as_double = isinstance(known.get(param), float) and isinstance(
-                                value, int) and not isinstance(value, bool)
-                            known[param] = float(value) if as_double else _native(value)
-                    if known is None:  # not read yet: a cache of one would stay partial
-                        unread += self._as_foxglove(node, {param: _native(value)})
-                else:
-                    raise ValueError(result.reason or "refused")
             except (ValueError, TypeError) as exc:
-                self.get_logger().warning(f"set {name} = {parameter.get_value()!r} refused: "
-                                          f"{exc}")
-                self.server.publish_status(f"{name} = {parameter.get_value()!r} refused: {exc}",
-                                           foxglove.StatusLevel.Error)
-            answered.append(name)
+                self._refused(name, raw, exc)
+                continue
+            by_node.setdefault(node, []).append((name, param, value, raw))
+        for node, items in by_node.items():
+            try:
+                outcome = self._call_set(node, [(param, value) for _, param, value, _ in items])
+            except (ValueError, TypeError) as exc:
+                for name, _, _, raw in items:
+                    self._refused(name, raw, exc)
+                continue
+            for (name, param, value, raw), (successful, reason) in zip(items, outcome,
+                                                                      strict=True):
+                if not successful:
+                    self._refused(name, raw, ValueError(reason or "refused"))
+                    continue
+                with self.lock:
+                    known = self.cache.get(node)
+                    if known is not None:  # an integer taken for a double is a double
+                        as_double = isinstance(known.get(param), float) and isinstance(
+                            value, int) and not isinstance(value, bool)
+                        known[param] = float(value) if as_double else _native(value)
+                if known is None:  # not read yet: a cache of one would stay partial
+                    unread += self._as_foxglove(node, {param: _native(value)})
         return self.parameters(answered) + unread
+
+    def _call_set(self, node: str, values: list[tuple[str, Any]]) -> list[tuple[bool, str]]:
+        """(successful, reason) of each of ``values`` set on ``node``, waiting SET_TIMEOUT."""
+        from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+        from rclpy.parameter import Parameter
+
+        messages = [Parameter(param, value=value).to_parameter_msg() for param, value in values]
+        atomic = len(messages) > 1
+        kind = "set_parameters_atomically" if atomic else "set_parameters"
+        client = self._client(node, kind)
+        if not client.service_is_ready():
+            raise ValueError(f"{node} has no {kind} service (not running?)")
+        request = (SetParametersAtomically if atomic else SetParameters).Request(
+            parameters=messages)
+        future = client.call_async(request)
+        deadline = wall.monotonic() + SET_TIMEOUT
+        while not future.done() and wall.monotonic() < deadline:
+            wall.sleep(0.001)
+        if not future.done() or future.result() is None:
+            raise ValueError(f"{node}/{kind} did not answer within "
+                             f"{SET_TIMEOUT:g} s (it may still take the value)")
+        if atomic:
+            result = future.result().result
+            return [(result.successful, result.reason)] * len(values)
+        return [(r.successful, r.reason) for r in future.result().results]
+
+    def _refused(self, name: str, value: Any, exc: Exception) -> None:
+        import foxglove
+
+        self.get_logger().warning(f"set {name} = {value!r} refused: {exc}")
+        self.server.publish_status(f"{name} = {value!r} refused: {exc}",
+                                   foxglove.StatusLevel.Error)
 
     def close(self) -> None:
         self.server.stop()
