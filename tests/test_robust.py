@@ -393,11 +393,14 @@ def test_observer_settings_change_at_the_next_sample():
                                                         abs=1e-6)
 
 
-def test_a_non_finite_sample_is_refused_without_touching_the_observers():
+@pytest.mark.parametrize("engine_speed", [math.nan, math.inf, 1e10, -2001.0])
+def test_a_non_finite_or_impossible_sample_is_refused_without_touching_the_observers(
+        engine_speed):
+    # 1e10 rad/s once (a glitch) blew the observers up: NaN commands ever after
     ctl = controller()
     drive(ctl, 400)
     state, last = ctl.state.copy(), ctl.last
-    cmd = ctl.step(0.4, math.nan, 30.0, 2.0)
+    cmd = ctl.step(0.4, engine_speed, 30.0, 2.0)
     keep = np.ones(ctl.state.shape[1], bool)
     keep[[X_REJECTED, X_IGNORED]] = False
     np.testing.assert_array_equal(ctl.state[:, keep], state[:, keep])

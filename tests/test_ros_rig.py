@@ -256,3 +256,60 @@ def test_open_loop_clutch_torque_too_large_stalls_over_ros(procs, probe):
 
     assert probe.spin_until(stalled, 10.0), "the plant should report the stall"
     assert listener.rows[-1]["engine_speed"] < VehicleParams().engine_stall_speed
+
+
+def _labelled(labels: list[str], values: list[float]):
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(values),
+                                          stride=len(values))]
+    msg.data = array("d", values)
+    return msg
+
+
+def test_bad_state_messages_are_refused_and_the_controller_goes_on(procs, probe):
+    # found by a review: duplicate labels and a huge sample time (use_sim_time) killed the
+    # node; one 1e10 rad/s sample made every later command NaN; an empty label part shifted
+    # the names after it onto the wrong columns
+    procs.start("controller", "clutch_controller", "controller_node", "--ros-args",
+                "-p", "use_sim_time:=true")
+    plant = PlantStandIn(probe)
+    values = node_params("clutch_controller")
+    model = DecouplingController(VehicleParams.from_values(values),
+                                 Settings.from_values(values),
+                                 Gains.from_values(values, "engine_pid"),
+                                 Gains.from_values(values, "slip_pid"))
+    speeds = (95.0, 40.0, 40.0 / VehicleParams().ratio)
+    for seq in range(50):
+        plant.exchange(seq, speeds)
+        model.step(seq * 1e-3, *speeds)
+    names = ["seq", "time", "engine_speed", "clutch_speed", "wheel_speed"]
+    bad = [
+        _labelled([*names, "seq"], [50.0, 0.05, *speeds]),            # seq twice, 5 values
+        _labelled(names, [50.0, 1e10, *speeds]),                       # year 2286
+        _labelled(names, [50.0, 0.05, 1e10, speeds[1], speeds[2]]),    # a glitch
+        _labelled(names, [50.0, 0.05, speeds[0], -1e300, speeds[2]]),
+    ]
+    for msg in bad:
+        for _ in range(3):
+            plant.pub.publish(msg)
+            probe.spin_for(0.05)
+    assert procs.started["controller"].poll() is None, procs.log("controller")
+    assert 50.0 not in plant.answers, plant.answers.get(50.0)
+    # an empty part in the label keeps its column: the names after it stay on theirs
+    seq, deadline = 50, time.monotonic() + 10.0
+    while seq not in plant.answers and time.monotonic() < deadline:
+        plant.pub.publish(_labelled(["seq", "", *names[1:]],
+                                    [float(seq), 999.0, seq * 1e-3, *speeds]))
+        probe.spin_until(lambda: seq in plant.answers, 0.2)
+    assert seq in plant.answers, procs.log("controller")
+    want = model.step(seq * 1e-3, *speeds)
+    assert plant.answers[seq] == pytest.approx(
+        (want.engine_torque[0], want.clutch_torque[0]), abs=1e-9)
+    for seq in range(51, 60):
+        got = plant.exchange(seq, speeds)
+        want = model.step(seq * 1e-3, *speeds)
+        assert got == pytest.approx((want.engine_torque[0], want.clutch_torque[0]), abs=1e-9)
+    assert "refused a state" in procs.log("controller")
+    assert "Traceback" not in procs.log("controller")

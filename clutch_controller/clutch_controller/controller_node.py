@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray
 
-from clutch_controller.decoupling import DecouplingController, Settings
+from clutch_controller.decoupling import MAX_SPEED, DecouplingController, Settings
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.realtime import collect_if_disabled
@@ -42,6 +42,7 @@ from clutch_msgs_config.vehicle import VehicleParams
 
 LOG_EVERY = 2.0
 SAFE_COMMAND_PERIOD = 0.01  # s between safe commands while feedback is stale
+MAX_SAMPLE_TIME = 1e9       # s: a sample time beyond is a glitch (ROS time ends in 2262)
 
 
 class ControllerNode(Node):
@@ -57,7 +58,8 @@ class ControllerNode(Node):
             self.vehicle, Settings.from_values(values), Gains.from_values(values, "engine_pid"),
             Gains.from_values(values, "slip_pid"))
         self.counters = {"samples": 0, "refused_samples": 0, "resent": 0, "stale_events": 0,
-                         "restarts": 0, "frozen_events": 0, "engine_below_min": 0}
+                         "restarts": 0, "frozen_events": 0, "engine_below_min": 0,
+                         "non_finite_commands": 0}
         self._below_seq: float | None = None
         self._below_reason = 0  # last NO_KILL_REASONS code seen (0: never below)
         self._last_speeds: tuple[float, float, float] | None = None
@@ -130,7 +132,7 @@ class ControllerNode(Node):
             labels = itf.labels_of(label)
             missing = [n for n in ("seq", "time", "engine_speed", "clutch_speed", "wheel_speed")
                        if n not in labels]
-            if missing:
+            if missing or len(set(labels)) != len(labels):  # a name twice: which is it?
                 return None
             self._index = {name: i for i, name in enumerate(labels)}
             self._index_label = label
@@ -139,16 +141,19 @@ class ControllerNode(Node):
     def _on_state(self, msg: Float64MultiArray) -> None:
         index = self._indices(msg)
         data = msg.data
-        if index is None or len(data) < len(index):
+        if index is None or len(data) <= max(index.values()):
             self.counters["refused_samples"] += 1
             self._warn("refused_samples", "refused a state message without the rig's labels")
             return
         seq, time = data[index["seq"]], data[index["time"]]
         speeds = (data[index["engine_speed"]], data[index["clutch_speed"]],
                   data[index["wheel_speed"]])
-        if not all(math.isfinite(v) for v in (seq, time, *speeds)):
+        if not (all(math.isfinite(v) for v in (seq, time, *speeds))
+                and abs(time) <= MAX_SAMPLE_TIME and all(abs(v) <= MAX_SPEED for v in speeds)):
             self.counters["refused_samples"] += 1
-            self._warn("refused_samples", "refused a state sample with non-finite values")
+            self._warn("refused_samples", "refused a state sample with non-finite or "
+                       f"impossible values (a speed beyond {MAX_SPEED:g} rad/s, a time beyond "
+                       f"{MAX_SAMPLE_TIME:g} s)")
             if self.controller.last is not None:
                 self._publish(self.last_seq if self.last_seq is not None else -1.0)
             return
@@ -230,6 +235,16 @@ class ControllerNode(Node):
         fixed = self._open_loop()
         engine, clutch = fixed if fixed is not None else (float(cmd.engine_torque[0]),
                                                           float(cmd.clutch_torque[0]))
+        if not (math.isfinite(engine) and math.isfinite(clutch)):
+            # the law's state is spoilt (it should not be: the samples are checked): a new
+            # engagement from the next sample, the safe command now
+            self.counters["non_finite_commands"] += 1
+            self._warn("non_finite_commands", "the law computed a non-finite command: "
+                       "clutch open, a new engagement from the next sample")
+            self.controller.reset()
+            self.restart_pending = True
+            self._publish_safe(seq)  # the sample's seq: a lockstep plant steps on it
+            return
         self._send_command((seq, engine, clutch))
         no_kill = int(cmd.no_kill_limit[0])
         self.status_pub.publish(self.status_packer.pack((
@@ -266,10 +281,11 @@ class ControllerNode(Node):
                                       "clutch open")
         self._publish_safe()
 
-    def _publish_safe(self) -> None:
-        """seq -1: clutch open, engine torque that holds its reference speed unloaded."""
+    def _publish_safe(self, seq: float = -1.0) -> None:
+        """Clutch open, engine torque that holds its reference speed unloaded; seq -1: no
+        sample to answer."""
         hold = self.vehicle.engine_damping * float(self.gate.values["engine_speed_reference"])
-        self._send_command((-1.0, hold, 0.0))
+        self._send_command((seq, hold, 0.0))
 
     def _send_command(self, values: tuple[float, float, float]) -> None:
         """Publish the command (seq, engine_torque, clutch_torque)."""

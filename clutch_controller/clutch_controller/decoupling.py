@@ -131,6 +131,7 @@ TERMINAL_LOOKAHEAD = 0.1   # s: the terminal phase begins when the disc's slip w
 HOLD_ACCEL_MIN, HOLD_ACCEL_MAX = 0.5, 2.0  # the terminal hold's clutch-side acceleration range
 DRIVE_AWAY_FADE = 0.5      # s, after lock-up the drive-away acceleration fades with this
 OBSERVER_STEP = 1.5e-3     # s, longest observer update (w_o dt well inside its stable range)
+MAX_SPEED = 2000.0         # rad/s (19,000 rpm): a speed sample beyond is refused as a glitch
 WAIT_SLIP_FACTOR = 2.0     # an engagement starts from at least this many terminal_slip
 ENGINE_STEP_FADE = 0.2     # s, the engine torque's step at lock-up fades with this
 
@@ -888,9 +889,9 @@ def control_rig(time, engine_speed, clutch_speed, wheel_speed, c, x, u):
     """One control step of one rig: speeds (rad/s) measured at ``time`` (s); parameters
     ``c``, state ``x`` (updated) and command ``u`` (written) are its rows (layout above).
     Returns True when the sample was used, False when refused or ignored (``u`` unchanged)."""
-    if not (np.isfinite(time) and np.isfinite(engine_speed) and np.isfinite(clutch_speed)
-            and np.isfinite(wheel_speed)):
-        x[X_REJECTED] += 1.0
+    if not (np.isfinite(time) and abs(engine_speed) <= MAX_SPEED
+            and abs(clutch_speed) <= MAX_SPEED and abs(wheel_speed) <= MAX_SPEED):
+        x[X_REJECTED] += 1.0  # NaN, inf, or a glitch no rig has (its observers would blow up)
         return False
     if x[X_STARTED] < 0.5:  # a new engagement starts from the measured slip
         x[X_STARTED] = 1.0

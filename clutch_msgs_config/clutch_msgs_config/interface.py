@@ -183,8 +183,11 @@ def rig_topics() -> list[str]:
 
 
 def labels_of(layout_label: str) -> tuple[str, ...]:
-    """Split the comma-joined label of a Float64MultiArray's first dimension."""
-    return tuple(part.strip() for part in layout_label.split(",") if part.strip())
+    """Split the comma-joined label of a Float64MultiArray's first dimension, one name per
+    column: an empty part stays (as ""), so the names after it keep their columns."""
+    if not layout_label.strip():
+        return ()
+    return tuple(part.strip() for part in layout_label.split(","))
 
 
 def ros_qos(spec: QosSpec):  # pragma: no cover - thin rclpy adapter
