@@ -129,3 +129,27 @@ def test_a_load_breaking_a_rule_changes_nothing(procs, probe, tmp_path):
     assert result.stderr.count("must be below slip_pid.u_clamp_max") == 2, result.stderr
     assert get_param(probe, "clutch_controller", "slip_pid.u_clamp_min") == -2000.0
     assert get_param(probe, "clutch_controller", "slip_pid.p") == SLIP_P
+
+
+def test_clutch_param_meets_bad_input_with_one_line(procs, probe, tmp_path):
+    # found by a review: these gave tracebacks, or "list index out of range" with exit 2
+    _start_controller(procs, probe)
+    not_yaml = _clutch_param(procs, "set", "/clutch_controller", "slip_pid.p", "[1,")
+    assert not_yaml.returncode == 1 and "string" in not_yaml.stdout, not_yaml  # ros2 param too
+    huge = _clutch_param(procs, "set", "/clutch_controller", "vehicle.gear",
+                         "99999999999999999999")
+    assert huge.returncode == 1 and "beyond a 64-bit integer" in huge.stderr, huge
+    results = [not_yaml, huge]
+    for verb in ("get", "describe"):
+        unknown = _clutch_param(procs, verb, "/clutch_controller", "slip_pid.pp")
+        assert unknown.returncode == 1 and "no parameter slip_pid.pp" in unknown.stderr, unknown
+        results.append(unknown)
+    for i, text in enumerate(("", "- 1\n- 2\n", "/**: 5\n")):
+        path = tmp_path / f"bad{i}.yaml"
+        path.write_text(text)
+        loaded = _clutch_param(procs, "load", "/clutch_controller", str(path))
+        assert loaded.returncode == 2 and "cannot load" in loaded.stderr, (text, loaded)
+        results.append(loaded)
+    for result in results:
+        assert "Traceback" not in result.stdout + result.stderr
+    assert get_param(probe, "clutch_controller", "slip_pid.p") == SLIP_P

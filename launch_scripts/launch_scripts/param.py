@@ -1,12 +1,14 @@
 """``clutch-param``: ``ros2 param`` for machines without the ROS CLI.
 
 ``clutch-param set /clutch_controller slip_pid.p 2.0`` calls the node's ``set_parameters``
-service exactly as ``ros2 param set`` does (the value is read as YAML, so ``2`` is an integer
-and ``2.0`` a double; the rig's nodes take an integer for a double); ``get``, ``list``,
+service exactly as ``ros2 param set`` does (the value is typed by rclpy's
+``get_parameter_value``, as there: ``2`` is an integer and ``2.0`` a double, the rig's nodes
+take an integer for a double; what is not YAML, e.g. ``[1,``, is a string); ``get``, ``list``,
 ``describe`` and ``dump`` call the other parameter services; ``load NODE FILE`` sends the
 file's parameters for that node (and ``/**``) in one ``set_parameters`` request, as
 ``ros2 param load`` does, and ``dump`` writes the same nested layout as ``ros2 param dump``.
-Exit code 1 when the node refuses, with its reason; 2 when the node is not there.
+Exit code 1 when the node refuses (with its reason), the parameter does not exist or the
+value cannot be sent; 2 when the node is not there or the file cannot be read.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import sys
 import yaml
 
 SERVICE_TIMEOUT = 5.0  # s
+INT64 = range(-2 ** 63, 2 ** 63)
 
 
 def _value_msg(value):
@@ -60,9 +63,13 @@ class ParamClient:
         return future.result()
 
     def set(self, name: str, value) -> tuple[bool, str]:
+        return self.set_value(name, _value_msg(value))
+
+    def set_value(self, name: str, value) -> tuple[bool, str]:
+        """Set one rcl_interfaces/ParameterValue."""
         from rcl_interfaces.msg import Parameter
 
-        result = self.set_many([Parameter(name=name, value=_value_msg(value))])[0]
+        result = self.set_many([Parameter(name=name, value=value)])[0]
         return result.successful, result.reason
 
     def set_many(self, parameters: list) -> list:
@@ -131,13 +138,21 @@ def main(args: list[str] | None = None) -> int:
     client = ParamClient(options.node)
     try:
         if options.verb == "set":
-            ok, reason = client.set(options.name, yaml.safe_load(options.value))
+            from rclpy.parameter import get_parameter_value
+
+            value = get_parameter_value(options.value)
+            if any(v not in INT64 for v in (value.integer_value, *value.integer_array_value)):
+                print(f"Setting parameter failed: {options.value} is beyond a 64-bit integer",
+                      file=sys.stderr)
+                return 1
+            ok, reason = client.set_value(options.name, value)
             print("Set parameter successful" if ok else f"Setting parameter failed: {reason}")
             return 0 if ok else 1
         if options.verb == "load":
             try:
                 outcome = client.load(options.file, use_wildcard=not options.no_use_wildcard)
-            except (OSError, RuntimeError, yaml.YAMLError) as exc:
+            except (OSError, RuntimeError, yaml.YAMLError, AttributeError, TypeError,
+                    ValueError) as exc:  # unreadable, not YAML, or not a parameter file
                 print(f"clutch-param: cannot load {options.file}: {exc}", file=sys.stderr)
                 return 2
             for name, ok, reason in outcome:
@@ -145,6 +160,10 @@ def main(args: list[str] | None = None) -> int:
                 print(text + (f": {reason}" if reason else ""),
                       file=sys.stdout if ok else sys.stderr)
             return 0 if all(ok for _, ok, _ in outcome) else 1
+        if options.verb in ("get", "describe") and options.name not in client.list():
+            print(f"Parameter not set: {client.target} has no parameter {options.name}",
+                  file=sys.stderr)
+            return 1
         if options.verb == "get":
             print(client.get([options.name])[0])
         elif options.verb == "list":
