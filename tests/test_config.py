@@ -6,6 +6,7 @@ import pytest
 
 from clutch_msgs_config.config import (
     ConfigError,
+    default_param_files,
     load_scenario,
     node_params,
     paper_files,
@@ -115,3 +116,18 @@ def test_a_stribeck_curve_steeper_than_the_step_is_refused():
     with pytest.raises(ParameterError, match="stribeck_speed"):
         validate_overrides("clutch_plant", {"clutch.stribeck_speed": 0.5})
     assert validate_overrides("clutch_plant", {"clutch.stribeck_speed": 1.0})
+
+
+def test_numbers_in_exponent_form_are_numbers_as_rcl_reads_them(tmp_path):
+    # PyYAML (YAML 1.1) reads a plain 1e3 as a string; rcl, which reads the file for the
+    # node, as the double 1000.0 (found by a review: such a file was refused at start)
+    path = tmp_path / "sci.yaml"
+    path.write_text("clutch_controller:\n  ros__parameters:\n"
+                    "    slip_pid: {p: 25e-1, d: 1E0}\n    vehicle: {mass: 1.2e3}\n")
+    values = node_params("clutch_controller", [*default_param_files(), path])
+    assert (values["slip_pid.p"], values["slip_pid.d"], values["vehicle.mass"]) == (
+        2.5, 1.0, 1200.0)
+    quoted = tmp_path / "quoted.yaml"
+    quoted.write_text("clutch_controller:\n  ros__parameters:\n    slip_pid: {p: '1e3'}\n")
+    with pytest.raises(ConfigError, match=r"slip_pid\.p"):  # a quoted one is a string
+        node_params("clutch_controller", [*default_param_files(), quoted])

@@ -19,6 +19,7 @@ the controller.
 from __future__ import annotations
 
 import functools
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -78,12 +79,27 @@ def paper_files() -> list[Path]:
     return [*default_param_files(), preset_file("paper")]
 
 
+class RosYamlLoader(yaml.SafeLoader):
+    """YAML as rcl reads a parameter file: a plain ``1e3`` is a double there (PyYAML's YAML
+    1.1 wants ``1.0e+3`` and reads ``1e3`` as a string); a quoted one stays a string."""
+
+
+RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+$"), list("-+.0123456789"))
+
+
+def load_yaml(text: Any) -> Any:
+    """One YAML document (a string or a stream) read as rcl reads parameter values."""
+    return yaml.load(text, Loader=RosYamlLoader)  # a SafeLoader: no objects built
+
+
 def _read_yaml(path: Path) -> Any:
     if not path.is_file():
         raise ConfigError(f"{path}: no such file")
     try:
         with path.open(encoding="utf-8") as stream:
-            return yaml.safe_load(stream)
+            return load_yaml(stream)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""

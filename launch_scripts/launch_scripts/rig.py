@@ -38,6 +38,7 @@ from clutch_msgs_config.config import (
     dds_environment,
     default_param_files,
     load_scenario,
+    load_yaml,
 )
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 
@@ -296,7 +297,7 @@ def _parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
         if not sep or not eq or node not in sets:
             raise ConfigError(f"--set {item!r}: expected {PLANT_NODE}|{CONTROLLER_NODE}:"
                               "NAME=VALUE")
-        sets[node][name] = yaml.safe_load(raw)
+        sets[node][name] = load_yaml(raw)
     return sets
 
 
