@@ -131,3 +131,23 @@ def test_numbers_in_exponent_form_are_numbers_as_rcl_reads_them(tmp_path):
     quoted.write_text("clutch_controller:\n  ros__parameters:\n    slip_pid: {p: '1e3'}\n")
     with pytest.raises(ConfigError, match=r"slip_pid\.p"):  # a quoted one is a string
         node_params("clutch_controller", [*default_param_files(), quoted])
+
+
+@pytest.mark.parametrize(("section", "applies", "strict"), [
+    ("/**/clutch_controller", True, True), ("/*/clutch_controller", False, False),
+    ("/*", True, False), ("/**", True, False), ("clutch_controller", True, True),
+    ("/rig1/clutch_controller", False, False), ("/clutch_plant", False, False),
+])
+def test_sections_name_the_node_as_rcl_matches_them(tmp_path, section, applies, strict):
+    # found by a review: '/**/clutch_controller' (rcl applies it) was not read at all, so
+    # an unknown key in it started the node silently
+    path = tmp_path / "wild.yaml"
+    path.write_text(f"{section}:\n  ros__parameters:\n    slip_pid: {{p: 2.5}}\n")
+    values = node_params("clutch_controller", [*default_param_files(), path])
+    assert (values["slip_pid.p"] == 2.5) is applies
+    path.write_text(f"{section}:\n  ros__parameters:\n    slip_pid: {{pp: 2.5}}\n")
+    if strict:
+        with pytest.raises(ConfigError, match="unknown parameter"):
+            node_params("clutch_controller", [*default_param_files(), path])
+    else:
+        node_params("clutch_controller", [*default_param_files(), path])

@@ -148,7 +148,19 @@ def _read_params_cached(path: Path, stamp: int | None) -> dict[str, dict[str, An
 
 
 def _applies_to(section: str, node: str) -> bool:
-    return section in ("**", node)
+    """Whether a file's section (its node name, leading "/" dropped) names ``node`` in the
+    root namespace, as rcl matches it: ``*`` is one name, ``**`` any number of them (design
+    article "ROS 2 command line arguments"), so ``/**/clutch_controller`` names it too."""
+    return _names_match(section.split("/"), [node])
+
+
+def _names_match(pattern: list[str], names: list[str]) -> bool:
+    if not pattern:
+        return not names
+    head, rest = pattern[0], pattern[1:]
+    if head == "**":
+        return any(_names_match(rest, names[i:]) for i in range(len(names) + 1))
+    return bool(names) and head in ("*", names[0]) and _names_match(rest, names[1:])
 
 
 def node_params(node: str, files: Iterable[str | Path] | None = None,
@@ -170,7 +182,7 @@ def node_params(node: str, files: Iterable[str | Path] | None = None,
                 if key in ("use_sim_time",):
                     continue
                 if key not in names:
-                    if section == "**":
+                    if section.rsplit("/", 1)[-1] in ("*", "**"):  # a section for any node
                         continue
                     raise ConfigError(f"{path}: {section}: unknown parameter {key!r}")
                 merged[key] = value
