@@ -464,3 +464,29 @@ def test_a_smooth_third_gear_launch_reports_no_judder_frequency():
     assert run.metrics.locked
     assert run.metrics.judder_frequency is None
     assert run.metrics.judder_acceleration < 0.1 * JUDDER_FLOOR
+
+
+def test_a_stick_that_breaks_free_again_counts_against_no_lurch():
+    # stick-slip (found by an independent check on the realistic scenario): the disc sticks
+    # at -400 rad/s^2 at 0.5 s, slips again, then locks gently at 11 s; lock-up's lurch alone
+    # would pass the launch
+    t = times(12.0)
+    slip = linear_slip(t, 11.0, slip0=10.0)
+    slip[(t >= 0.5 - 1e-9) & (t < 0.6 - 1e-9)] = 0.0
+    field = np.full_like(t, np.nan)
+    field[t >= 0.5 - 1e-9] = -400.0
+    field[t >= 11.0 - 1e-9] = -0.91
+    m = launch_metrics(make_trace(t, slip, slip_rate_at_lock=field))
+    je, j1 = VEHICLE.engine_inertia, VEHICLE.reflected_inertia
+    assert m.stick_events == 2 and m.t_lock == pytest.approx(11.0)
+    assert m.lurch == pytest.approx(je * 0.91 / (je + j1)) and m.lurch < m.lurch_bound
+    assert m.worst_lurch == pytest.approx(je * 400.0 / (je + j1))
+    assert m.worst_lurch_time == pytest.approx(0.5)
+    assert m.no_lurch is False
+    assert "(stick-slip: 1 broke free again)" in format_metrics(m)
+
+
+def test_one_stick_is_lock_up_and_its_lurch_is_the_worst():
+    t = times(12.0)
+    m = launch_metrics(make_trace(t, linear_slip(t, 11.0, slip0=10.0)))
+    assert m.stick_events == 1 and m.worst_lurch == m.lurch and m.no_lurch is True

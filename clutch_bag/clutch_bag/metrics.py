@@ -12,6 +12,12 @@ over the last sample interval whose both ends slip, [t_k-2, t_k-1] with k the lo
 (source ``"sample interval"``): exact for a slip that closes at a constant rate, the mean rate
 over that interval otherwise, blind to a command step inside the final, partial interval.
 
+Every stick, not only lock-up: a friction coefficient that falls with slip makes the disc
+stick and break free again (stick-slip); each stick is a lock-up a driver feels.
+``stick_events`` counts them (the last is lock-up when the run locks), ``worst_lurch`` is the
+largest Δ over all of them with its time, and ``no_lurch`` holds only when every one is under
+the bound (``lurch`` itself is lock-up's, SPEC's instant).
+
 Lurch (SPEC §3): Δ = J_e |ω̇_sl(t⁻)| / (J_e + J_1), rad/s^2, the jump of the clutch-side
 acceleration at lock-up in the rigid two-inertia model the controller is designed on (J_1 =
 everything downstream of the clutch reflected to it). The rigid driveline turns it into a step
@@ -99,7 +105,10 @@ class LaunchMetrics:
     slip_rate_source: str | None     # "plant" or "sample interval"
     lurch: float | None              # rad/s^2, J_e |d slip/dt| / (J_e + J_1)
     lurch_bound: float | None        # rad/s^2, C = 0.063 m/s^2 * i / r_w
-    no_lurch: bool | None            # lurch <= lurch_bound
+    no_lurch: bool | None            # every stick's Δ <= lurch_bound (lock-up's included)
+    stick_events: int                # times the clutch stuck (the last is lock-up when locked)
+    worst_lurch: float | None        # rad/s^2, the largest Δ over every stick, with its time:
+    worst_lurch_time: float | None   # s (a stick-slip engagement sticks and breaks free again)
     dissipated_energy: float         # J, integral of T_cl * slip
     peak_slip_power: float           # W
     peak_plate_temperature: float | None  # degC, when the trace has plate_temperature
@@ -226,13 +235,22 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
     engine_min = float(np.min(engine[engaging]))
     stalled = bool(np.any(np.asarray(trace.get("engine_stalled", [0.0])) > 0.5))
 
+    je, j1 = vehicle.engine_inertia, vehicle.reflected_inertia
     slip_rate, source = slip_rate_at_lock(trace, k_lock, vehicle.stick_band)
     lurch = bound = no_lurch = None
+    # every stick is a lock-up the driver feels, also one that breaks free again (the
+    # stick-slip of a friction coefficient falling with slip): each one's Δ, the worst
+    stuck = _stuck(trace, vehicle.stick_band)
+    onsets = np.flatnonzero(stuck[1:] & ~stuck[:-1]) + 1
+    worst = worst_time = None
+    for k in onsets:
+        rate, _ = slip_rate_at_lock(trace, int(k), vehicle.stick_band)
+        if rate is not None and (worst is None or je * abs(rate) / (je + j1) > worst):
+            worst, worst_time = je * abs(rate) / (je + j1), float(time[k] - time[0])
     if slip_rate is not None:
-        je, j1 = vehicle.engine_inertia, vehicle.reflected_inertia
         lurch = je * abs(slip_rate) / (je + j1)
         bound = PERCEPTION_ACCELERATION * vehicle.ratio / vehicle.wheel_radius
-        no_lurch = lurch <= bound
+        no_lurch = max(lurch, worst if worst is not None else 0.0) <= bound
 
     power = torque * slip
     energy = float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(time)))
@@ -261,7 +279,8 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
         locked=k_lock is not None, engine_speed_min=engine_min,
         stall_margin=engine_min - engine_speed_min, stalled=stalled,
         slip_rate_at_lock=slip_rate, slip_rate_source=source, lurch=lurch,
-        lurch_bound=bound, no_lurch=no_lurch, dissipated_energy=energy,
+        lurch_bound=bound, no_lurch=no_lurch, stick_events=len(onsets), worst_lurch=worst,
+        worst_lurch_time=worst_time, dissipated_energy=energy,
         peak_slip_power=float(np.max(power)), peak_plate_temperature=plate_max,
         jerk_at_lock=jerk_lock, peak_jerk=float(jerk[k_peak]),
         peak_jerk_time=float(time[k_peak] - time[0]), accel_peak_to_peak=p2p,
@@ -272,6 +291,7 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
 METRIC_UNITS = {
     "t_lock": "s", "engine_speed_min": "rad/s", "stall_margin": "rad/s",
     "slip_rate_at_lock": "rad/s^2", "lurch": "rad/s^2", "lurch_bound": "rad/s^2",
+    "worst_lurch": "rad/s^2", "worst_lurch_time": "s",
     "dissipated_energy": "J", "peak_slip_power": "W", "peak_plate_temperature": "degC",
     "jerk_at_lock": "m/s^3", "peak_jerk": "m/s^3", "peak_jerk_time": "s",
     "accel_peak_to_peak": "m/s^2", "judder_frequency": "Hz", "judder_amplitude": "rad/s",
@@ -311,11 +331,15 @@ def format_metrics(metrics: LaunchMetrics, title: str = "") -> str:
         f"{PERCEPTION_ACCELERATION * values['lurch'] / values['lurch_bound']:.2g} m/s^2 "
         f"{'<=' if values['no_lurch'] else '>'} {PERCEPTION_ACCELERATION} m/s^2 perceptible)",
         "peak_jerk": f"(at {values['peak_jerk_time']:.3f} s)",
+        "stick_events": "" if values["stick_events"] <= 1 else
+        f"(stick-slip: {values['stick_events'] - values['locked']} broke free again)",
+        "worst_lurch": "" if values["worst_lurch_time"] is None else
+        f"(at {values['worst_lurch_time']:.3f} s)",
         "judder_frequency": _judder_note(values),
     }
     lines = [title] if title else []
     for key, value in values.items():
-        if key in ("slip_rate_source", "peak_jerk_time"):
+        if key in ("slip_rate_source", "peak_jerk_time", "worst_lurch_time"):
             continue  # shown beside the figure they qualify
         lines.append(f"  {key:<22} {_text(key, value)} {notes.get(key, '')}".rstrip())
     return "\n".join(lines)
