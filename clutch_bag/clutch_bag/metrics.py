@@ -58,7 +58,8 @@ over the run, with its time.
 
 Judder: the largest spectral peak of the wheel-speed oscillation in 5-15 Hz during slip
 (Hann window over the longest run of slipping samples before lock-up, the engagement's first
-0.1 s left out, so the stuck intervals of a stick-slip engagement are not in the spectrum;
+0.1 s left out, so the stuck intervals of a stick-slip engagement are not in the spectrum
+(nor, then, the stick-slip cycle itself: ``stick_events`` and ``worst_lurch`` report that);
 quadratic trend removed from the wheel acceleration, amplitude scaled back to wheel speed by
 1/(2πf)). Its amplitude is always reported, in rad/s and as vehicle acceleration r_w 2πf A
 (m/s^2); a frequency only for a local maximum inside the band whose vehicle-acceleration
