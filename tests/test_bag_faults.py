@@ -718,3 +718,28 @@ def test_the_library_written_data_section_equals_ours(tmp_path):
                 for c in chunks]
 
     assert layout(tmp_path / "ours") == layout(tmp_path / "library")
+
+
+@pytest.mark.parametrize("statistics", [False, True])
+def test_an_unchunked_file_is_read_whole_with_or_without_statistics(tmp_path, statistics):
+    """mcap's Writer(use_chunking=False, use_statistics=False) writes a summary with neither
+    chunk indexes nor statistics: it was read as empty (found by a review: the report said
+    'not a clutch rig run', reindex saved 0 messages)."""
+    from mcap.writer import Writer
+
+    source = tmp_path / "unchunked.mcap"
+    with open(source, "wb") as stream:
+        writer = Writer(stream, use_chunking=False, use_statistics=statistics)
+        writer.start(profile="ros2", library="test")
+        msgdef, _ = typestore().generate_msgdef(itf.FLOAT64, ros_version=2)
+        schema = writer.register_schema(itf.FLOAT64, "ros2msg", msgdef.encode())
+        channel = writer.register_channel("/x", "cdr", schema, {
+            "offered_qos_profiles": yaml.safe_dump([qos_dict()]), "topic_type_hash": ""})
+        for k in range(300):
+            writer.add_message(channel, k * 1000, serialize_message(Float64(data=k)), k * 1000)
+        writer.finish()
+    assert [m.log_time_ns for m in BagReader(source).messages()] == [k * 1000
+                                                                     for k in range(300)]
+    out = _tool("clutch_bag.reindex", source, "-o", tmp_path / "fixed")
+    assert out.returncode == 0, out.stderr
+    assert len(read_bag(tmp_path / "fixed").messages) == 300

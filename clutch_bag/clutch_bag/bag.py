@@ -1298,8 +1298,11 @@ class BagReader:
                 raise BagError(f"{file}: not an MCAP file")
             st = _FileState(file.name, size)
             summary = self._summary(stream, st)
-            if summary is not None and (summary.chunks or not (
-                    summary.statistics and summary.statistics.message_count)):
+            # the index when it covers the messages: chunk indexes, or statistics of none
+            # (an unchunked file without statistics has messages no index lists)
+            if summary is not None and (summary.chunks or (
+                    summary.statistics is not None
+                    and summary.statistics.message_count == 0)):
                 yield from _in_log_time_order(self._indexed(stream, st, summary))
             else:
                 yield from _in_log_time_order(self._scan(stream, st))
