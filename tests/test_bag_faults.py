@@ -743,3 +743,15 @@ def test_an_unchunked_file_is_read_whole_with_or_without_statistics(tmp_path, st
     out = _tool("clutch_bag.reindex", source, "-o", tmp_path / "fixed")
     assert out.returncode == 0, out.stderr
     assert len(read_bag(tmp_path / "fixed").messages) == 300
+
+
+@pytest.mark.parametrize("option", [["-b", "-1"], ["-d", "-1"], ["-d", "inf"],
+                                    ["--chunk-size", "0"]])
+def test_the_recorder_refuses_a_negative_split_or_chunk_size(tmp_path, option):
+    # a negative split size counted as "split": a new file for every message, messages lost
+    # while the recorder said none were (found by a review)
+    out = _tool("clutch_bag.recorder", "-o", tmp_path / "bag", *option)
+    assert out.returncode == 2 and "must be a finite number" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr and not (tmp_path / "bag").exists()
+    with pytest.raises(BagError, match="must be"):
+        BagWriter(tmp_path / "direct", split_size=-1)

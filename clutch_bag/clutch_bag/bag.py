@@ -33,6 +33,7 @@ import contextlib
 import errno as errnos
 import io
 import json
+import math
 import os
 import struct
 import sys
@@ -548,6 +549,9 @@ class BagWriter:
             raise BagError(f"{self.path}: exists already, not overwriting")
         if compression not in ("zstd", "lz4", "none"):
             raise BagError(f"unknown compression {compression!r} (zstd, lz4, none)")
+        if not (chunk_size >= 1 and split_size >= 0 and 0.0 <= split_duration < math.inf):
+            raise BagError(f"chunk_size {chunk_size} must be >= 1, split_size {split_size} and "
+                           f"split_duration {split_duration} >= 0 (0: no split)")
         self.compression = compression
         self.chunk_size = chunk_size
         self.split_size = split_size

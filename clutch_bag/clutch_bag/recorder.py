@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import re
 import struct
@@ -531,16 +532,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-e", "--regex", help="topics matching this regular expression")
     parser.add_argument("--compression", default="zstd", choices=("zstd", "lz4", "none"),
                         help="chunk compression (default zstd)")
-    parser.add_argument("--chunk-size", type=int, default=256 * 1024,
+    parser.add_argument("--chunk-size", type=_at_least(int, 1), default=256 * 1024,
                         help="bytes per chunk; a crash loses at most the open one")
-    parser.add_argument("-b", "--max-bag-size", type=int, default=0,
+    parser.add_argument("-b", "--max-bag-size", type=_at_least(int, 0), default=0,
                         help="start a new .mcap file after this many bytes (0: never)")
-    parser.add_argument("-d", "--max-bag-duration", type=float, default=0.0,
+    parser.add_argument("-d", "--max-bag-duration", type=_at_least(float, 0.0), default=0.0,
                         help="start a new .mcap file after this many seconds (0: never)")
     parser.add_argument("--priority", default=DEFAULT_PRIORITY,
                         help="process priority: a nice value (default -10), fifo:N for "
                         "SCHED_FIFO priority N, or none; refused ones are logged")
     return parser
+
+
+def _at_least(kind: type, low: float):
+    """An argparse type: a finite ``kind`` >= ``low`` (a negative split size or duration
+    split the bag at every message, found by a review)."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (math.isfinite(value) and value >= low):
+            raise argparse.ArgumentTypeError(f"must be a finite number >= {low}, not {text}")
+        return value
+    return parse
 
 
 def main(args: list[str] | None = None) -> int:
