@@ -755,3 +755,38 @@ def test_the_recorder_refuses_a_negative_split_or_chunk_size(tmp_path, option):
     assert "Traceback" not in out.stderr and not (tmp_path / "bag").exists()
     with pytest.raises(BagError, match="must be"):
         BagWriter(tmp_path / "direct", split_size=-1)
+
+
+def _edited_metadata(small_bag: Path, tmp_path: Path, edit) -> Path:
+    bag = tmp_path / "edited"
+    shutil.copytree(small_bag, bag)
+    meta = bag / "metadata.yaml"
+    doc = yaml.safe_load(meta.read_text())
+    edit(doc["rosbag2_bagfile_information"])
+    meta.write_text(yaml.safe_dump(doc))
+    return bag
+
+
+def _state_count(info: dict, value) -> None:
+    for topic in info["topics_with_message_count"]:
+        if topic["topic_metadata"]["name"] == itf.STATE_TOPIC:
+            topic["message_count"] = value
+
+
+@pytest.mark.parametrize(("edit", "words"), [
+    (lambda info: info["relative_file_paths"].append(info["relative_file_paths"][0]),
+     "lists a file more than once"),
+    (lambda info: _state_count(info, 10 ** 12), "says 1000000000000 messages"),
+    (lambda info: _state_count(info, float("inf")), "lists its topics wrongly"),
+])
+def test_a_lying_metadata_yaml_does_not_change_what_is_read(small_bag, tmp_path, edit, words):
+    # found by a review: a file listed twice was read twice (every sample doubled, also by
+    # reindex); 1e12 messages claimed made the report ask for 127 GiB; .inf a traceback
+    states = len([m for m in read_bag(small_bag).messages if m.topic == itf.STATE_TOPIC])
+    bag = _edited_metadata(small_bag, tmp_path, edit)
+    read = read_bag(bag)
+    assert len([m for m in read.messages if m.topic == itf.STATE_TOPIC]) == states
+    report = analyse(bag)
+    assert len(report.trace["time"]) == states
+    assert any(words in p for p in [*read.problems, *report.problems, *report.warnings]), (
+        read.problems, report.problems, report.warnings)

@@ -1133,7 +1133,10 @@ def bag_files(path: Path) -> tuple[list[Path], dict[str, Any] | None, list[str]]
     if meta.is_file():
         try:
             info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-            files = [path / p for p in info.get("relative_file_paths", [])]
+            listed = [path / p for p in info.get("relative_file_paths", [])]
+            files = list(dict.fromkeys(listed))  # a file listed twice is read once
+            if len(files) < len(listed):
+                problems.append("metadata.yaml lists a file more than once: read once")
         except OSError as exc:
             raise BagError(f"{meta}: cannot read it ({exc.strerror})") from None
         except Exception:
@@ -1188,7 +1191,7 @@ class BagReader:
                 start = self.info.get("starting_time", {}).get("nanoseconds_since_epoch")
                 if self.info.get("message_count"):
                     self.start_ns = int(start)
-            except (KeyError, TypeError, ValueError, AttributeError):
+            except (KeyError, TypeError, ValueError, AttributeError, OverflowError):
                 self.metadata_counts = None
                 self.problems.append("metadata.yaml lists its topics wrongly: ignored")
         elif self.path.is_dir():
@@ -1221,7 +1224,15 @@ class BagReader:
 
     def expected_counts(self) -> dict[str, int]:
         """Messages per topic the bag says it holds (metadata.yaml, else the files' summary
-        statistics; topics it cannot tell are missing): a size hint, not a promise."""
+        statistics; topics it cannot tell are missing): a size hint, not a promise, and never
+        more than the files' bytes (a metadata.yaml claiming 1e12 messages asked for 127 GiB)."""
+        size = 0
+        for file in self.files:
+            with contextlib.suppress(OSError):
+                size += file.stat().st_size
+        return {topic: min(n, size) for topic, n in self._expected_counts().items()}
+
+    def _expected_counts(self) -> dict[str, int]:
         if self.metadata_counts:
             return dict(self.metadata_counts)
         out: dict[str, int] = {}
