@@ -790,3 +790,36 @@ def test_a_lying_metadata_yaml_does_not_change_what_is_read(small_bag, tmp_path,
     assert len(report.trace["time"]) == states
     assert any(words in p for p in [*read.problems, *report.problems, *report.warnings]), (
         read.problems, report.problems, report.warnings)
+
+
+def _foreign_run(path: Path, topic: str, msgtype: str, payload: bytes) -> Path:
+    """A synthetic run whose ``topic`` carries ``msgtype`` messages (``payload``)."""
+    with BagWriter(path) as writer:
+        writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
+        if topic != itf.STATE_TOPIC:
+            writer.add_topic(topic, msgtype, [qos_dict(depth=1000)])
+        for k in range(2500):
+            if topic != itf.STATE_TOPIC:
+                writer.write(itf.STATE_TOPIC, k * 1_000_000, _state(k, k * 1e-3))
+            if topic == itf.STATE_TOPIC or k % 100 == 0:
+                writer.write(topic, k * 1_000_000, payload)
+    return path
+
+
+@pytest.mark.parametrize(("topic", "msgtype", "payload", "words"), [
+    (itf.COMMAND_TOPIC, "std_msgs/msg/String", None, "carries std_msgs/msg/String"),
+    (itf.PARAMETER_EVENTS_TOPIC, "std_msgs/msg/String", None, "carries std_msgs/msg/String"),
+    (itf.CONTROLLER_STATUS_TOPIC, itf.FLOAT64_MULTI_ARRAY, b"\x07" * 40, "cannot decode"),
+])
+def test_foreign_messages_on_the_rigs_topics_get_one_line(tmp_path, topic, msgtype, payload,
+                                                          words):
+    # found by a review: a String on a rig topic, or bytes that are no CDR, gave tracebacks
+    from std_msgs.msg import String
+
+    data = payload if payload is not None else serialize_message(String(data="hello"))
+    bag = _foreign_run(tmp_path / "run", topic, msgtype, data)
+    out = _tool("clutch_bag.report", bag, "-o", tmp_path / "out", "--no-html")
+    assert "Traceback" not in out.stderr, out.stderr
+    assert words in out.stdout + out.stderr, (out.stdout, out.stderr)
+    # a foreign type is left out and the run is judged; bytes that do not decode stop it
+    assert out.returncode == (0 if payload is None else 2), out.stderr

@@ -45,6 +45,10 @@ from clutch_msgs_config.vehicle import VehicleParams
 
 REPORT_TOPICS = (itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC,
                  itf.PARAMETER_EVENTS_TOPIC)
+REPORT_TYPES = {  # what each topic's messages must be to be read
+    itf.STATE_TOPIC: itf.FLOAT64_MULTI_ARRAY, itf.COMMAND_TOPIC: itf.FLOAT64_MULTI_ARRAY,
+    itf.CONTROLLER_STATUS_TOPIC: itf.FLOAT64_MULTI_ARRAY,
+    itf.PARAMETER_EVENTS_TOPIC: "rcl_interfaces/msg/ParameterEvent"}
 PROGRESS_MIN = 100_000  # messages of a topic above which decoding shows a bar (~1 s)
 GAIN_PREFIXES = ("engine_pid.", "slip_pid.", "slip_reference.", "engine_speed_",
                  "clutch_rate_max", "lock_slip_threshold")
@@ -335,19 +339,30 @@ def analyse(path: str | Path) -> RunReport:
     if total > PROGRESS_MIN:
         stream = progress.track(stream, desc=f"reading {reader.path.name}", unit="msg",
                                 total=total)
-    for message in stream:
-        table = tables.get(message.topic)
-        if table is not None:
-            table.add(message)
-        else:
-            events.append(message)
+    foreign: dict[str, str] = {}  # topic -> the type its messages have instead
     try:
+        for message in stream:
+            if message.msgtype != REPORT_TYPES[message.topic]:
+                foreign.setdefault(message.topic, message.msgtype or "unknown")
+                continue
+            table = tables.get(message.topic)
+            if table is not None:
+                table.add(message)
+            else:
+                events.append(message)
         trace, lost = trace_from_tables(tables[itf.STATE_TOPIC], tables[itf.COMMAND_TOPIC],
                                         tables[itf.CONTROLLER_STATUS_TOPIC])
+        changes = parameter_changes(events, parameters_of(reader.metadata))
     except ReportError:
-        raise ReportError(f"{reader.path}: no {itf.STATE_TOPIC} messages: not a clutch rig "
-                          f"run (topics: {', '.join(sorted(reader.topics)) or 'none'})"
-                          ) from None
+        raise ReportError(f"{reader.path}: no {itf.STATE_TOPIC} messages"
+                          + (f" of {REPORT_TYPES[itf.STATE_TOPIC]}" if foreign else "")
+                          + f": not a clutch rig run (topics: "
+                          f"{', '.join(sorted(reader.topics)) or 'none'})") from None
+    except BagError:
+        raise
+    except Exception as exc:  # a rig topic's messages that do not decode as their type
+        raise ReportError(f"{reader.path}: cannot decode the rig's messages "
+                          f"({type(exc).__name__}: {exc})") from None
     warnings = _clock_warnings(reader, trace)
     params = parameters_of(reader.metadata)
     plant = next((v for k, v in params.items() if k.endswith(itf.PLANT_NODE)), {})
@@ -365,6 +380,8 @@ def analyse(path: str | Path) -> RunReport:
         warnings.append(below)
     gains = {k: v for k, v in controller.items() if k.startswith(GAIN_PREFIXES)}
     problems = list(reader.problems)
+    problems += [f"{topic} carries {kind}, not {REPORT_TYPES[topic]}: left out"
+                 for topic, kind in sorted(foreign.items())]
     skipped = sum(t.skipped for t in tables.values())
     if skipped:
         problems.append(f"{skipped} labelled messages with another layout than the first "
@@ -372,7 +389,7 @@ def analyse(path: str | Path) -> RunReport:
     recorder = {k: _number(v) for k, v in reader.metadata.get(RECORDER_METADATA, {}).items()}
     return RunReport(bag=Path(path), truncated=reader.truncated, problems=problems,
                      counts=dict(reader.counts), metrics=metrics, gains=gains,
-                     changes=[c for c in parameter_changes(events, params)
+                     changes=[c for c in changes
                               if c["node"].endswith(itf.CONTROLLER_NODE)], trace=trace,
                      lost=lost, warnings=warnings, recorder=recorder)
 
