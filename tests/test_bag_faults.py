@@ -795,9 +795,9 @@ def test_a_lying_metadata_yaml_does_not_change_what_is_read(small_bag, tmp_path,
 def _foreign_run(path: Path, topic: str, msgtype: str, payload: bytes) -> Path:
     """A synthetic run whose ``topic`` carries ``msgtype`` messages (``payload``)."""
     with BagWriter(path) as writer:
-        writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
+        writer.add_topic(topic, msgtype, [qos_dict(depth=1000)])
         if topic != itf.STATE_TOPIC:
-            writer.add_topic(topic, msgtype, [qos_dict(depth=1000)])
+            writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
         for k in range(2500):
             if topic != itf.STATE_TOPIC:
                 writer.write(itf.STATE_TOPIC, k * 1_000_000, _state(k, k * 1e-3))
@@ -823,3 +823,53 @@ def test_foreign_messages_on_the_rigs_topics_get_one_line(tmp_path, topic, msgty
     assert words in out.stdout + out.stderr, (out.stdout, out.stderr)
     # a foreign type is left out and the run is judged; bytes that do not decode stop it
     assert out.returncode == (0 if payload is None else 2), out.stderr
+
+
+def test_the_player_meets_bad_input_with_one_line(procs, tmp_path):
+    # found by a review: tracebacks for a type not installed, an infinite offset, --lockstep
+    # on a state of another type; a loop starting past the bag's end never ended
+    from mcap.writer import Writer
+    from std_msgs.msg import String
+
+    play = procs.command("clutch_bag", "player")
+    run = write_run(tmp_path / "run", samples=300)
+    custom = tmp_path / "custom.mcap"
+    with open(custom, "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="ros2", library="test")
+        schema = writer.register_schema("my_pkg/msg/Thing", "ros2msg", b"int32 x")
+        channel = writer.register_channel(itf.STATE_TOPIC, "cdr", schema, {})
+        writer.add_message(channel, 0, b"\x00\x01\x00\x00\x07\x00\x00\x00", 0)
+        writer.finish()
+    strings = _foreign_run(tmp_path / "strings", itf.STATE_TOPIC, "std_msgs/msg/String",
+                           serialize_message(String(data="hello")))
+    cases = [
+        ([str(custom)], "'my_pkg/msg/Thing' is not installed here"),
+        ([str(run), "--start-offset", "inf"], "--start-offset must be a finite number"),
+        ([str(run), "--clock", "-5"], "--clock must be a finite number"),
+        ([str(strings), "--lockstep"], "--lockstep needs /clutch_rig/state"),
+    ]
+    for args, words in cases:
+        out = procs.run([*play, *args])
+        assert out.returncode == 2 and words in out.stderr, (args, out.stderr)
+        assert "Traceback" not in out.stderr
+    looped = procs.run([*play, str(run), "--loop", "--start-offset", "100", "--wait", "0"],
+                       timeout=60)
+    assert looped.returncode == 0 and "published 0 messages" in looped.stderr, looped.stderr
+
+
+def test_a_wrong_type_in_metadata_yaml_yields_to_the_files_schema(small_bag, tmp_path):
+    # found by a review: metadata.yaml's type won, so reindex wrote a bag declaring the
+    # state as String (which then did not decode) and the player published on a String topic
+    def wrong(info):
+        for topic in info["topics_with_message_count"]:
+            if topic["topic_metadata"]["name"] == itf.STATE_TOPIC:
+                topic["topic_metadata"]["type"] = "std_msgs/msg/String"
+
+    bag = _edited_metadata(small_bag, tmp_path, wrong)
+    read = read_bag(bag)
+    assert read.topics[itf.STATE_TOPIC] == itf.FLOAT64_MULTI_ARRAY
+    assert any("the schema's type is used" in p for p in read.problems), read.problems
+    out = _tool("clutch_bag.reindex", bag, "-o", tmp_path / "fixed")
+    assert out.returncode == 0, out.stderr
+    assert read_bag(tmp_path / "fixed").topics[itf.STATE_TOPIC] == itf.FLOAT64_MULTI_ARRAY

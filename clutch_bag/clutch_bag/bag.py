@@ -1295,7 +1295,13 @@ class BagReader:
         msgtype = schema.name if schema is not None else self.topics.get(channel.topic, "")
         self._topic(channel.topic, msgtype, channel.metadata.get("offered_qos_profiles"),
                     channel.metadata.get("topic_type_hash", ""))
-        if self.topics.get(channel.topic) == "" and msgtype:
+        known = self.topics.get(channel.topic)
+        if schema is not None and msgtype and known != msgtype:
+            if known:  # the file's own schema says what its messages are
+                self.problems.append(f"{channel.topic}: metadata.yaml says {known}, the "
+                                     f"file's schema {msgtype}: the schema's type is used")
+            self.topics[channel.topic] = msgtype
+        elif known == "" and msgtype:
             self.topics[channel.topic] = msgtype
         if self.keep is None or channel.topic in self.keep:
             st.keep[channel.id] = (channel.topic, msgtype)

@@ -20,6 +20,7 @@ machine load (without it, a controller that falls more than its queue behind the
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import time as wall
@@ -104,8 +105,16 @@ def main(args: list[str] | None = None) -> int:
 
     argv = list(sys.argv if args is None else args)
     options = build_parser().parse_args(remove_ros_args(argv)[1:])
-    if not options.rate > 0:
-        print("clutch-play: --rate must be > 0", file=sys.stderr)
+    if not (options.rate > 0 and math.isfinite(options.rate)):
+        print("clutch-play: --rate must be a finite number > 0", file=sys.stderr)
+        return 2
+    for name, value, low in (("--start-offset", options.start_offset, 0.0),
+                             ("--clock", options.clock, 0.0), ("--wait", options.wait, 0.0)):
+        if value is not None and not (math.isfinite(value) and value >= low):
+            print(f"clutch-play: {name} must be a finite number >= {low:g}", file=sys.stderr)
+            return 2
+    if not (options.answer_timeout > 0 and math.isfinite(options.answer_timeout)):
+        print("clutch-play: --answer-timeout must be a finite number > 0", file=sys.stderr)
         return 2
     try:
         remaps = _parse_remaps(options.remap)
@@ -120,6 +129,18 @@ def main(args: list[str] | None = None) -> int:
             return 2
     if options.clock is not None:
         topics.pop(itf.CLOCK_TOPIC, None)
+    classes = {}
+    for topic, msgtype in sorted(topics.items()):
+        try:
+            classes[topic] = message_class(msgtype)
+        except (ImportError, AttributeError, ValueError):  # as ros2 bag play: skipped
+            print(f"clutch-play: {topic}: type {msgtype!r} is not installed here: not "
+                  "played", file=sys.stderr)
+    topics = {topic: msgtype for topic, msgtype in topics.items() if topic in classes}
+    if options.lockstep and topics.get(itf.STATE_TOPIC) != itf.FLOAT64_MULTI_ARRAY:
+        print(f"clutch-play: --lockstep needs {itf.STATE_TOPIC} of "
+              f"{itf.FLOAT64_MULTI_ARRAY} in the bag", file=sys.stderr)
+        return 2
     if not topics:
         print(f"clutch-play: {options.bag}: nothing to play", file=sys.stderr)
         return 2
@@ -136,8 +157,8 @@ def main(args: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     node = rclpy.create_node(PLAYER_NODE)
     publishers = {}
-    for topic, msgtype in topics.items():
-        publishers[topic] = node.create_publisher(message_class(msgtype),
+    for topic in topics:
+        publishers[topic] = node.create_publisher(classes[topic],
                                                   remaps.get(topic, topic),
                                                   _qos(qos.get(topic, [])))
     clock_pub = (node.create_publisher(Clock, itf.CLOCK_TOPIC, itf.ros_qos(itf.CLOCK_QOS))
@@ -186,7 +207,12 @@ def main(args: list[str] | None = None) -> int:
                         clock_pub.publish(msg)
                         last_clock = now
                 if executor is not None and message.topic == itf.STATE_TOPIC:
-                    seq = _seq_of(deserialize_message(message.data, Float64MultiArray))
+                    try:
+                        seq = _seq_of(deserialize_message(message.data, Float64MultiArray))
+                    except Exception:  # bytes that are no state: played as recorded
+                        publishers[message.topic].publish(message.data)
+                        published += 1
+                        continue
                     tries = 0
                     while seq not in answered and tries < 20 and not stop["now"]:
                         publishers[message.topic].publish(message.data)
@@ -203,7 +229,7 @@ def main(args: list[str] | None = None) -> int:
                     continue
                 publishers[message.topic].publish(message.data)
                 published += 1
-            if not options.loop:
+            if not options.loop or t0 is None:  # a loop that plays nothing ends
                 break
     except BagError as exc:
         print(f"clutch-play: {exc}", file=sys.stderr)
