@@ -613,25 +613,33 @@ def test_property_a_full_disk_anywhere_leaves_a_bag_every_reader_agrees_on(
         str(accepted - kept)
 
 
-def test_chunks_without_message_indexes_are_said_and_reindex_adds_them(tmp_path):
-    """A file whose chunks have no message indexes (mcap's IndexType.CHUNK; our former
-    writer left one such chunk after a full disk): rosbags' reader skips those chunks, ours
-    reads them and says so; the reindexed bag reads the same in both."""
-    from mcap.writer import CompressionType, IndexType, Writer
-    from rosbags.highlevel import AnyReader
+def _float64_mcap(path: Path, count: int, **options) -> Path:
+    """``count`` std_msgs/Float64 messages on /x, 1 us apart, written by mcap's own Writer
+    with ``options``."""
+    from mcap.writer import Writer
 
-    source = tmp_path / "unindexed.mcap"
-    with open(source, "wb") as stream:
-        writer = Writer(stream, chunk_size=4096, compression=CompressionType.ZSTD,
-                        index_types=IndexType.CHUNK)
+    with open(path, "wb") as stream:
+        writer = Writer(stream, **options)
         writer.start(profile="ros2", library="test")
         msgdef, _ = typestore().generate_msgdef(itf.FLOAT64, ros_version=2)
         schema = writer.register_schema(itf.FLOAT64, "ros2msg", msgdef.encode())
         channel = writer.register_channel("/x", "cdr", schema, {
             "offered_qos_profiles": yaml.safe_dump([qos_dict()]), "topic_type_hash": ""})
-        for k in range(1000):
+        for k in range(count):
             writer.add_message(channel, k * 1000, serialize_message(Float64(data=k)), k * 1000)
         writer.finish()
+    return path
+
+
+def test_chunks_without_message_indexes_are_said_and_reindex_adds_them(tmp_path):
+    """A file whose chunks have no message indexes (mcap's IndexType.CHUNK; our former
+    writer left one such chunk after a full disk): rosbags' reader skips those chunks, ours
+    reads them and says so; the reindexed bag reads the same in both."""
+    from mcap.writer import CompressionType, IndexType
+    from rosbags.highlevel import AnyReader
+
+    source = _float64_mcap(tmp_path / "unindexed.mcap", 1000, chunk_size=4096,
+                           compression=CompressionType.ZSTD, index_types=IndexType.CHUNK)
     reader = BagReader(source)
     assert len(list(reader.messages())) == 1000
     assert any("1,000 messages in chunks without message indexes: rosbags' reader skips "
@@ -725,19 +733,8 @@ def test_an_unchunked_file_is_read_whole_with_or_without_statistics(tmp_path, st
     """mcap's Writer(use_chunking=False, use_statistics=False) writes a summary with neither
     chunk indexes nor statistics: it was read as empty (found by a review: the report said
     'not a clutch rig run', reindex saved 0 messages)."""
-    from mcap.writer import Writer
-
-    source = tmp_path / "unchunked.mcap"
-    with open(source, "wb") as stream:
-        writer = Writer(stream, use_chunking=False, use_statistics=statistics)
-        writer.start(profile="ros2", library="test")
-        msgdef, _ = typestore().generate_msgdef(itf.FLOAT64, ros_version=2)
-        schema = writer.register_schema(itf.FLOAT64, "ros2msg", msgdef.encode())
-        channel = writer.register_channel("/x", "cdr", schema, {
-            "offered_qos_profiles": yaml.safe_dump([qos_dict()]), "topic_type_hash": ""})
-        for k in range(300):
-            writer.add_message(channel, k * 1000, serialize_message(Float64(data=k)), k * 1000)
-        writer.finish()
+    source = _float64_mcap(tmp_path / "unchunked.mcap", 300, use_chunking=False,
+                           use_statistics=statistics)
     assert [m.log_time_ns for m in BagReader(source).messages()] == [k * 1000
                                                                      for k in range(300)]
     out = _tool("clutch_bag.reindex", source, "-o", tmp_path / "fixed")

@@ -136,14 +136,19 @@ def get_param(probe, node: str, name: str):
     return parameter_value_to_python(response.values[0])
 
 
+def _node_model() -> tuple[dict, DecouplingController]:
+    """The controller node's law on its default parameters, offline: what it must send."""
+    values = node_params("clutch_controller")
+    return values, DecouplingController(VehicleParams.from_values(values),
+                                        Settings.from_values(values),
+                                        Gains.from_values(values, "engine_pid"),
+                                        Gains.from_values(values, "slip_pid"))
+
+
 def test_gain_set_from_a_third_process_acts_at_the_next_sample(procs, probe):
     procs.start("controller", "clutch_controller", "controller_node")
     plant = PlantStandIn(probe)
-    values = node_params("clutch_controller")
-    model = DecouplingController(VehicleParams.from_values(values),
-                                 Settings.from_values(values),
-                                 Gains.from_values(values, "engine_pid"),
-                                 Gains.from_values(values, "slip_pid"))
+    values, model = _node_model()
     speeds = (95.0, 40.0, 40.0 / VehicleParams().ratio)  # 5 rad/s below the engine reference
     for seq in range(200):
         got = plant.exchange(seq, speeds)
@@ -275,11 +280,7 @@ def test_bad_state_messages_are_refused_and_the_controller_goes_on(procs, probe)
     procs.start("controller", "clutch_controller", "controller_node", "--ros-args",
                 "-p", "use_sim_time:=true")
     plant = PlantStandIn(probe)
-    values = node_params("clutch_controller")
-    model = DecouplingController(VehicleParams.from_values(values),
-                                 Settings.from_values(values),
-                                 Gains.from_values(values, "engine_pid"),
-                                 Gains.from_values(values, "slip_pid"))
+    _, model = _node_model()
     speeds = (95.0, 40.0, 40.0 / VehicleParams().ratio)
     for seq in range(50):
         plant.exchange(seq, speeds)
