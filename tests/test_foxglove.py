@@ -540,9 +540,13 @@ def test_a_set_to_a_node_that_does_not_answer_is_refused_after_a_second(procs):
         controller.send_signal(signal.SIGSTOP)
         client.send(op="setParameters", id="hung",
                     parameters=[{"name": GAIN, "value": 3.0, "type": "float64"}])
-        assert client.receive(lambda: client.op("parameterValues", id="hung"), 15)
-        errors = [m["message"] for m in client.op("status")[errors_before:]]
-        assert any(f"did not answer within {SET_TIMEOUT:g} s" in e for e in errors), errors
+        words = f"did not answer within {SET_TIMEOUT:g} s"
+
+        def said() -> bool:  # the status and the answer may come in either order
+            return any(words in m["message"] for m in client.op("status")[errors_before:])
+
+        assert client.receive(lambda: client.op("parameterValues", id="hung") and said(), 15), (
+            client.op("status")[errors_before:], client.op("parameterValues", id="hung"))
     finally:
         controller.send_signal(signal.SIGCONT)
         client.close()

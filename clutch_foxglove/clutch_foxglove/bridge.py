@@ -382,6 +382,7 @@ class FoxgloveBridge(Node):
                 for name, _, _, raw in items:
                     self._refused(name, raw, exc)
                 continue
+            taken = {}
             for (name, param, value, raw), (successful, reason) in zip(items, outcome,
                                                                       strict=True):
                 if not successful:
@@ -394,8 +395,12 @@ class FoxgloveBridge(Node):
                             value, int) and not isinstance(value, bool)
                         known[param] = float(value) if as_double else _native(value)
                 if known is None:  # not read yet: a cache of one would stay partial
-                    unread += self._as_foxglove(node, {param: _native(value)})
-        return self.parameters(answered) + unread
+                    taken[param] = _native(value)
+            if taken:  # the answer: the values as the node holds them (3 -> 3.0)
+                unread += self._as_foxglove(node, {**taken, **self._read_now(node, taken)})
+        answer = self.parameters(answered)  # the node may have been read meanwhile
+        have = {p.name for p in answer}
+        return answer + [p for p in unread if p.name not in have]
 
     def _call_set(self, node: str, values: list[tuple[str, Any]]) -> list[tuple[bool, str]]:
         """(successful, reason) of each of ``values`` set on ``node``, waiting SET_TIMEOUT."""
@@ -421,6 +426,23 @@ class FoxgloveBridge(Node):
             result = future.result().result
             return [(result.successful, result.reason)] * len(values)
         return [(r.successful, r.reason) for r in future.result().results]
+
+    def _read_now(self, node: str, names: Iterable[str]) -> dict[str, Any]:
+        """The node's values of ``names`` (waiting SET_TIMEOUT; {} when it does not answer)."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        names = list(names)
+        future = self._client(node, "get_parameters").call_async(
+            GetParameters.Request(names=names))
+        deadline = wall.monotonic() + SET_TIMEOUT
+        while not future.done() and wall.monotonic() < deadline:
+            wall.sleep(0.001)
+        result = future.result() if future.done() else None
+        if result is None or len(result.values) != len(names):
+            return {}
+        return {n: _native(parameter_value_to_python(v))
+                for n, v in zip(names, result.values, strict=True)}
 
     def _refused(self, name: str, value: Any, exc: Exception) -> None:
         import foxglove
