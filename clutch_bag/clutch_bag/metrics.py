@@ -237,6 +237,10 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
     stalled = bool(np.any(np.asarray(trace.get("engine_stalled", [0.0])) > 0.5))
 
     je, j1 = vehicle.engine_inertia, vehicle.reflected_inertia
+
+    def delta(rate: float) -> float:  # SPEC §3's lurch of a slip closing at ``rate``
+        return je * abs(rate) / (je + j1)
+
     slip_rate, source = slip_rate_at_lock(trace, k_lock, vehicle.stick_band)
     lurch = bound = no_lurch = None
     # every stick is a lock-up the driver feels, also one that breaks free again (the
@@ -246,10 +250,10 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
     worst = worst_time = None
     for k in onsets:
         rate, _ = slip_rate_at_lock(trace, int(k), vehicle.stick_band)
-        if rate is not None and (worst is None or je * abs(rate) / (je + j1) > worst):
-            worst, worst_time = je * abs(rate) / (je + j1), float(time[k] - time[0])
+        if rate is not None and (worst is None or delta(rate) > worst):
+            worst, worst_time = delta(rate), float(time[k] - time[0])
     if slip_rate is not None:
-        lurch = je * abs(slip_rate) / (je + j1)
+        lurch = delta(slip_rate)
         bound = PERCEPTION_ACCELERATION * vehicle.ratio / vehicle.wheel_radius
         no_lurch = max(lurch, worst if worst is not None else 0.0) <= bound
 

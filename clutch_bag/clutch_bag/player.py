@@ -105,17 +105,15 @@ def main(args: list[str] | None = None) -> int:
 
     argv = list(sys.argv if args is None else args)
     options = build_parser().parse_args(remove_ros_args(argv)[1:])
-    if not (options.rate > 0 and math.isfinite(options.rate)):
-        print("clutch-play: --rate must be a finite number > 0", file=sys.stderr)
-        return 2
-    for name, value, low in (("--start-offset", options.start_offset, 0.0),
-                             ("--clock", options.clock, 0.0), ("--wait", options.wait, 0.0)):
-        if value is not None and not (math.isfinite(value) and value >= low):
-            print(f"clutch-play: {name} must be a finite number >= {low:g}", file=sys.stderr)
+    for name, value, above_zero in (
+            ("--rate", options.rate, True), ("--answer-timeout", options.answer_timeout, True),
+            ("--start-offset", options.start_offset, False), ("--clock", options.clock, False),
+            ("--wait", options.wait, False)):
+        if value is not None and not (math.isfinite(value)
+                                      and (value > 0 if above_zero else value >= 0)):
+            print(f"clutch-play: {name} must be a finite number {'>' if above_zero else '>='} 0",
+                  file=sys.stderr)
             return 2
-    if not (options.answer_timeout > 0 and math.isfinite(options.answer_timeout)):
-        print("clutch-play: --answer-timeout must be a finite number > 0", file=sys.stderr)
-        return 2
     try:
         remaps = _parse_remaps(options.remap)
         topics, qos = _topics_of(options.bag, options.topics)

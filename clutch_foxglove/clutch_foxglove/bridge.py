@@ -90,6 +90,15 @@ def _to_ros_value(parameter) -> Any:
 
 
 
+def _answer(future) -> Any:
+    """A service's response, waited for SET_TIMEOUT on this (an SDK) thread while the node's
+    executor completes it; None when it did not come."""
+    deadline = wall.monotonic() + SET_TIMEOUT
+    while not future.done() and wall.monotonic() < deadline:
+        wall.sleep(0.001)
+    return future.result() if future.done() else None
+
+
 def _full_name(name: str, namespace: str) -> str:
     """'/ns/name' of a node (the ROS graph gives the two apart)."""
     return ("/" + namespace.strip("/") + "/" + name).replace("//", "/")
@@ -415,17 +424,13 @@ class FoxgloveBridge(Node):
             raise ValueError(f"{node} has no {kind} service (not running?)")
         request = (SetParametersAtomically if atomic else SetParameters).Request(
             parameters=messages)
-        future = client.call_async(request)
-        deadline = wall.monotonic() + SET_TIMEOUT
-        while not future.done() and wall.monotonic() < deadline:
-            wall.sleep(0.001)
-        if not future.done() or future.result() is None:
+        response = _answer(client.call_async(request))
+        if response is None:
             raise ValueError(f"{node}/{kind} did not answer within "
                              f"{SET_TIMEOUT:g} s (it may still take the value)")
         if atomic:
-            result = future.result().result
-            return [(result.successful, result.reason)] * len(values)
-        return [(r.successful, r.reason) for r in future.result().results]
+            return [(response.result.successful, response.result.reason)] * len(values)
+        return [(r.successful, r.reason) for r in response.results]
 
     def _read_now(self, node: str, names: Iterable[str]) -> dict[str, Any]:
         """The node's values of ``names`` (waiting SET_TIMEOUT; {} when it does not answer)."""
@@ -433,12 +438,8 @@ class FoxgloveBridge(Node):
         from rclpy.parameter import parameter_value_to_python
 
         names = list(names)
-        future = self._client(node, "get_parameters").call_async(
-            GetParameters.Request(names=names))
-        deadline = wall.monotonic() + SET_TIMEOUT
-        while not future.done() and wall.monotonic() < deadline:
-            wall.sleep(0.001)
-        result = future.result() if future.done() else None
+        result = _answer(self._client(node, "get_parameters").call_async(
+            GetParameters.Request(names=names)))
         if result is None or len(result.values) != len(names):
             return {}
         return {n: _native(parameter_value_to_python(v))
