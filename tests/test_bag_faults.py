@@ -345,6 +345,53 @@ def test_report_counts_lost_samples_in_seq_gaps(tmp_path):
     assert doc[0]["lost_samples"]["state"]["gaps"] == 27
 
 
+def _labelled(labels: tuple[str, ...], values: dict[str, float]) -> bytes:
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(labels), stride=1)]
+    msg.data = array("d", (values.get(label, 0.0) for label in labels))
+    return serialize_message(msg)
+
+
+def test_report_tells_the_rigs_safe_reactions_apart_from_greeting_and_goodbye(tmp_path):
+    # 1 kHz, 1000 samples: the plant's watchdog holds k = 400..449; the controller's sends
+    # safe commands (seq -1) at k 600..619 instead of answers (its feedback was late), and
+    # also greets before its first answer and says goodbye after the plant's last sample:
+    # those two are no reactions during the run
+    path = tmp_path / "reactions"
+    ms = 1_000_000
+    with BagWriter(path) as writer:
+        writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY)
+        writer.add_topic(itf.COMMAND_TOPIC, itf.FLOAT64_MULTI_ARRAY)
+        safe = _labelled(itf.COMMAND_LABELS, {"seq": -1.0, "engine_torque": 1.8})
+        writer.write(itf.COMMAND_TOPIC, 0, safe)  # greeting
+        for k in range(1000):
+            t = k * 1e-3
+            writer.write(itf.STATE_TOPIC, (k + 1) * ms, _labelled(itf.STATE_LABELS, {
+                "seq": k, "time": t, "engine_speed": 100.0, "clutch_speed": 50.0,
+                "slip_speed": 50.0, "commands_stale": float(400 <= k < 450)}))
+            answer = {"seq": k, "engine_torque": 20.0, "clutch_torque": 10.0}
+            writer.write(itf.COMMAND_TOPIC, (k + 1) * ms + ms // 2,
+                         safe if 600 <= k < 620 else _labelled(itf.COMMAND_LABELS, answer))
+        for j in range(3):  # the controller's watchdog after the plant has stopped
+            writer.write(itf.COMMAND_TOPIC, 1100 * ms + j * 10 * ms, safe)
+    report = analyse(path)
+    assert report.safe_reactions == {"plant": [(0.4, 0.449)],
+                                     "controller": [(0.6, pytest.approx(0.619))]}
+    assert report.lost["command"].samples == 20
+    out = _tool("clutch_bag.report", path, "-o", tmp_path / "out")
+    assert out.returncode == 0, out.stderr
+    assert ("WARNING: the plant held its safe state (commands older than its command_timeout: "
+            "clutch opened, engine to idle) 1 time, at t = 0.400-0.449 s") in out.stdout
+    assert ("WARNING: the controller commanded its safe torques (feedback older than its "
+            "feedback_timeout: clutch open) 1 time, at t = 0.600-0.619 s") in out.stdout
+    doc = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert doc[0]["safe_reactions"]["plant"] == [[0.4, 0.449]]
+
+
+def test_a_clean_run_reports_no_safe_reaction(small_bag):
+    assert analyse(small_bag).safe_reactions == {"plant": [], "controller": []}
+
+
 def test_report_warns_when_the_clock_never_advanced(tmp_path):
     bag = write_run(tmp_path / "frozen", samples=500, log_time=lambda k: 0)
     out = _tool("clutch_bag.report", bag, "--no-plots")

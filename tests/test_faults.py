@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -12,6 +14,7 @@ from hypothesis import strategies as st
 from test_ros_rig import StateListener, get_param, set_param
 
 from clutch_bag.metrics import launch_metrics
+from clutch_bag.report import analyse
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import node_params, paper_files
 from clutch_msgs_config.params import SCHEMAS, check_consistency, check_value
@@ -113,6 +116,68 @@ def test_controller_killed_mid_engagement_plant_opens_clutch_then_resumes(procs,
                             and listener.rows[-1]["commands_stale"] < 0.5, 30.0), \
         procs.log("controller2")
     assert all(r["engine_stalled"] < 0.5 for r in listener.rows)
+
+
+def _children(pid: int) -> dict[int, str]:
+    """{pid: command line} of the processes whose parent is ``pid``."""
+    out = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ") \
+                    .decode(errors="replace")
+        except (OSError, ValueError, IndexError):
+            continue  # gone meanwhile
+    return out
+
+
+@pytest.mark.ros
+def test_a_frozen_controller_in_a_realtime_run_is_reported_and_the_run_re_engages(procs,
+                                                                                tmp_path):
+    # the controller process stands still for 0.3 s (SIGSTOP) 0.8 s into a recorded realtime
+    # run: the plant's watchdog opens the clutch, the controller's fires when it wakes, a new
+    # engagement locks later; the report says when each safe reaction held
+    runs = tmp_path / "runs"
+    rig = subprocess.Popen([*procs.command("launch_scripts", "clutch-rig"), "--mode",
+                            "realtime", "--duration", "4", "--runs-dir", str(runs),
+                            "--domain-id", str(procs.domain)], env=procs.env,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not any("simulation started" in p.read_text()
+                      for p in runs.glob("*/plant.log")) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        controller = [pid for pid, line in _children(rig.pid).items()
+                      if "controller_node" in line]
+        assert len(controller) == 1, _children(rig.pid)
+        time.sleep(0.8)
+        os.kill(controller[0], signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(controller[0], signal.SIGCONT)
+        out, _ = rig.communicate(timeout=120)
+    finally:
+        if rig.poll() is None:
+            rig.kill()
+            rig.wait()
+    assert rig.returncode == 0, out
+    report = analyse(next(runs.glob("*/bag")))
+    plant = report.safe_reactions["plant"]
+    # sim time keeps pace with the wall clock: the plant's safe state starts 0.1 s
+    # (command_timeout) after the freeze, give or take the start-up poll and the machine
+    assert plant and 0.8 <= plant[0][0] <= 0.8 + 0.1 + 0.5, plant
+    assert "WARNING: the plant held its safe state" in out
+    # on waking the controller either sees its feedback late first (safe commands, then a
+    # new engagement) or the plant's next state first (a gap in time: a new engagement)
+    log = next(runs.glob("*/controller.log")).read_text()
+    assert "new engagement from the measured slip" in log, log
+    assert all(a >= plant[0][0] - 0.01 for a, _ in report.safe_reactions["controller"])
+    assert report.lost["command"].samples >= 100  # the frozen controller's 0.2 s or more
+    m = report.metrics
+    assert m.locked and m.t_lock > plant[0][0] and not m.stalled, out
+    assert m.engine_speed_min >= 90.0, out
 
 
 @pytest.mark.ros

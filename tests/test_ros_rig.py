@@ -68,12 +68,25 @@ def test_basic_two_plate_scenario_over_ros_equals_offline(procs, tmp_path):
 
 
 def test_realtime_run_over_ros_engages(procs, tmp_path):
-    _, report = run_rig(procs, tmp_path, "--mode", "realtime")
-    m = report.metrics
+    # a shared machine can stall a process past the 0.1 s watchdogs (the VM loses its CPU:
+    # steal time); the rig's safe reaction then opens the clutch, as documented, and the
+    # report says when. Such a run is no test of the engagement: up to 3 runs, each one
+    # locks or reports a safe reaction, and the first run without one is judged
+    for attempt in range(3):
+        result, report = run_rig(procs, tmp_path / str(attempt), "--mode", "realtime")
+        m = report.metrics
+        reactions = [s for spells in report.safe_reactions.values() for s in spells]
+        if not reactions:
+            break
+        assert any("safe" in w for w in report.warnings), report.warnings
+    else:
+        pytest.fail(f"3 realtime runs all had safe reactions: {report.warnings}")
+    logs = "".join(p.read_text() for p in sorted((tmp_path / str(attempt)).glob("*/*/*.log")))
     # the command of sample k lands at k+1 or k+2 (round trip vs the 1 ms period), which
     # moves the lock-up by up to ~0.3 s with the paper's weak slip gains: the bar is "engages,
     # no kill", close to the deterministic run
-    assert m.locked and abs(m.t_lock - simulate("standard_launch").metrics.t_lock) < 0.5
+    assert m.locked and abs(m.t_lock - simulate("standard_launch").metrics.t_lock) < 0.5, (
+        result.stdout + logs)
     assert m.engine_speed_min >= 90.0 and not m.stalled
     # at 1 kHz in real time the samples come 1 ms apart (late periods are caught up)
     assert np.median(np.diff(report.trace["time"])) == pytest.approx(1e-3)

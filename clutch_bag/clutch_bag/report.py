@@ -212,6 +212,71 @@ def _answer_gaps(answer_seq: np.ndarray, state_seq: np.ndarray | None,
     return gaps
 
 
+def _spells(flag: np.ndarray, time: np.ndarray) -> list[tuple[float, float]]:
+    """[first, last] ``time`` of each run of consecutive True in ``flag``."""
+    where = np.flatnonzero(flag)
+    if not len(where):
+        return []
+    breaks = np.flatnonzero(np.diff(where) > 1)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [len(where) - 1]])
+    return [(float(time[where[a]]), float(time[where[b]])) for a, b in zip(starts, ends,
+                                                                            strict=True)]
+
+
+def safe_reactions(state_log: np.ndarray, trace: Mapping[str, np.ndarray],
+                   command: LabelledTable) -> dict[str, list[tuple[float, float]]]:
+    """The rig's safe reactions during the run, as [first, last] plant times (s):
+
+    - ``plant``: spells of the plant's command watchdog (state ``commands_stale``: commands
+      older than its ``command_timeout``; clutch opened, engine to idle);
+    - ``controller``: spells of safe commands (``seq`` -1: feedback older than the
+      controller's ``feedback_timeout``; clutch commanded open, a new engagement after),
+      counted after the controller's first answer and before the plant's last sample (its
+      greeting before and its watchdog after the plant's stop are not reactions during the
+      run; under sim time the watchdog after the stop is logged at the last sample's time).
+
+    ``state_log`` are the state samples' log times (ns) in the trace's order; a controller
+    spell's times are those of the last state logged before its safe commands."""
+    out: dict[str, list[tuple[float, float]]] = {}
+    time = np.asarray(trace["time"], dtype=float)
+    stale = trace.get("commands_stale")
+    if stale is not None and len(stale) == len(time):
+        out["plant"] = _spells(np.nan_to_num(np.asarray(stale, dtype=float)) > 0.5, time)
+    log, columns = command.result(None)  # arrival order: repeated -1 kept
+    seq = columns.get("seq")
+    if seq is not None and len(seq) and len(state_log) == len(time) and len(time):
+        answered = seq >= 0
+        first = log[answered].min() if answered.any() else None
+        safe = (seq < 0) & (log > first) & (log < state_log[-1]) if first is not None \
+            else np.zeros(len(seq), bool)
+        order = np.argsort(state_log, kind="stable")
+        before = np.clip(np.searchsorted(state_log[order], log, side="right") - 1, 0,
+                         len(time) - 1)
+        out["controller"] = _spells(safe, time[order][before])
+    return out
+
+
+def safe_reaction_lines(reactions: Mapping[str, list[tuple[float, float]]], *,
+                        lockstep: bool = False) -> list[str]:
+    """One line per kind of safe reaction that happened (empty when none did); a lockstep
+    plant waits for its answers and refuses a safe command (seq -1)."""
+    what = {"plant": "the plant held its safe state (commands older than its "
+                     "command_timeout: clutch opened, engine to idle)",
+            "controller": "the controller commanded its safe torques (feedback older than "
+                          "its feedback_timeout: clutch open" + (
+                              "; the lockstep plant waited and refused them)" if lockstep
+                              else ")")}
+    lines = []
+    for kind, spells in reactions.items():
+        if spells:
+            at = ", ".join(f"{a:.3f}" + (f"-{b:.3f}" if b > a else "") for a, b in spells[:5])
+            more = f" and {len(spells) - 5} more" if len(spells) > 5 else ""
+            lines.append(f"{what[kind]} {len(spells)} time{'s' if len(spells) != 1 else ''}"
+                         f", at t = {at} s{more}")
+    return lines
+
+
 def _same_value(a: Any, b: Any) -> bool:
     if isinstance(a, list | tuple) and isinstance(b, list | tuple):
         return len(a) == len(b) and all(_same_value(x, y) for x, y in zip(a, b, strict=True))
@@ -261,12 +326,14 @@ class RunReport:
     lost: dict[str, SampleGaps] = field(default_factory=dict)      # 'state', 'command'
     warnings: list[str] = field(default_factory=list)
     recorder: dict[str, Any] = field(default_factory=dict)         # the recorder's counts
+    safe_reactions: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {"bag": str(self.bag), "truncated": self.truncated, "problems": self.problems,
                 "warnings": self.warnings, "message_counts": self.counts,
                 "lost_samples": {k: v.as_dict() for k, v in self.lost.items()},
-                "recorder": self.recorder, "metrics": self.metrics.as_dict(),
+                "recorder": self.recorder, "safe_reactions": self.safe_reactions,
+                "metrics": self.metrics.as_dict(),
                 "gains": self.gains, "parameter_changes": self.changes}
 
 
@@ -353,6 +420,8 @@ def analyse(path: str | Path) -> RunReport:
         trace, lost = trace_from_tables(tables[itf.STATE_TOPIC], tables[itf.COMMAND_TOPIC],
                                         tables[itf.CONTROLLER_STATUS_TOPIC])
         changes = parameter_changes(events, parameters_of(reader.metadata))
+        reactions = safe_reactions(tables[itf.STATE_TOPIC].result()[0], trace,
+                                   tables[itf.COMMAND_TOPIC])
     except ReportError:
         raise ReportError(f"{reader.path}: no {itf.STATE_TOPIC} messages"
                           + (f" of {REPORT_TYPES[itf.STATE_TOPIC]}" if foreign else "")
@@ -363,9 +432,10 @@ def analyse(path: str | Path) -> RunReport:
     except Exception as exc:  # a rig topic's messages that do not decode as their type
         raise ReportError(f"{reader.path}: cannot decode the rig's messages "
                           f"({type(exc).__name__}: {exc})") from None
-    warnings = _clock_warnings(reader, trace)
     params = parameters_of(reader.metadata)
     plant = next((v for k, v in params.items() if k.endswith(itf.PLANT_NODE)), {})
+    warnings = _clock_warnings(reader, trace) + safe_reaction_lines(
+        reactions, lockstep=plant.get("time_mode") == "lockstep")
     controller = next((v for k, v in params.items() if k.endswith(itf.CONTROLLER_NODE)), {})
     vehicle = VehicleParams.from_values(plant or controller)
     try:
@@ -391,7 +461,8 @@ def analyse(path: str | Path) -> RunReport:
                      counts=dict(reader.counts), metrics=metrics, gains=gains,
                      changes=[c for c in changes
                               if c["node"].endswith(itf.CONTROLLER_NODE)], trace=trace,
-                     lost=lost, warnings=warnings, recorder=recorder)
+                     lost=lost, warnings=warnings, recorder=recorder,
+                     safe_reactions=reactions)
 
 
 def no_kill_note(trace: dict[str, np.ndarray], metrics: LaunchMetrics) -> str | None:
