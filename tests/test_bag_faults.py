@@ -392,6 +392,23 @@ def test_a_clean_run_reports_no_safe_reaction(small_bag):
     assert analyse(small_bag).safe_reactions == {"plant": [], "controller": []}
 
 
+def test_a_report_whose_reader_has_gone_ends_quietly(small_bag, tmp_path):
+    # `clutch-report BAG | head -1`, with the reader gone before the first line: no
+    # BrokenPipeError traceback, and the report's files are written all the same
+    reader, writer = os.pipe()
+    os.close(reader)
+    try:
+        done = subprocess.run([sys.executable, "-m", "clutch_bag.report", str(small_bag), "-o",
+                               str(tmp_path / "out"), "--no-plots", "--no-html"],
+                              stdout=writer, stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(writer)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr
+    assert json.loads((tmp_path / "out" / "report.json").read_text())[0]["metrics"]["samples"] \
+        == 900
+
+
 def test_report_warns_when_the_clock_never_advanced(tmp_path):
     bag = write_run(tmp_path / "frozen", samples=500, log_time=lambda k: 0)
     out = _tool("clutch_bag.report", bag, "--no-plots")

@@ -41,6 +41,7 @@ from clutch_bag.bag import (
 )
 from clutch_bag.metrics import LaunchMetrics, format_metrics, launch_metrics
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.vehicle import VehicleParams
 
 REPORT_TOPICS = (itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC,
@@ -697,6 +698,7 @@ def _read_only(folder: Path) -> bool:
         return True
 
 
+@quiet_on_closed_stdout
 def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(args)
     reports = []

@@ -16,6 +16,8 @@ import os
 import sys
 import threading
 
+from clutch_msgs_config.console import quiet_on_closed_stdout
+
 
 def _load(loaded: dict) -> None:
     if hasattr(os, "SCHED_IDLE"):
@@ -28,6 +30,7 @@ def _load(loaded: dict) -> None:
         loaded["report"] = report
 
 
+@quiet_on_closed_stdout
 def main(args: list[str] | None = None) -> int:
     args = sys.argv[1:] if args is None else args
     loaded: dict = {}

@@ -18,6 +18,8 @@ import sys
 
 import yaml
 
+from clutch_msgs_config.console import quiet_on_closed_stdout
+
 SERVICE_TIMEOUT = 5.0  # s
 INT64 = range(-2 ** 63, 2 ** 63)
 
@@ -112,6 +114,7 @@ class ParamClient:
         self.node.destroy_node()
 
 
+@quiet_on_closed_stdout
 def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="clutch-param", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="verb", required=True)

@@ -40,6 +40,7 @@ from clutch_msgs_config.config import (
     load_scenario,
     load_yaml,
 )
+from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 
 EXIT_CONFIG = 2
@@ -368,6 +369,7 @@ def offline_report(scenario: Scenario, files: list[Path], sets: dict[str, dict[s
     return format_metrics(offline.metrics, "\noffline simulator, same scenario (no ROS)")
 
 
+@quiet_on_closed_stdout
 def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(args)
     try:

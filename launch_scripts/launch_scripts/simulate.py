@@ -16,6 +16,7 @@ from pathlib import Path
 
 from clutch_bag.metrics import format_metrics
 from clutch_msgs_config.config import ConfigError, default_param_files, scenario_names
+from clutch_msgs_config.console import quiet_on_closed_stdout
 from launch_scripts.closed_loop import node_only_notes, repeated_launches, simulate
 from launch_scripts.rig import _parse_sets
 
@@ -46,6 +47,7 @@ def _cell(value) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
+@quiet_on_closed_stdout
 def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(args)
     if options.repeat < 1 or options.pause < 0:

@@ -36,6 +36,7 @@ import numpy as np
 from clutch_bag import progress
 from clutch_bag.metrics import launch_metrics
 from clutch_msgs_config.config import ConfigError, Scenario, default_param_files, load_scenario
+from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.params import SCHEMAS
 from clutch_msgs_config.vehicle import VehicleParams
@@ -292,6 +293,7 @@ def format_table(axes: Sequence[Axis], points, metrics) -> str:
     return "\n".join(lines)
 
 
+@quiet_on_closed_stdout
 def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="clutch-sweep", description=__doc__.split("\n")[0])
     parser.add_argument("--param", action="append", required=True,
