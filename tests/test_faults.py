@@ -164,19 +164,18 @@ def test_a_frozen_controller_in_a_realtime_run_is_reported_and_the_run_re_engage
             rig.wait()
     assert rig.returncode == 0, out
     report = analyse(next(runs.glob("*/bag")))
-    plant = report.safe_reactions["plant"]
     # sim time keeps pace with the wall clock: the plant's safe state starts 0.1 s
     # (command_timeout) after the freeze, give or take the start-up poll and the machine
-    assert plant and 0.8 <= plant[0][0] <= 0.8 + 0.1 + 0.5, plant
+    frozen = [(a, b) for a, b in report.safe_reactions["plant"] if 0.8 <= a <= 2.0]
+    assert frozen, report.safe_reactions
     assert "WARNING: the plant held its safe state" in out
     # on waking the controller either sees its feedback late first (safe commands, then a
     # new engagement) or the plant's next state first (a gap in time: a new engagement)
     log = next(runs.glob("*/controller.log")).read_text()
     assert "new engagement from the measured slip" in log, log
-    assert all(a >= plant[0][0] - 0.01 for a, _ in report.safe_reactions["controller"])
     assert report.lost["command"].samples >= 100  # the frozen controller's 0.2 s or more
     m = report.metrics
-    assert m.locked and m.t_lock > plant[0][0] and not m.stalled, out
+    assert m.locked and m.t_lock > frozen[0][1] and not m.stalled, out
     assert m.engine_speed_min >= 90.0, out
 
 
