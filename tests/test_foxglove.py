@@ -349,11 +349,14 @@ def test_under_sim_time_messages_carry_the_plants_clock(procs):
     store = typestore()
     lags = [log_time * 1e-9 - store.deserialize_cdr(p, itf.FLOAT64_MULTI_ARRAY).data[
         itf.STATE_INDEX["time"]] for _, log_time, p in client.data]
-    # stamped with ROS time = the plant's sim time at reception: at most one period before
-    # the sample (/clock k and state k are separate topics, their order at the bridge is not
-    # guaranteed), some periods after it when the lockstep loop runs ahead of the bridge
+    # stamped with ROS time = the plant's sim time at reception, not the wall clock (1.8e9 s
+    # away): as a rule within a period before the sample (/clock k and state k are separate
+    # topics) or some periods after it (the lockstep loop runs ahead of the bridge; the
+    # state's queue of 100 bounds that). rclpy's own /clock reader is best effort, depth 1:
+    # under load it can miss ticks and trail the states (a CI run saw one stamped 48 ms early)
     period = 1e-3
-    assert min(lags) >= -period - 1e-9 and max(lags) < 1.0, (min(lags), max(lags))
+    assert max(abs(lag) for lag in lags) < 1.0, (min(lags), max(lags))
+    assert -period - 1e-9 <= float(np.median(lags)) < 0.5, float(np.median(lags))
     assert client.times == sorted(client.times) and client.times[-1] < 3600e9  # sim, not wall
 
 
