@@ -36,8 +36,9 @@ class OpenLoop:
             self.probe.spin_for(1.0 / rate)
 
 
-def _plant(procs, probe) -> StateListener:
-    procs.start("plant", "clutch_plant", "plant_node")
+def _plant(procs, probe, *params: str) -> StateListener:
+    procs.start("plant", "clutch_plant", "plant_node",
+                *(("--ros-args", *(x for p in params for x in ("-p", p))) if params else ()))
     listener = StateListener(probe)
     assert probe.spin_until(lambda: len(listener.rows) > 50, 20.0), procs.log("plant")
     return listener
@@ -61,7 +62,10 @@ def test_a_clutch_command_alone_leaves_the_engine_on_its_governor(procs, probe):
 
 
 def test_an_engine_command_keeps_the_last_clutch_command(procs, probe):
-    listener = _plant(procs, probe)
+    # the watchdog drops held commands for good (a fresh engine command does not revive the
+    # clutch's), so one stall of this process past the 0.1 s command_timeout would end the
+    # test's premise: the watchdog has its own tests, here it waits a second
+    listener = _plant(procs, probe, "command_timeout:=1.0")
     commands = OpenLoop(probe)
     commands.hold(0.5, clutch=40.0, rate=50.0)
     commands.hold(1.0, engine=55.0, rate=50.0)  # the clutch topic is silent now
@@ -70,16 +74,49 @@ def test_an_engine_command_keeps_the_last_clutch_command(procs, probe):
                   and r["commands_stale"] < 0.5) > 0.9, rows[-1]
 
 
+def _plant_counter(listener: StateListener, key: str) -> int | None:
+    """The plant's newest /diagnostics value of ``key``."""
+    for array in reversed(listener.diagnostics):
+        for status in array.status:
+            if status.name.startswith(itf.PLANT_NODE):
+                for kv in status.values:
+                    if kv.key == key:
+                        return int(float(kv.value))
+    return None
+
+
+def _fresh_counter(probe, listener: StateListener, key: str) -> int | None:
+    """``key`` from a plant diagnostics message that comes after this call (1 Hz)."""
+    n = len(listener.diagnostics)
+    assert probe.spin_until(lambda: len(listener.diagnostics) > n
+                            and _plant_counter(listener, key) is not None, 5.0)
+    return _plant_counter(listener, key)
+
+
 def test_a_single_command_lasts_command_timeout(procs, probe):
     listener = _plant(procs, probe)
-    OpenLoop(probe).hold(0.01, clutch=50.0)  # one message, as `ros2 topic pub --once`
-    assert probe.spin_until(lambda: listener.rows[-1]["commands_stale"] > 0.5, 5.0)
-    rows = listener.rows
-    applied = [r["time"] for r in rows if r["clutch_capacity"] == 50.0]
-    stale = next(r["time"] for r in rows if r["commands_stale"] > 0.5)
-    # held for command_timeout (0.1 s) of plant time, then the clutch opens (the probe's
-    # rows come 1 ms apart; a loaded machine may add a few late periods)
-    assert applied and 0.09 <= stale - applied[0] <= 0.1 + 0.05, (applied[0], stale)
+    commands = OpenLoop(probe)
+    # held for command_timeout (0.1 s), judged in plant time: the probe's rows come 1 ms
+    # apart, and plant time keeps pace with the watchdog's wall clock unless the machine
+    # stalls the plant (it catches up at most 50 periods, then resynchronises). A hold off the
+    # bar is tried again only when the plant counted late periods meanwhile; 3 tries
+    for attempt in range(3):
+        late_before = _fresh_counter(probe, listener, "late_periods")
+        n = len(listener.rows)
+        commands.hold(0.01, clutch=50.0)  # one message, as `ros2 topic pub --once`
+        assert probe.spin_until(lambda n=n: any(
+            r["clutch_capacity"] == 50.0 for r in listener.rows[n:])
+            and listener.rows[-1]["commands_stale"] > 0.5, 5.0), (attempt, listener.rows[-1])
+        rows = listener.rows[n:]
+        applied = [r["time"] for r in rows if r["clutch_capacity"] == 50.0]
+        stale = next(r["time"] for r in rows
+                     if r["time"] > applied[0] and r["commands_stale"] > 0.5)
+        if 0.09 <= stale - applied[0] <= 0.1 + 0.05:
+            break
+        late_after = _fresh_counter(probe, listener, "late_periods")
+        assert late_after > late_before, (attempt, applied[0], stale, late_before)
+    else:
+        pytest.fail(f"3 holds off the bar, each with late periods: last {stale - applied[0]}")
     assert probe.spin_until(lambda: listener.rows[-1]["clutch_capacity"] == 0.0, 2.0)
 
 
