@@ -239,6 +239,7 @@ def test_setting_a_gain_reaches_the_controller(rig, client):
     answer = client.op("parameterValues", id="set-2")[0]["parameters"]
     assert answer == [{"name": GAIN, "value": 2.0, "type": "float64"}]
     assert _get_parameter(probe, itf.CONTROLLER_NODE, "slip_pid.p") == 2.0
+    client.receive(lambda: False, 0.5)  # a status may come after the answer
     assert not client.op("status")
 
 
@@ -253,6 +254,9 @@ def test_a_negative_gain_is_refused_with_the_nodes_reason(rig, client):
     # the reason is the node's own, as `ros2 param set` shows it
     direct = _set_parameter(probe, itf.CONTROLLER_NODE, "slip_pid.p", -1.0)
     assert not direct.successful and direct.reason
+    # the SDK may send the status after the answer: wait for it, and a little for a second
+    assert client.receive(lambda: any(m["level"] == 2 for m in client.op("status")), 10)
+    client.receive(lambda: False, 0.5)
     errors = [m for m in client.op("status") if m["level"] == 2]
     assert len(errors) == 1 and direct.reason in errors[0]["message"]
     assert GAIN in errors[0]["message"]
@@ -568,6 +572,7 @@ def test_parameters_of_one_node_set_together_are_checked_together(rig, client):
             {"name": node + low, "value": new_low, "type": "float64"},
             {"name": node + high, "value": new_high, "type": "float64"}])
         assert client.receive(lambda: client.op("parameterValues", id="both"), 15)
+        client.receive(lambda: False, 0.5)  # a status may come after the answer
         assert not client.op("status"), client.op("status")
         assert _get_parameter(probe, itf.CONTROLLER_NODE, low) == new_low
         assert _get_parameter(probe, itf.CONTROLLER_NODE, high) == new_high
