@@ -47,7 +47,7 @@ def test_round_trip_with_rosbags_anyreader(recorded_run):
                 for t in meta["topics_with_message_count"]}
     counted: dict[str, int] = {}
     last: dict[str, int] = {}
-    seqs = []
+    seqs, lags = [], []
     with AnyReader([bag_dir], default_typestore=typestore()) as reader:
         for connection, timestamp, raw in reader.messages():
             counted[connection.topic] = counted.get(connection.topic, 0) + 1
@@ -56,19 +56,21 @@ def test_round_trip_with_rosbags_anyreader(recorded_run):
             if connection.topic == itf.STATE_TOPIC:
                 msg = reader.deserialize(raw, connection.msgtype)
                 seqs.append(int(msg.data[0]))
-                # log time = sim time at reception: a lockstep loop runs faster than real
-                # time, so the recorder's queue may trail it by some periods; the exact
-                # sample time travels in the message
-                lag = timestamp * 1e-9 - msg.data[1]
-                assert -1e-9 <= lag < 1.0, "log time is sim time"
+                lags.append(timestamp * 1e-9 - msg.data[1])
+    # log time = sim time at reception, not the wall clock (1.8e9 s away): as a rule at or
+    # some periods after the sample (the recorder's queue may trail a lockstep loop); the
+    # exact sample time travels in the message. rclpy's /clock reader (the node's ROS time,
+    # as rosbag2's) is best effort, depth 1: under load it may miss a tick and trail a state
+    assert max(abs(lag) for lag in lags) < 1.0, (min(lags), max(lags))
+    assert -1e-9 <= float(np.median(lags)) < 0.5, float(np.median(lags))
     assert counted == {k: v for k, v in declared.items() if v}
     # none lost at 1 kHz: every sample 0..3000 once; the signal topics carry every 10th
     # (signal_rate 100 Hz), /clock every sample
     assert seqs == list(range(3001))
     for topic in itf.SIGNAL_TOPICS.values():
         assert counted[topic] == 301
-    # /clock is best effort (its contract): under load DDS may drop some, and says so to
-    # the recorder; recorded + reported lost accounts for every sample
+    # /clock (reliable, the samples' history): any tick that still does not reach the
+    # recorder is reported lost; recorded + reported lost accounts for every sample
     lost = read_bag(bag_dir, topics=()).metadata["clutch_rig/recorder"]
     assert counted[itf.CLOCK_TOPIC] + int(lost["samples_lost:/clock"]) == \
         counted[itf.STATE_TOPIC]

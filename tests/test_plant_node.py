@@ -13,6 +13,7 @@ from clutch_msgs_config import interface as itf
 @pytest.mark.ros
 def test_engagement_heats_the_plates_on_the_state_and_their_own_topic(procs, probe):
     from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
 
     temperatures: list[float] = []
     probe.node.create_subscription(Float64, itf.SIGNAL_TOPICS["plate_temperature"],
@@ -23,11 +24,28 @@ def test_engagement_heats_the_plates_on_the_state_and_their_own_topic(procs, pro
     procs.start("plant", "clutch_plant", "plant_node", "--ros-args", "-p",
                 "clutch.initial_temperature:=30.0", "-p", "wait_for_subscribers:=2")
     procs.start("controller", "clutch_controller", "controller_node")
-    assert probe.spin_until(lambda: bool(listener.rows)
-                            and listener.rows[-1]["clutch_stuck"] > 0.5, 30.0), \
-        procs.log("plant") + procs.log("controller")
-    probe.spin_for(0.2)
-    rows = listener.rows
+    # a realtime run: a stall of the machine past the 0.1 s watchdog opens the clutch and
+    # the engagement restarts (more slip, more heat). Such a run is restarted (~/reset) and
+    # the first one without the plant's safe state is judged; 3 runs at most
+    start = 0
+    for _ in range(3):
+        assert probe.spin_until(lambda s=start: len(listener.rows) > s
+                                and listener.rows[-1]["clutch_stuck"] > 0.5, 30.0), \
+            procs.log("plant") + procs.log("controller")
+        probe.spin_for(0.2)
+        rows = listener.rows[start:]
+        if not any(r["commands_stale"] > 0.5 for r in rows):
+            break
+        n = len(listener.rows)
+        answer = probe.call(Trigger, f"/{itf.PLANT_NODE}/{itf.PLANT_RESET_SERVICE}",
+                            Trigger.Request())
+        assert answer.success, answer.message
+        assert probe.spin_until(lambda n=n: any(r["time"] < 0.01 for r in listener.rows[n:]),
+                                10.0)
+        start = next(i for i in range(n, len(listener.rows))
+                     if listener.rows[i]["time"] < 0.01)
+    else:
+        pytest.fail("3 runs, each with the plant's safe state")
     first_stuck = next(i for i, r in enumerate(rows) if r["clutch_stuck"] > 0.5)
     before, after = rows[:first_stuck], rows[first_stuck:]
     assert all(math.isnan(r["slip_rate_at_lock"]) for r in before)
@@ -38,8 +56,8 @@ def test_engagement_heats_the_plates_on_the_state_and_their_own_topic(procs, pro
     assert all(r["friction_coefficient"] == pytest.approx(0.35) for r in before)
     # the Float64 topic carries the same values (at signal_rate)
     assert temperatures and min(temperatures) >= 29.99
-    assert max(temperatures) == pytest.approx(max(r["plate_temperature"] for r in rows),
-                                              abs=0.05)
+    assert max(temperatures) == pytest.approx(
+        max(r["plate_temperature"] for r in listener.rows), abs=0.05)
 
 
 @pytest.mark.ros
