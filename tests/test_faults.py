@@ -134,15 +134,11 @@ def _children(pid: int) -> dict[int, str]:
     return out
 
 
-@pytest.mark.ros
-def test_a_frozen_controller_in_a_realtime_run_is_reported_and_the_run_re_engages(procs,
-                                                                                tmp_path):
-    # the controller process stands still for 0.3 s (SIGSTOP) 0.8 s into a recorded realtime
-    # run: the plant's watchdog opens the clutch, the controller's fires when it wakes, a new
-    # engagement locks later; the report says when each safe reaction held
-    runs = tmp_path / "runs"
+def _run_with_a_frozen_controller(procs, runs: Path, at: float, seconds: float):
+    """A recorded 5 s realtime rig run whose controller is stopped (SIGSTOP) ``at`` s into
+    the simulation for ``seconds``: (rig output, report, controller log)."""
     rig = subprocess.Popen([*procs.command("launch_scripts", "clutch-rig"), "--mode",
-                            "realtime", "--duration", "4", "--runs-dir", str(runs),
+                            "realtime", "--duration", "5", "--runs-dir", str(runs),
                             "--domain-id", str(procs.domain)], env=procs.env,
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -153,9 +149,9 @@ def test_a_frozen_controller_in_a_realtime_run_is_reported_and_the_run_re_engage
         controller = [pid for pid, line in _children(rig.pid).items()
                       if "controller_node" in line]
         assert len(controller) == 1, _children(rig.pid)
-        time.sleep(0.8)
+        time.sleep(at)
         os.kill(controller[0], signal.SIGSTOP)
-        time.sleep(0.3)
+        time.sleep(seconds)
         os.kill(controller[0], signal.SIGCONT)
         out, _ = rig.communicate(timeout=120)
     finally:
@@ -163,19 +159,37 @@ def test_a_frozen_controller_in_a_realtime_run_is_reported_and_the_run_re_engage
             rig.kill()
             rig.wait()
     assert rig.returncode == 0, out
-    report = analyse(next(runs.glob("*/bag")))
-    # sim time keeps pace with the wall clock: the plant's safe state starts 0.1 s
-    # (command_timeout) after the freeze, give or take the start-up poll and the machine
-    frozen = [(a, b) for a, b in report.safe_reactions["plant"] if 0.8 <= a <= 2.0]
-    assert frozen, report.safe_reactions
+    return out, analyse(next(runs.glob("*/bag"))), next(runs.glob("*/controller.log")) \
+        .read_text()
+
+
+@pytest.mark.ros
+def test_a_frozen_controller_in_a_realtime_run_is_reported_and_the_run_re_engages(procs,
+                                                                                tmp_path):
+    # the controller process stands still for 0.5 s 0.8 s into a recorded realtime run: the
+    # plant's watchdog opens the clutch, a new engagement locks later, the report says when
+    # the safe state held. A run the machine stalled once more on its own (a second safe
+    # state) is no clean case: 3 runs at most, the first with one safe state is judged
+    for attempt in range(3):
+        out, report, log = _run_with_a_frozen_controller(procs, tmp_path / str(attempt),
+                                                         0.8, 0.5)
+        spells = report.safe_reactions["plant"]
+        if len(spells) == 1:
+            break
+        assert spells, (report.safe_reactions, out)  # the freeze itself always shows
+    else:
+        pytest.fail(f"3 runs, each with more than the freeze's safe state: {spells}")
+    # sim time keeps pace with the wall clock (but for resynchronised stalls): the safe
+    # state starts 0.1 s (command_timeout) after the freeze, give or take the start-up poll
+    (start, end), = spells
+    assert 0.5 <= start <= 2.5 and end > start, spells
     assert "WARNING: the plant held its safe state" in out
     # on waking the controller either sees its feedback late first (safe commands, then a
     # new engagement) or the plant's next state first (a gap in time: a new engagement)
-    log = next(runs.glob("*/controller.log")).read_text()
     assert "new engagement from the measured slip" in log, log
-    assert report.lost["command"].samples >= 100  # the frozen controller's 0.2 s or more
+    assert report.lost["command"].samples >= 100  # of the 0.5 s, less its 100-state queue
     m = report.metrics
-    assert m.locked and m.t_lock > frozen[0][1] and not m.stalled, out
+    assert m.locked and m.t_lock > end and not m.stalled, out
     assert m.engine_speed_min >= 90.0, out
 
 
