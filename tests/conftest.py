@@ -80,6 +80,15 @@ class Processes:
         path = self.log_dir / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
 
+    def wait_for_log(self, name: str, words: str, timeout: float = 30.0) -> bool:
+        """Wait until ``name``'s log has a line with ``words`` (True) or ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while words not in self.log(name):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
     def stop(self, name: str, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
         proc = self.started[name]
         if proc.poll() is None:

@@ -148,6 +148,11 @@ def test_replayed_states_rerun_the_controller(recorded_run, tmp_path):
         procs.start("controller", "clutch_controller", "controller_node")
         procs.start("recorder", "clutch_bag", "recorder", "-o", str(answers_bag), "--topics",
                     itf.COMMAND_TOPIC)
+        # commands are volatile: the recorder must be reading them before the first answer
+        # (it subscribes once it sees the controller's writer; the writer then has to learn
+        # of the new reader)
+        assert procs.wait_for_log("recorder", f"recording {itf.COMMAND_TOPIC} "), \
+            procs.log("recorder")
         time.sleep(2.0)
         player = procs.start("player", "clutch_bag", "player", str(bag_dir), "--topics",
                              itf.STATE_TOPIC, "--lockstep", "--wait", "20")
@@ -178,7 +183,9 @@ def test_recorder_killed_keeps_the_finished_chunks(tmp_path):
         procs.start("plant", "clutch_plant", "plant_node")
         procs.start("recorder", "clutch_bag", "recorder", "-o", str(bag_dir),
                     "--chunk-size", "65536")
-        time.sleep(4.0)
+        assert procs.wait_for_log("recorder", f"recording {itf.STATE_TOPIC} "), \
+            procs.log("recorder")
+        time.sleep(3.0)  # ~3000 states, 64 KiB chunks: most of them in finished chunks
         procs.stop("recorder", sig=signal.SIGKILL)
     finally:
         procs.stop_all()
