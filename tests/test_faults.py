@@ -106,7 +106,9 @@ def test_controller_killed_mid_engagement_plant_opens_clutch_then_resumes(procs,
     assert 0.09 <= held <= 0.1 + 0.15, held
     ramp = rows[opened_at]["time"] - rows[stale_at]["time"]
     assert ramp <= rows[max(stale_at - 1, 0)]["clutch_capacity"] / 2000.0 + 0.01, ramp
-    assert opened_wall < 0.1 + 0.2 + 0.3, opened_wall  # plus DDS and the VM's own stalls
+    # plant time judges the 0.1 s above; the wall clock only that it came soon (a VM stall
+    # of this 2-core machine can add a good part of a second)
+    assert opened_wall < 2.0, opened_wall
     probe.spin_for(1.0)
     assert all(r["engine_stalled"] < 0.5 for r in listener.rows)
     assert min(r["engine_speed"] for r in listener.rows) > 60.0

@@ -515,14 +515,19 @@ def test_the_controller_says_on_diagnostics_why_the_engine_is_below_its_minimum(
                    and s.message.startswith("engine below engine_speed_min: ")
                    for m in messages for s in m.status)
 
+    def values() -> dict[str, str]:  # the newest of each
+        return {kv.key: kv.value for m in messages for s in m.status
+                if s.name.startswith(itf.CONTROLLER_NODE) for kv in s.values}
+
     seq = 0
-    while not warned() and seq < 8000:  # an engine at 80 rad/s, below the 90 it must hold
+    # an engine at 80 rad/s, below the 90 it must hold: every sample counts (the 1 Hz
+    # diagnostics may first come after only a few exchanges, so until one has 100)
+    while not (warned() and int(values().get("engine_below_min", 0)) >= 100) and seq < 8000:
         plant.exchange(seq, (80.0, 40.0, 40.0 / VEHICLE.ratio))
         seq += 1
     assert warned(), [s.message for m in messages for s in m.status]
-    values = {kv.key: kv.value for m in messages for s in m.status for kv in s.values}
-    assert values["engine_below_min_reason"] in itf.NO_KILL_REASONS[1:]
-    assert int(values["engine_below_min"]) >= 100
+    assert values()["engine_below_min_reason"] in itf.NO_KILL_REASONS[1:]
+    assert int(values()["engine_below_min"]) >= 100
 
 
 def test_the_momentum_speed_keeps_the_rigid_model_where_the_disc_speed_does_not():
