@@ -364,7 +364,10 @@ def test_recorder_counts_the_samples_dds_lost(procs, tmp_path):
                            "--topics", "/lossy")
     publisher = subprocess.Popen([sys.executable, "-c", LOSSY_PUBLISHER, "4"], env=procs.env,
                                  stdout=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    # the publisher sends for 4 s from 0.5 s after the recorder's reader has matched: freeze
+    # the recorder ~1 s into that
+    assert procs.wait_for_log("recorder", "recording /lossy "), procs.log("recorder")
+    time.sleep(1.5)
     recorder.send_signal(signal.SIGSTOP)
     time.sleep(1.5)
     recorder.send_signal(signal.SIGCONT)

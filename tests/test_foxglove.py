@@ -191,11 +191,13 @@ def test_engine_speed_and_state_arrive_as_the_plant_publishes_them(rig, client):
         client.subscribe({"id": 1, "channelId": engine_id}, {"id": 2, "channelId": state_id})
         assert client.receive(lambda: sum(d[0] == 1 for d in client.data) >= 30, 30)
         client.send(op="unsubscribe", subscriptionIds=[1, 2])
-        time.sleep(0.3)  # the probe catches up with the last samples
+        store = typestore()
+        newest = max(int(store.deserialize_cdr(p, itf.FLOAT64_MULTI_ARRAY).data[0])
+                     for s, _, p in client.data if s == 2)
+        _poll(lambda: newest in seen, 10)  # the probe catches up with the last samples
     finally:
         stop.set()
         spinner.join()
-    store = typestore()
     speeds = [store.deserialize_cdr(p, itf.FLOAT64).data for s, _, p in client.data if s == 1]
     states = [store.deserialize_cdr(p, itf.FLOAT64_MULTI_ARRAY) for s, _, p in client.data
               if s == 2]
