@@ -19,6 +19,7 @@ from conftest import ProbeNode, Processes, fresh_domain
 from clutch_bag.bag import typestore
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import node_params
+from clutch_msgs_config.params import FOXGLOVE
 
 pytestmark = pytest.mark.ros
 
@@ -99,7 +100,10 @@ def rig(tmp_path_factory):
     procs = Processes(fresh_domain(), tmp_path_factory.mktemp("foxglove"))
     procs.start("plant", "clutch_plant", "plant_node")
     procs.start("controller", "clutch_controller", "controller_node")
-    procs.start("bridge", "clutch_foxglove", "foxglove_node", "--ros-args", "-p", "port:=0")
+    # a 1 kHz realtime rig on the 2 cores the suite shares: a stall of the machine can hold
+    # a node's answer past the default 1 s (the hung-node test keeps that)
+    procs.start("bridge", "clutch_foxglove", "foxglove_node", "--ros-args", "-p", "port:=0",
+                "-p", "set_timeout:=10.0")
     deadline = time.monotonic() + 60
     url = None
     while url is None and time.monotonic() < deadline:
@@ -295,7 +299,10 @@ def test_rig_launcher_serves_the_run_with_foxglove(procs, tmp_path):
 
 def test_a_restarted_node_is_read_afresh(procs):
     procs.start("controller", "clutch_controller", "controller_node")
-    procs.start("bridge", "clutch_foxglove", "foxglove_node", "--ros-args", "-p", "port:=0")
+    # a 1 kHz realtime rig on the 2 cores the suite shares: a stall of the machine can hold
+    # a node's answer past the default 1 s (the hung-node test keeps that)
+    procs.start("bridge", "clutch_foxglove", "foxglove_node", "--ros-args", "-p", "port:=0",
+                "-p", "set_timeout:=10.0")
     deadline = time.monotonic() + 60
     while not re.search(r"serving ws://", procs.log("bridge")) and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -523,11 +530,11 @@ def test_a_best_effort_publisher_that_comes_after_the_subscription_is_heard(proc
 
 
 def test_a_set_to_a_node_that_does_not_answer_is_refused_after_a_second(procs):
-    # a hung controller (SIGSTOP): the bridge waits SET_TIMEOUT, not the read's 5 s (its
-    # waiting thread also carries the client's data), and says what it knows
+    # a hung controller (SIGSTOP): the bridge waits its set_timeout (1 s), not the read's 5 s
+    # (its waiting thread also carries the client's data), and says what it knows
     import signal
 
-    from clutch_foxglove.bridge import SET_TIMEOUT
+    set_timeout = next(s.default for s in FOXGLOVE if s.name == "set_timeout")
 
     procs.start("controller", "clutch_controller", "controller_node")
     url = _bridge_alone(procs)
@@ -549,7 +556,7 @@ def test_a_set_to_a_node_that_does_not_answer_is_refused_after_a_second(procs):
         controller.send_signal(signal.SIGSTOP)
         client.send(op="setParameters", id="hung",
                     parameters=[{"name": GAIN, "value": 3.0, "type": "float64"}])
-        words = f"did not answer within {SET_TIMEOUT:g} s"
+        words = f"did not answer within {set_timeout:g} s"
 
         def said() -> bool:  # the status and the answer may come in either order
             return any(words in m["message"] for m in client.op("status")[errors_before:])

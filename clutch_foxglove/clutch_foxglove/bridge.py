@@ -38,7 +38,6 @@ SERVER_NAME = "clutch_rig"
 SERVICE_TIMEOUT = 5.0      # s to wait for a node's parameter service
 # s a set waits for the node's answer: the SDK's thread waiting here also sends that client's
 # data, and a busy machine has two of them for every client (a hung node would stall them)
-SET_TIMEOUT = 1.0
 DISCOVERY_PERIOD = 1.0     # s between looks at the ROS graph (topics, nodes)
 REQUEST_PERIOD = 0.02      # s between handling the server's (un)subscribe requests
 TIME_PERIOD = 0.05         # s between time messages under sim time
@@ -90,10 +89,10 @@ def _to_ros_value(parameter) -> Any:
 
 
 
-def _answer(future) -> Any:
-    """A service's response, waited for SET_TIMEOUT on this (an SDK) thread while the node's
-    executor completes it; None when it did not come."""
-    deadline = wall.monotonic() + SET_TIMEOUT
+def _answer(future, timeout: float) -> Any:
+    """A service's response, waited for ``timeout`` s on this (an SDK) thread while the
+    node's executor completes it; None when it did not come."""
+    deadline = wall.monotonic() + timeout
     while not future.done() and wall.monotonic() < deadline:
         wall.sleep(0.001)
     return future.result() if future.done() else None
@@ -136,6 +135,7 @@ class FoxgloveBridge(Node):
         self.targets = ["/" + n.strip().lstrip("/") for n in values["nodes"].split(",")
                         if n.strip()]
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.set_timeout = float(values["set_timeout"])  # s a client's set waits for a node
         self.requests: queue.Queue[tuple[str, str, int]] = queue.Queue()
         self.lock = threading.Lock()
         self.cache: dict[str, dict[str, Any]] = {}         # node -> {parameter: value}
@@ -412,7 +412,8 @@ class FoxgloveBridge(Node):
         return answer + [p for p in unread if p.name not in have]
 
     def _call_set(self, node: str, values: list[tuple[str, Any]]) -> list[tuple[bool, str]]:
-        """(successful, reason) of each of ``values`` set on ``node``, waiting SET_TIMEOUT."""
+        """(successful, reason) of each of ``values`` set on ``node``, waiting
+        ``set_timeout``."""
         from rcl_interfaces.srv import SetParameters, SetParametersAtomically
         from rclpy.parameter import Parameter
 
@@ -424,22 +425,23 @@ class FoxgloveBridge(Node):
             raise ValueError(f"{node} has no {kind} service (not running?)")
         request = (SetParametersAtomically if atomic else SetParameters).Request(
             parameters=messages)
-        response = _answer(client.call_async(request))
+        response = _answer(client.call_async(request), self.set_timeout)
         if response is None:
             raise ValueError(f"{node}/{kind} did not answer within "
-                             f"{SET_TIMEOUT:g} s (it may still take the value)")
+                             f"{self.set_timeout:g} s (it may still take the value)")
         if atomic:
             return [(response.result.successful, response.result.reason)] * len(values)
         return [(r.successful, r.reason) for r in response.results]
 
     def _read_now(self, node: str, names: Iterable[str]) -> dict[str, Any]:
-        """The node's values of ``names`` (waiting SET_TIMEOUT; {} when it does not answer)."""
+        """The node's values of ``names`` (waiting ``set_timeout``; {} when it does not
+        answer)."""
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
 
         names = list(names)
         result = _answer(self._client(node, "get_parameters").call_async(
-            GetParameters.Request(names=names)))
+            GetParameters.Request(names=names)), self.set_timeout)
         if result is None or len(result.values) != len(names):
             return {}
         return {n: _native(parameter_value_to_python(v))

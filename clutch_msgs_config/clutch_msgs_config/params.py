@@ -410,6 +410,10 @@ FOXGLOVE: tuple[ParamSpec, ...] = (
     _spec("topics", "/clutch_rig/,/diagnostics,/clock,/rosout,/parameter_events",
           "comma-separated topics served (an entry ending in / serves every topic under it); "
           "they are looked up on the ROS graph once a second", read_only=True),
+    _spec("set_timeout", 1.0, "how long a parameter set from a client waits for the node's "
+          "answer before it is refused as not answered (the node may still take the value); "
+          "the wait holds that client's SDK thread, which also carries its data", "s",
+          min=0.01, max=60.0, read_only=True),
 )
 
 SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {
