@@ -332,6 +332,30 @@ def test_discovered_topics_keep_the_qos_the_graph_reports(procs, probe, tmp_path
     assert bag.qos[itf.STATE_TOPIC] == [qos_dict(depth=itf.PUBLISH_QOS.depth)]
 
 
+def _threads_of(pid: int) -> list[int]:
+    return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+
+
+@pytest.mark.parametrize("priority", ["-5", "fifo:30"])
+def test_the_recorders_priority_holds_for_every_thread(procs, tmp_path, priority):
+    # Linux schedules threads: a nice value or a policy set on the main thread alone would
+    # leave the DDS threads (started with the node, before the recorder raises it) behind
+    recorder = procs.start("recorder", "clutch_bag", "recorder", "-o", str(tmp_path / "bag"),
+                           "--priority", priority)
+    assert procs.wait_for_log("recorder", "recording into"), procs.log("recorder")
+    log = procs.log("recorder")
+    if "refused" in log:  # no CAP_SYS_NICE here: said so, and nothing half-applied
+        assert "normal priority" in log, log
+        pytest.skip(f"this machine refuses {priority}: {log.strip()}")
+    threads = _threads_of(recorder.pid)
+    assert len(threads) > 3, threads  # the DDS threads are there
+    if priority.startswith("fifo:"):
+        assert {os.sched_getscheduler(t) for t in threads} == {os.SCHED_FIFO}, log
+        assert {os.sched_getparam(t).sched_priority for t in threads} == {30}
+    else:
+        assert {os.getpriority(os.PRIO_PROCESS, t) for t in threads} == {-5}, log
+
+
 # ---------------------------------------------------------------- loss accounting
 LOSSY_PUBLISHER = r'''
 import sys, time, rclpy

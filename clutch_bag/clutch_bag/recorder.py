@@ -74,6 +74,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from clutch_bag.bag import INFINITE, BagError, BagWriteError, BagWriter, qos_dict
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.realtime import set_fifo, thread_ids
 from clutch_msgs_config.ros_params import exit_now, publish_diagnostics, run_node
 
 RECORDER_NODE = "clutch_recorder"
@@ -164,18 +165,21 @@ def offered_qos(profile) -> dict:
 
 def raise_priority(request: str) -> str:
     """Apply ``request`` ('-10': a nice value; 'fifo:20': SCHED_FIFO priority 20; 'none')
-    to this process; returns what is in force, in words (a refusal is said, not raised)."""
+    to every thread of this process (Linux schedules threads: the DDS threads that exist
+    already would keep their priority; threads started later inherit it); returns what is
+    in force, in words (a refusal is said, not raised)."""
     if request in ("", "none"):
         return "normal priority (not asked to raise it)"
     try:
+        threads = thread_ids()
         if request.startswith("fifo:"):
-            priority = int(request.partition(":")[2])
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            return f"SCHED_FIFO priority {priority}"
+            said = set_fifo(int(request.partition(":")[2]))
+            return said if not said.startswith("refused") else \
+                f"normal priority ({request} {said.partition(': normal')[0]})"
         wanted = int(request)
-        now = os.nice(0)
-        got = os.nice(wanted - now)
-        return f"nice {got}"
+        for tid in threads:
+            os.setpriority(os.PRIO_PROCESS, tid, wanted)
+        return f"nice {os.getpriority(os.PRIO_PROCESS, 0)} ({len(threads)} threads)"
     except ValueError:
         return f"normal priority (--priority {request!r} not understood)"
     except (OSError, AttributeError) as exc:

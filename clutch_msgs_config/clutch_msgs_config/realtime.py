@@ -32,7 +32,8 @@ _pm_qos_requests: list = []  # the request holds while its file stays open (proc
 HISTOGRAM_EDGES_US = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
 
 
-def _threads() -> list[int]:
+def thread_ids() -> list[int]:
+    """Ids of this process's threads (Linux schedules each; [0]: this one, elsewhere)."""
     try:
         return [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
@@ -51,17 +52,18 @@ def parse_cpus(text: str) -> set[int]:
     return cpus
 
 
-def _set_fifo(priority: int) -> str:
+def set_fifo(priority: int) -> str:
+    """SCHED_FIFO ``priority`` for every thread, or for none (a refusal is said)."""
     policy = os.SCHED_FIFO
     try:
-        for tid in _threads():
+        for tid in thread_ids():
             os.sched_setscheduler(tid, policy, os.sched_param(priority))
     except (PermissionError, OSError) as exc:
-        for tid in _threads():  # never leave a half-real-time process behind
+        for tid in thread_ids():  # never leave a half-real-time process behind
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
         return f"refused ({exc.strerror or exc}): normal scheduling"
-    return f"SCHED_FIFO {priority} ({len(_threads())} threads)"
+    return f"SCHED_FIFO {priority} ({len(thread_ids())} threads)"
 
 
 def _set_affinity(text: str) -> str:
@@ -71,7 +73,7 @@ def _set_affinity(text: str) -> str:
         if not cpus or not cpus <= allowed:
             raise ValueError(f"CPUs {sorted(cpus)} not all available (allowed "
                              f"{sorted(allowed)})")
-        for tid in _threads():
+        for tid in thread_ids():
             os.sched_setaffinity(tid, cpus)
     except (ValueError, OSError) as exc:
         return f"refused ({exc}): any CPU"
@@ -107,7 +109,7 @@ def apply_process_settings(values: Mapping[str, Any],
     default for that setting."""
     status: dict[str, str] = {}
     priority = int(values.get("process.sched_priority", 0))
-    status["sched"] = _set_fifo(priority) if priority > 0 else "normal (SCHED_OTHER)"
+    status["sched"] = set_fifo(priority) if priority > 0 else "normal (SCHED_OTHER)"
     cpus = str(values.get("process.cpus", "")).strip()
     status["cpus"] = _set_affinity(cpus) if cpus else "any"
     status["memory"] = (_lock_memory() if values.get("process.lock_memory", False)
