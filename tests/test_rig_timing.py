@@ -232,7 +232,7 @@ def test_a_cpu_latency_request_is_held_while_the_process_runs():
     got = _cpu_latency_in_child(7)
     if got["status"].startswith("refused"):  # no /dev/cpu_dma_latency or not root: said so
         assert got["held"] is None or got["held"] != 7
-        return
+        pytest.skip(f"no PM QoS request here: {got['status']}")
     assert got["status"].startswith("7 us (PM QoS request"), got
     assert got["held"] == 7                  # the kernel's aggregate is our request
     after = _cpu_latency_in_child(-1)        # -1 touches nothing: the request went with us

@@ -254,7 +254,10 @@ def test_hostile_commands_never_reach_the_integrator(procs, probe):
     values = {kv.key: kv.value for d in listener.diagnostics for s in d.status
               if s.name.startswith("clutch_plant") for kv in s.values}
     assert int(values["rejected"]) > 100 and int(values["clamped"]) > 100
-    warnings = [line for line in procs.log("plant").splitlines() if "WARN" in line]
+    # (a stall of this process past command_timeout adds a "commands stale" line: one per
+    # episode, another matter)
+    warnings = [line for line in procs.log("plant").splitlines()
+                if "WARN" in line and "commands stale" not in line]
     assert len(warnings) <= 12, "warnings must be throttled, not one per command"
 
 
