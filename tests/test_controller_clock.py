@@ -48,8 +48,13 @@ def test_sim_time_controller_stamps_with_the_states_sample_time(procs, probe):
         sent[0] += 1
 
     node.create_timer(0.01, send)  # 100 states/s, 0.01 s of sample time each
-    first = len(stamps)  # stamps before the first state were wall or zero time
-    assert probe.spin_until(lambda: len(stamps) >= first + 2, 20), procs.log("controller")
+    # stamps before the first state were wall or zero time; from the first in sample time
+    # on (states arrive: the 1 Hz diagnostics may come before the first one did) every one
+    # is the newest sample's time
+    assert probe.spin_until(lambda: any(s >= start for s in stamps), 20), (
+        stamps, procs.log("controller"))
+    first = next(i for i, s in enumerate(stamps) if s >= start)
+    assert probe.spin_until(lambda: len(stamps) >= first + 3, 20), procs.log("controller")
     last_time = start + 0.01 * (sent[0] - 1)
-    for stamp in stamps[first + 1:]:  # a diagnostic sent after states had arrived
+    for stamp in stamps[first:]:
         assert start <= stamp <= last_time + 1e-6, (stamp, start, last_time)
