@@ -171,12 +171,12 @@ def raise_priority(request: str) -> str:
     if request in ("", "none"):
         return "normal priority (not asked to raise it)"
     try:
-        threads = thread_ids()
         if request.startswith("fifo:"):
             said = set_fifo(int(request.partition(":")[2]))
             return said if not said.startswith("refused") else \
                 f"normal priority ({request} {said.partition(': normal')[0]})"
         wanted = int(request)
+        threads = thread_ids()
         for tid in threads:
             os.setpriority(os.PRIO_PROCESS, tid, wanted)
         return f"nice {os.getpriority(os.PRIO_PROCESS, 0)} ({len(threads)} threads)"

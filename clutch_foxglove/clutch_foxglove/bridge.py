@@ -36,8 +36,6 @@ from clutch_msgs_config.ros_params import declare_schema, node_main
 NODE_NAME = "clutch_foxglove"
 SERVER_NAME = "clutch_rig"
 SERVICE_TIMEOUT = 5.0      # s to wait for a node's parameter service
-# s a set waits for the node's answer: the SDK's thread waiting here also sends that client's
-# data, and a busy machine has two of them for every client (a hung node would stall them)
 DISCOVERY_PERIOD = 1.0     # s between looks at the ROS graph (topics, nodes)
 REQUEST_PERIOD = 0.02      # s between handling the server's (un)subscribe requests
 TIME_PERIOD = 0.05         # s between time messages under sim time
