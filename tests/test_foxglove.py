@@ -377,20 +377,11 @@ def test_a_gain_set_before_the_bridge_read_the_node_leaves_it_read_in_full(procs
     """A value set through the bridge before it has read the node (it reads a node at its
     next look at the graph, up to a second after the node appears): the node is still read
     in full afterwards (a cache of the one value set once stayed so)."""
-    procs.start("bridge", "clutch_foxglove", "foxglove_node", "--ros-args", "-p", "port:=0")
-    assert _poll(lambda: "serving ws://" in procs.log("bridge"), 60), procs.log("bridge")
-    client = FoxgloveClient(re.search(r"serving (ws://[\d.]+:\d+)", procs.log("bridge"))[1])
+    client = FoxgloveClient(_bridge_alone(procs))
     try:
         procs.start("controller", "clutch_controller", "controller_node")
         assert _poll(lambda: "controller up" in procs.log("controller"), 60)
-        for attempt in range(200):  # until the bridge sees the node's set_parameters
-            asked = f"set-{attempt}"
-            client.send(op="setParameters", id=asked,
-                        parameters=[{"name": GAIN, "value": 2.5, "type": "float64"}])
-            assert client.receive(lambda a=asked: client.op("parameterValues", id=a), 15)
-            if client.op("parameterValues", id=asked)[0]["parameters"]:
-                break
-            time.sleep(0.05)
+        asked = _set_once_served(client, 2.5)
         assert client.op("parameterValues", id=asked)[0]["parameters"] == [
             {"name": GAIN, "value": 2.5, "type": "float64"}]
         names: set[str] = set()
@@ -432,6 +423,35 @@ def _bridge_alone(procs) -> str:
     procs.start("bridge", "clutch_foxglove", "foxglove_node", "--ros-args", "-p", "port:=0")
     assert _poll(lambda: "serving ws://" in procs.log("bridge"), 60), procs.log("bridge")
     return re.search(r"serving (ws://[\d.]+:\d+)", procs.log("bridge"))[1]
+
+
+def _set_once_served(client: FoxgloveClient, value: float) -> str:
+    """Set GAIN to ``value`` through the bridge again and again until the bridge has the
+    node's set service (the answer carries the parameter); the id of the last request."""
+    asked = ""
+    for attempt in range(200):
+        asked = f"set-{value}-{attempt}"
+        client.send(op="setParameters", id=asked,
+                    parameters=[{"name": GAIN, "value": value, "type": "float64"}])
+        assert client.receive(lambda a=asked: client.op("parameterValues", id=a), 15)
+        if client.op("parameterValues", id=asked)[0]["parameters"]:
+            break
+        time.sleep(0.05)
+    return asked
+
+
+@contextlib.contextmanager
+def _bridge_with_probe(procs):
+    """The bridge alone on the test's domain, a probe node and a client of the bridge:
+    (probe, client), both closed after."""
+    url = _bridge_alone(procs)
+    probe = ProbeNode(procs.domain, "foxglove_probe")
+    client = FoxgloveClient(url)
+    try:
+        yield probe, client
+    finally:
+        client.close()
+        probe.close()
 
 
 def _publish_and_receive(probe, client, publisher, messages, subscription: int) -> list:
@@ -483,10 +503,7 @@ def test_a_channel_watched_while_its_publisher_was_away_flows_when_it_is_back(pr
     from std_msgs.msg import Float64
 
     topic = "/clutch_rig/restarted"
-    url = _bridge_alone(procs)
-    probe = ProbeNode(procs.domain, "foxglove_probe")
-    client = FoxgloveClient(url)
-    try:
+    with _bridge_with_probe(procs) as (probe, client):
         publisher = probe.node.create_publisher(Float64, topic, 10)
         assert client.receive(lambda: topic in client.channels, 30)
         probe.node.destroy_publisher(publisher)  # the publishing node stops ...
@@ -498,9 +515,6 @@ def test_a_channel_watched_while_its_publisher_was_away_flows_when_it_is_back(pr
         got = _publish_and_receive(probe, client, publisher,
                                    [Float64(data=float(i)) for i in range(100)], 3)
         assert got, (client.op("status"), procs.log("bridge"))
-    finally:
-        client.close()
-        probe.close()
 
 
 def test_a_best_effort_publisher_that_comes_after_the_subscription_is_heard(procs):
@@ -510,10 +524,7 @@ def test_a_best_effort_publisher_that_comes_after_the_subscription_is_heard(proc
     from std_msgs.msg import Float64
 
     topic = "/clutch_rig/sensor"
-    url = _bridge_alone(procs)
-    probe = ProbeNode(procs.domain, "foxglove_probe")
-    client = FoxgloveClient(url)
-    try:
+    with _bridge_with_probe(procs) as (probe, client):
         probe.node.create_subscription(Float64, topic, lambda m: None, 10)
         assert client.receive(lambda: topic in client.channels, 30)
         client.subscribe({"id": 4, "channelId": client.channels[topic]["id"]})
@@ -524,9 +535,6 @@ def test_a_best_effort_publisher_that_comes_after_the_subscription_is_heard(proc
         got = _publish_and_receive(probe, client, publisher,
                                    [Float64(data=float(i)) for i in range(100)], 4)
         assert got
-    finally:
-        client.close()
-        probe.close()
 
 
 def test_a_set_to_a_node_that_does_not_answer_is_refused_after_a_second(procs):
@@ -542,15 +550,7 @@ def test_a_set_to_a_node_that_does_not_answer_is_refused_after_a_second(procs):
     client = FoxgloveClient(url)
     controller = procs.started["controller"]
     try:
-        asked = "ready"
-        for attempt in range(200):  # until the bridge has the node's set service
-            asked = f"ready-{attempt}"
-            client.send(op="setParameters", id=asked,
-                        parameters=[{"name": GAIN, "value": 2.0, "type": "float64"}])
-            assert client.receive(lambda a=asked: client.op("parameterValues", id=a), 15)
-            if client.op("parameterValues", id=asked)[0]["parameters"]:
-                break
-            time.sleep(0.05)
+        asked = _set_once_served(client, 2.0)
         assert client.op("parameterValues", id=asked)[0]["parameters"]
         errors_before = len(client.op("status"))
         controller.send_signal(signal.SIGSTOP)

@@ -175,6 +175,13 @@ def vehicle_acceleration(trace: Mapping[str, np.ndarray], vehicle: VehicleParams
     return vehicle.wheel_radius * _derivative(wheel, time)
 
 
+def index_runs(indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first, last) of each run of consecutive values in sorted, non-empty ``indices``."""
+    breaks = np.flatnonzero(np.diff(indices) > 1)
+    return (indices[np.concatenate([[0], breaks + 1])],
+            indices[np.concatenate([breaks, [len(indices) - 1]])])
+
+
 def _slip_window(stuck: np.ndarray, stop: int, skip: int) -> tuple[int, int]:
     """[start, stop) of the longest run of slipping samples before ``stop`` (lock-up), the
     first ``skip`` samples of the engagement left out: judder is an oscillation *during slip*
@@ -186,11 +193,9 @@ def _slip_window(stuck: np.ndarray, stop: int, skip: int) -> tuple[int, int]:
     slipping = slipping[slipping >= first]
     if not len(slipping):
         return stop, stop
-    breaks = np.flatnonzero(np.diff(slipping) > 1)
-    starts = np.concatenate([[0], breaks + 1])
-    ends = np.concatenate([breaks, [len(slipping) - 1]])
+    starts, ends = index_runs(slipping)
     longest = int(np.argmax(ends - starts))
-    return int(slipping[starts[longest]]), int(slipping[ends[longest]]) + 1
+    return int(starts[longest]), int(ends[longest]) + 1
 
 
 def _judder(time: np.ndarray, wheel_accel: np.ndarray, start: int, stop: int, dt: float,

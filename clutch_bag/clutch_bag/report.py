@@ -39,7 +39,7 @@ from clutch_bag.bag import (
     typestore,
     write_error_reason,
 )
-from clutch_bag.metrics import LaunchMetrics, format_metrics, launch_metrics
+from clutch_bag.metrics import LaunchMetrics, format_metrics, index_runs, launch_metrics
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.vehicle import VehicleParams
@@ -218,11 +218,7 @@ def _spells(flag: np.ndarray, time: np.ndarray) -> list[tuple[float, float]]:
     where = np.flatnonzero(flag)
     if not len(where):
         return []
-    breaks = np.flatnonzero(np.diff(where) > 1)
-    starts = np.concatenate([[0], breaks + 1])
-    ends = np.concatenate([breaks, [len(where) - 1]])
-    return [(float(time[where[a]]), float(time[where[b]])) for a, b in zip(starts, ends,
-                                                                            strict=True)]
+    return [(float(time[a]), float(time[b])) for a, b in zip(*index_runs(where), strict=True)]
 
 
 def safe_reactions(state_log: np.ndarray, trace: Mapping[str, np.ndarray],
