@@ -163,7 +163,8 @@ def recorder_ceiling(rates: list[float]) -> dict[str, float]:
 
 
 def rig_under_load(seconds: float = 10.0) -> None:
-    from clutch_bag.report import analyse
+    from clutch_analysis.report import analyse
+
     from launch_scripts.rig import find_executable
 
     print(f"2. recorder at rig rate, real time, {seconds:.0f} s")
@@ -289,7 +290,7 @@ def write_long_run(path: Path, minutes: float) -> tuple[int, float]:
 
 REPORT_CHILD = r'''
 import sys, time
-from clutch_bag import report
+from clutch_analysis import report
 
 def peak_kb():
     # VmHWM: this process's own peak; ru_maxrss would carry the high-water mark of the

@@ -27,14 +27,14 @@ import tempfile
 import time
 
 import numpy as np
+from clutch_sim.closed_loop import TRACE_SIGNALS, _batched, simulate, simulate_batch
+from clutch_sim.sweep import METRIC_SIGNALS, run_chunks, simulate_chunk
 
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
 from clutch_msgs_config.config import node_params
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
-from launch_scripts.closed_loop import TRACE_SIGNALS, _batched, simulate, simulate_batch
-from launch_scripts.sweep import METRIC_SIGNALS, run_chunks, simulate_chunk
 
 DURATION = 3.0
 RUNS = 1000
@@ -100,7 +100,7 @@ def first_call(env: dict[str, str], rigs: int) -> float:
     """Wall time of a fresh process importing the simulator and running 0.1 s of ``rigs``."""
     code = ("import time; t = time.perf_counter(); "
             "from clutch_msgs_config.config import node_params; "
-            "from launch_scripts.closed_loop import simulate_batch; "
+            "from clutch_sim.closed_loop import simulate_batch; "
             "pv, cv = node_params('clutch_plant'), node_params('clutch_controller'); "
             f"simulate_batch([pv] * {rigs}, [cv] * {rigs}, 0.1); "
             "print(time.perf_counter() - t)")

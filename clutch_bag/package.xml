@@ -3,7 +3,7 @@
 <package format="3">
   <name>clutch_bag</name>
   <version>0.1.0</version>
-  <description>rosbag2-compatible MCAP recorder, player and run report for the clutch rig.</description>
+  <description>rosbag2-compatible MCAP recorder, player and bag repair for the clutch rig (no analysis dependencies).</description>
   <maintainer email="maintainers@clutch-rig.invalid">clutch rig maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -15,17 +15,12 @@
   <exec_depend>clutch_msgs_config</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <!-- mcap's zstd chunk compression (the recorder's default) -->
   <exec_depend>python3-zstandard</exec_depend>
   <!-- mcap's lz4 chunk compression (the recorder option compression lz4) -->
   <exec_depend>python3-lz4</exec_depend>
-  <exec_depend>python3-plotly-pip</exec_depend>
-  <exec_depend>python3-tqdm</exec_depend>
-  <!-- progress.py: the progress bar of Dask sweeps -->
-  <exec_depend>python3-dask</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

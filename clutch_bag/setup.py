@@ -15,16 +15,14 @@ setup(
     zip_safe=False,
     maintainer="clutch rig maintainers",
     maintainer_email="maintainers@clutch-rig.invalid",
-    description="rosbag2-compatible MCAP recorder, player and run report for the clutch rig.",
+    description="rosbag2-compatible MCAP recorder, player and bag repair for the clutch rig.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             'recorder = clutch_bag.recorder:main',
             'player = clutch_bag.player:main',
-            'report = clutch_bag.report:main',
             'clutch-record = clutch_bag.recorder:main',
             'clutch-play = clutch_bag.player:main',
-            'clutch-report = clutch_bag.report:main',
             'clutch-bag-reindex = clutch_bag.reindex:main'
         ],
     },

@@ -16,6 +16,8 @@
   <exec_depend>clutch_plant</exec_depend>
   <exec_depend>clutch_controller</exec_depend>
   <exec_depend>clutch_bag</exec_depend>
+  <exec_depend>clutch_analysis</exec_depend>
+  <exec_depend>clutch_sim</exec_depend>
   <exec_depend>clutch_foxglove</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>

@@ -23,11 +23,7 @@ setup(
         "console_scripts": [
             'rig = launch_scripts.rig:main',
             'clutch-rig = launch_scripts.rig:main',
-            'clutch-sim = launch_scripts.simulate:main',
-            'clutch-sweep = launch_scripts.sweep:main',
             'clutch-param = launch_scripts.param:main',
-            'clutch-paper-figures = launch_scripts.paper:main',
-            'clutch-robustness = launch_scripts.robustness:main',
             'one_process_rig = launch_scripts.one_process:main',
         ],
     },

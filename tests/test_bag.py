@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 import yaml
 from bag_readers import every_reader
+from clutch_analysis.report import analyse
+from clutch_sim.closed_loop import simulate
 from conftest import Processes, fresh_domain
 
 from clutch_bag.bag import BagWriter, qos_dict, read_bag, typestore
 from clutch_bag.recorder import RECORDER_NODE
-from clutch_bag.report import analyse
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import node_params
-from launch_scripts.closed_loop import simulate
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +118,7 @@ def test_report_of_a_lockstep_bag_equals_offline(recorded_run, tmp_path):
     offline = simulate("standard_launch").metrics
     for key in ("t_lock", "engine_speed_min", "dissipated_energy", "slip_rate_at_lock"):
         assert getattr(report.metrics, key) == pytest.approx(getattr(offline, key), rel=1e-6)
-    out = subprocess.run([*Processes(0, tmp_path).command("clutch_bag", "report"),
+    out = subprocess.run([*Processes(0, tmp_path).command("clutch_analysis", "report"),
                           str(bag_dir), "-o", str(tmp_path)], capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 0, out.stderr
@@ -131,7 +131,7 @@ def test_report_of_a_lockstep_bag_equals_offline(recorded_run, tmp_path):
 
 def test_two_bags_side_by_side(recorded_run, tmp_path):
     bag_dir, _ = recorded_run
-    out = subprocess.run([*Processes(0, tmp_path).command("clutch_bag", "report"),
+    out = subprocess.run([*Processes(0, tmp_path).command("clutch_analysis", "report"),
                           str(bag_dir), str(bag_dir), "-o", str(tmp_path)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -194,7 +194,7 @@ def test_recorder_killed_keeps_the_finished_chunks(tmp_path):
     assert bag.truncated and bag.counts[itf.STATE_TOPIC] > 1000
     seqs = [int(bag.decode(m).data[0]) for m in bag.messages]
     assert seqs == sorted(seqs)
-    report = subprocess.run([*procs.command("clutch_bag", "report"), str(bag_dir),
+    report = subprocess.run([*procs.command("clutch_analysis", "report"), str(bag_dir),
                              "--no-plots"], capture_output=True, text=True, timeout=60)
     assert report.returncode == 0, report.stderr
     assert "TRUNCATED" in report.stdout
@@ -238,7 +238,7 @@ def test_bad_bags_get_one_clear_line(tmp_path, case, recorded_run):
         target.write_bytes(good[:200])
     else:
         target = _write_small_bag(tmp_path / "other_bag")
-    out = subprocess.run([*Processes(0, tmp_path).command("clutch_bag", "report"), str(target),
+    out = subprocess.run([*Processes(0, tmp_path).command("clutch_analysis", "report"), str(target),
                           "--no-plots"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1, \

@@ -21,13 +21,13 @@ import numpy as np
 import pytest
 import yaml
 from bag_readers import data_field, every_reader
+from clutch_analysis.report import LabelledTable, analyse
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from clutch_bag.bag import BagError, BagReader, BagWriter, qos_dict, read_bag, typestore
-from clutch_bag.report import LabelledTable, analyse
 from clutch_msgs_config import interface as itf
 
 EMPTY_TOPIC = "/never_published"
@@ -337,7 +337,7 @@ def test_report_counts_lost_samples_in_seq_gaps(tmp_path):
     first = sorted(drop)[0]
     assert report.lost["state"].spans[0] == pytest.approx(((first - 1) * 1e-3,
                                                            (first + sizes[0]) * 1e-3))
-    out = _tool("clutch_bag.report", bag, "-o", tmp_path / "out")
+    out = _tool("clutch_analysis.report", bag, "-o", tmp_path / "out")
     assert out.returncode == 0, out.stderr
     assert "LOST 380 state samples in 27 gaps of seq" in out.stdout
     assert "LOST 3 command samples in 2 gaps of seq" in out.stdout
@@ -378,7 +378,7 @@ def test_report_tells_the_rigs_safe_reactions_apart_from_greeting_and_goodbye(tm
     assert report.safe_reactions == {"plant": [(0.4, 0.449)],
                                      "controller": [(0.6, pytest.approx(0.619))]}
     assert report.lost["command"].samples == 20
-    out = _tool("clutch_bag.report", path, "-o", tmp_path / "out")
+    out = _tool("clutch_analysis.report", path, "-o", tmp_path / "out")
     assert out.returncode == 0, out.stderr
     assert ("WARNING: the plant held its safe state (commands older than its command_timeout: "
             "clutch opened, engine to idle) 1 time, at t = 0.400-0.449 s") in out.stdout
@@ -398,7 +398,7 @@ def test_a_report_whose_reader_has_gone_ends_quietly(small_bag, tmp_path):
     reader, writer = os.pipe()
     os.close(reader)
     try:
-        done = subprocess.run([sys.executable, "-m", "clutch_bag.report", str(small_bag), "-o",
+        done = subprocess.run([sys.executable, "-m", "clutch_analysis.report", str(small_bag), "-o",
                                str(tmp_path / "out"), "--no-plots", "--no-html"],
                               stdout=writer, stderr=subprocess.PIPE, text=True, timeout=120)
     finally:
@@ -411,7 +411,7 @@ def test_a_report_whose_reader_has_gone_ends_quietly(small_bag, tmp_path):
 
 def test_report_warns_when_the_clock_never_advanced(tmp_path):
     bag = write_run(tmp_path / "frozen", samples=500, log_time=lambda k: 0)
-    out = _tool("clutch_bag.report", bag, "--no-plots")
+    out = _tool("clutch_analysis.report", bag, "--no-plots")
     assert out.returncode == 0, out.stderr
     assert "WARNING: the bag's clock never advanced: 1,050 messages all logged at t = 0.000 s" \
         in out.stdout
@@ -434,7 +434,7 @@ def test_report_refuses_a_run_whose_plant_time_never_advanced(tmp_path):
         writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY)
         for k in range(300):
             writer.write(itf.STATE_TOPIC, k * 1_000_000, _state(k, 0.5))
-    out = _tool("clutch_bag.report", path, "--no-plots")
+    out = _tool("clutch_analysis.report", path, "--no-plots")
     assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
     assert "cannot judge the run: the plant's time did not advance in 299 of 299 steps" \
         in out.stderr
@@ -499,7 +499,7 @@ def test_reindex_onto_a_full_disk_says_so_and_leaves_nothing(small_bag, small_di
 
 def test_report_onto_a_full_disk_says_so_in_one_line(small_bag, small_disk):
     _fill(small_disk, 20_000)
-    out = _tool("clutch_bag.report", small_bag, "-o", small_disk / "out")
+    out = _tool("clutch_analysis.report", small_bag, "-o", small_disk / "out")
     assert out.returncode == 1
     assert "t_lock" in out.stdout                        # the analysis itself was printed
     assert out.stderr.count("\n") == 1 and "disk full" in out.stderr, out.stderr
@@ -514,7 +514,7 @@ def test_report_of_a_read_only_bag_goes_to_the_working_folder(small_bag, small_d
     assert done.returncode == 0
     work = tmp_path / "work"
     work.mkdir()
-    out = _tool("clutch_bag.report", small_disk / "run", cwd=work)
+    out = _tool("clutch_analysis.report", small_disk / "run", cwd=work)
     assert out.returncode == 0, out.stderr
     assert out.stderr.count("\n") == 1 and "not writable" in out.stderr
     assert (work / "run_report" / "report.json").stat().st_size > 100
@@ -529,7 +529,7 @@ def test_report_without_plotly_says_so_in_one_line(small_bag, tmp_path):
     report.html is not, one line names the missing module, exit 1, no leftovers."""
     out_dir = tmp_path / "out"
     code = ("import sys; sys.modules['plotly'] = None\n"  # import plotly now fails
-            "from clutch_bag.report import main\n"
+            "from clutch_analysis.report import main\n"
             f"raise SystemExit(main([{str(small_bag)!r}, '-o', {str(out_dir)!r}]))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120)
@@ -879,7 +879,7 @@ def test_foreign_messages_on_the_rigs_topics_get_one_line(tmp_path, topic, msgty
 
     data = payload if payload is not None else serialize_message(String(data="hello"))
     bag = _foreign_run(tmp_path / "run", topic, msgtype, data)
-    out = _tool("clutch_bag.report", bag, "-o", tmp_path / "out", "--no-html")
+    out = _tool("clutch_analysis.report", bag, "-o", tmp_path / "out", "--no-html")
     assert "Traceback" not in out.stderr, out.stderr
     assert words in out.stdout + out.stderr, (out.stdout, out.stderr)
     # a foreign type is left out and the run is judged; bytes that do not decode stop it

@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+from clutch_sim.closed_loop import TRACE_SIGNALS, simulate, simulate_batch
 
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
@@ -17,7 +18,6 @@ from clutch_msgs_config.config import load_scenario, node_params, scenario_names
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
 from clutch_plant.faults import FaultInjector, FaultSettings, philox4x32
-from launch_scripts.closed_loop import TRACE_SIGNALS, simulate, simulate_batch
 
 
 def reference_run(plant_values, controller_values, duration, open_loop=None):
@@ -145,7 +145,7 @@ def test_unknown_trace_signal_is_refused_by_name():
 def test_interpreted_source_equals_compiled_with_every_sensor_fault():
     """NUMBA_DISABLE_JIT=1 runs the very same loop, controller, plant and generator source as
     plain Python: a short noisy, delayed, dropping launch agrees with the compiled run."""
-    code = ("import json; from launch_scripts.closed_loop import simulate; "
+    code = ("import json; from clutch_sim.closed_loop import simulate; "
             "r = simulate('standard_launch', duration=0.3, plant_overrides={"
             "'faults.noise.engine_speed': 0.3, 'faults.noise.wheel_speed': 0.1, "
             "'faults.sensor_delay': 0.002, 'faults.drop_rate': 0.2, 'faults.seed': 4}); "

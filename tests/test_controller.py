@@ -316,7 +316,7 @@ def scenario_traces() -> dict[str, list]:
     stall guard acting, a batch of differing rigs) and of the observer law (a launch with
     torque errors, lags and noise through its terminal phase and lock-up), and the
     controller alone through every rule, both laws."""
-    from launch_scripts.closed_loop import simulate_batch
+    from clutch_sim.closed_loop import simulate_batch
 
     out: dict[str, list] = {}
 
@@ -393,11 +393,11 @@ def test_compiled_equals_interpreted():
 def test_per_rig_steps_compose_into_one_compiled_run():
     """``control_rig`` and the plant's ``advance_rig`` called from one compiled loop (what a
     whole-run offline simulator does) give the trace of the Python closed loop."""
+    from clutch_sim.closed_loop import simulate_batch
     from numba import njit
 
     from clutch_controller.decoupling import U_CLUTCH_TORQUE, U_ENGINE_TORQUE, control_rig
     from clutch_plant.driveline import CLUTCH, ENGINE, WHEEL, Driveline, advance_rig
-    from launch_scripts.closed_loop import simulate_batch
 
     @njit
     def run(periods, period, x, status, p, h, substeps, out, c, xc, u, engine_speed):

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from clutch_sim.closed_loop import simulate, simulate_batch
 
 from clutch_msgs_config.config import load_scenario, paper_files
 from clutch_msgs_config.vehicle import PlantParams, VehicleParams
 from clutch_plant.driveline import Driveline, advance_rig
-from launch_scripts.closed_loop import simulate, simulate_batch
 
 
 def locked_rig(capacity: float, engine_torque: float, **vehicle) -> Driveline:
@@ -153,7 +153,7 @@ def test_a_slip_that_enters_the_band_is_published_stuck_at_that_sample():
     # gamma 8: the slip enters the band on the last integration step of a period; the sample
     # at that instant is stuck with the speeds merged (it was published slipping at 0.069
     # rad/s, inside the band, and stuck one sample later)
-    from launch_scripts.closed_loop import simulate
+    from clutch_sim.closed_loop import simulate
 
     trace = simulate("gamma_8").trace
     slip = trace["engine_speed"] - trace["clutch_speed"]

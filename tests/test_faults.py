@@ -9,16 +9,16 @@ import time
 from pathlib import Path
 
 import pytest
+from clutch_analysis.metrics import launch_metrics
+from clutch_analysis.report import analyse
+from clutch_sim.closed_loop import simulate_batch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_ros_rig import StateListener, get_param, set_param
 
-from clutch_bag.metrics import launch_metrics
-from clutch_bag.report import analyse
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import node_params, paper_files
 from clutch_msgs_config.params import SCHEMAS, check_consistency, check_value
-from launch_scripts.closed_loop import simulate_batch
 
 # the levels the README states: a rig's sensors and actuators on a good day, as plant-node
 # parameters (sensor faults in the injector, actuator faults in the plant kernel)

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clutch_sim.closed_loop import simulate
 
-from clutch_bag import html_report, report
+from clutch_analysis import html_report, report
 from clutch_bag.bag import BagWriter, qos_dict, typestore
 from clutch_msgs_config import interface as itf
-from launch_scripts import sweep
-from launch_scripts.closed_loop import simulate
+from clutch_sim import sweep
 
 PLOTLY_JS = 4.5e6  # bytes of plotly.js every page inlines (4.8 MB in plotly 7.1)
 
@@ -243,7 +243,7 @@ def test_page_renders_every_plot_without_console_errors(browser, pages, page, tm
 
 def _report_process(bag: Path, out: Path) -> subprocess.Popen:
     """clutch-rig's report worker, started before its bag is closed."""
-    return subprocess.Popen([sys.executable, "-m", "clutch_bag.report_worker", str(bag), "-o",
+    return subprocess.Popen([sys.executable, "-m", "clutch_analysis.report_worker", str(bag), "-o",
                              str(out)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

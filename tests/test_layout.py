@@ -15,7 +15,9 @@ PACKAGES = {
     "clutch_msgs_config": [],
     "clutch_plant": ["plant_node"],
     "clutch_controller": ["controller_node"],
-    "clutch_bag": ["recorder", "player", "report"],
+    "clutch_bag": ["recorder", "player", "clutch-bag-reindex"],
+    "clutch_analysis": ["report", "clutch-report"],
+    "clutch_sim": ["clutch-sim", "clutch-sweep", "clutch-robustness"],
     "clutch_foxglove": ["foxglove_node", "clutch-foxglove"],
     "launch_scripts": ["rig"],
 }

@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from clutch_bag.metrics import (
+from clutch_analysis.metrics import (
     JUDDER_FLOOR,
     PERCEPTION_ACCELERATION,
     SLIP_RATE_FROM_PLANT,
@@ -22,6 +21,8 @@ from clutch_bag.metrics import (
     launch_metrics,
     vehicle_acceleration,
 )
+from clutch_sim.closed_loop import simulate
+
 from clutch_msgs_config.config import paper_files
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import (
@@ -37,7 +38,6 @@ from clutch_plant.driveline import (
     Driveline,
     advance_rig,
 )
-from launch_scripts.closed_loop import simulate
 
 DT = 1e-3
 VEHICLE = VehicleParams()

@@ -12,7 +12,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("clutch_msgs_config", "clutch_plant", "clutch_controller", "clutch_bag",
-            "launch_scripts", "clutch_foxglove")
+            "clutch_analysis", "clutch_sim", "launch_scripts", "clutch_foxglove")
 
 # import name -> the key in package.xml (ROS packages by name, Python modules by rosdep key)
 IMPORT_KEYS = {

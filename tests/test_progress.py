@@ -12,7 +12,7 @@ import sys
 import termios
 import time
 
-SWEEP = [sys.executable, "-m", "launch_scripts.sweep", "--param", "vehicle.gear=1,2",
+SWEEP = [sys.executable, "-m", "clutch_sim.sweep", "--param", "vehicle.gear=1,2",
          "--duration", "1"]
 
 

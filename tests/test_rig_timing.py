@@ -12,12 +12,12 @@ import sys
 
 import numpy as np
 import pytest
+from clutch_sim.closed_loop import simulate
 from test_ros_rig import run_rig
 
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import ConfigError
 from clutch_msgs_config.realtime import HISTOGRAM_EDGES_US, LatencyStats, parse_cpus
-from launch_scripts.closed_loop import simulate
 from launch_scripts.rig import plan_from_launch_arguments
 
 

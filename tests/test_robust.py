@@ -15,10 +15,11 @@ import math
 
 import numpy as np
 import pytest
+from clutch_analysis.report import no_kill_note
+from clutch_sim.closed_loop import simulate, simulate_batch
 from test_metrics import slipping_first_mode
 from test_ros_rig import PlantStandIn, get_param, set_param
 
-from clutch_bag.report import no_kill_note
 from clutch_controller.decoupling import (
     C_LAW,
     C_OBSERVER_DAMPING,
@@ -49,8 +50,7 @@ from clutch_msgs_config.config import default_param_files, load_scenario, node_p
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
-from launch_scripts import robustness
-from launch_scripts.closed_loop import simulate, simulate_batch
+from clutch_sim import robustness
 
 PAPER = paper_files()
 VEHICLE = VehicleParams()

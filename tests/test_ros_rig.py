@@ -8,14 +8,14 @@ from array import array
 
 import numpy as np
 import pytest
+from clutch_analysis.report import analyse
+from clutch_sim.closed_loop import simulate
 
-from clutch_bag.report import analyse
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import node_params
 from clutch_msgs_config.vehicle import VehicleParams
-from launch_scripts.closed_loop import simulate
 
 pytestmark = pytest.mark.ros
 

@@ -10,10 +10,10 @@ import sys
 
 import numpy as np
 import pytest
+from clutch_sim.closed_loop import simulate, simulate_batch
+from clutch_sim.sweep import SweepError, main, parse_axis, sweep
 
 from clutch_msgs_config.config import load_scenario, node_params
-from launch_scripts.closed_loop import simulate, simulate_batch
-from launch_scripts.sweep import SweepError, main, parse_axis, sweep
 
 
 def test_lock_up_time_grows_from_gear_1_to_5():
@@ -86,7 +86,7 @@ def test_batch_equals_single_runs_on_a_sample_of_scenarios():
 
 def test_compiled_kernel_equals_interpreted_scalar_code():
     """NUMBA_DISABLE_JIT=1 runs the very same kernel source as plain Python."""
-    code = ("import json; from launch_scripts.closed_loop import simulate; "
+    code = ("import json; from clutch_sim.closed_loop import simulate; "
             "r = simulate('standard_launch', duration=0.4); "
             "print(json.dumps({k: r.trace[k].tolist() for k in "
             "('engine_speed', 'clutch_speed', 'wheel_speed')}))")

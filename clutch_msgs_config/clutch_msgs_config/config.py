@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -284,3 +284,16 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         except ConfigError as exc:
             raise ConfigError(f"{path}: {exc}") from None
     return scenario
+
+
+def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``NODE:NAME=VALUE`` items (``--set``) as {node: {name: value}}; values read as YAML."""
+    sets: dict[str, dict[str, Any]] = {PLANT_NODE: {}, CONTROLLER_NODE: {}}
+    for item in items:
+        node, sep, rest = item.partition(":")
+        name, eq, raw = rest.partition("=")
+        if not sep or not eq or node not in sets:
+            raise ConfigError(f"--set {item!r}: expected {PLANT_NODE}|{CONTROLLER_NODE}:"
+                              "NAME=VALUE")
+        sets[node][name] = load_yaml(raw)
+    return sets

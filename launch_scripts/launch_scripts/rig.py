@@ -38,7 +38,7 @@ from clutch_msgs_config.config import (
     dds_environment,
     default_param_files,
     load_scenario,
-    load_yaml,
+    parse_sets,
 )
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
@@ -61,6 +61,7 @@ def find_executable(package: str, executable: str) -> list[str]:
     module = {"plant_node": "clutch_plant.plant_node",
               "controller_node": "clutch_controller.controller_node",
               "recorder": "clutch_bag.recorder", "player": "clutch_bag.player",
+              "report": "clutch_analysis.report",
               "one_process_rig": "launch_scripts.one_process",
               "foxglove_node": "clutch_foxglove.bridge"}[executable]
     return [sys.executable, "-m", module]
@@ -149,7 +150,7 @@ def plan_rig(scenario: str | Path = "standard_launch", *, mode: str = "lockstep"
         raise ConfigError(f"foxglove port {foxglove_port}: expected 0..65535")
     files = (*default_param_files(), *map(Path, params_files))
     loaded = load_scenario(scenario)
-    by_node = _parse_sets(sets)
+    by_node = parse_sets(sets)
     # real time: both nodes' threads SCHED_FIFO (where permitted), memory locked, the garbage
     # collector frozen after start-up; --set / set:= still win
     process = REALTIME_PROCESS if mode == "realtime" else {}
@@ -290,27 +291,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
-    sets: dict[str, dict[str, Any]] = {PLANT_NODE: {}, CONTROLLER_NODE: {}}
-    for item in items:
-        node, sep, rest = item.partition(":")
-        name, eq, raw = rest.partition("=")
-        if not sep or not eq or node not in sets:
-            raise ConfigError(f"--set {item!r}: expected {PLANT_NODE}|{CONTROLLER_NODE}:"
-                              "NAME=VALUE")
-        sets[node][name] = load_yaml(raw)
-    return sets
-
-
 class _ReportProcess:
-    """``clutch-report`` of the run's bag in its own process (``clutch_bag.report_worker``),
+    """``clutch-report`` of the run's bag in its own process (``clutch_analysis.report_worker``),
     started with the rig: it loads the report and its libraries (~1 s of CPU here) at
     SCHED_IDLE, on CPU time the rig leaves idle, and reports once ``make()`` says the bag is
     closed. Left without ``make()`` it exits without a report."""
 
     def __init__(self, bag_dir: Path, out_dir: Path) -> None:
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "clutch_bag.report_worker", str(bag_dir), "-o",
+            [sys.executable, "-m", "clutch_analysis.report_worker", str(bag_dir), "-o",
              str(out_dir)], stdin=subprocess.PIPE, text=True,
             start_new_session=True)  # Ctrl-C stops the rig, not the report
 
@@ -361,8 +350,8 @@ class _Offline:
 def offline_report(scenario: Scenario, files: list[Path], sets: dict[str, dict[str, Any]],
                    duration: float) -> str:
     """The offline simulator's launch metrics for a rig run, as the rig prints them."""
-    from clutch_bag.metrics import format_metrics
-    from launch_scripts.closed_loop import simulate
+    from clutch_analysis.metrics import format_metrics
+    from clutch_sim.closed_loop import simulate
 
     offline = simulate(scenario, files=files, plant_overrides=sets[PLANT_NODE],
                        controller_overrides=sets[CONTROLLER_NODE], duration=duration)

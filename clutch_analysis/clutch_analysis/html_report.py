@@ -22,10 +22,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clutch_bag.metrics import METRIC_UNITS
+from clutch_analysis.metrics import METRIC_UNITS
 
 if TYPE_CHECKING:
-    from clutch_bag.report import RunReport
+    from clutch_analysis.report import RunReport
 
 MAX_POINTS = 4000          # per curve on a page
 MAX_TABLE_ROWS = 5000      # rows of a sweep table on the page (sweep.csv has all)

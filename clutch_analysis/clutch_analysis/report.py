@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from clutch_bag import progress
+from clutch_analysis import progress
+from clutch_analysis.metrics import LaunchMetrics, format_metrics, index_runs, launch_metrics
 from clutch_bag.bag import (
     BagError,
     BagMessage,
@@ -39,7 +40,6 @@ from clutch_bag.bag import (
     typestore,
     write_error_reason,
 )
-from clutch_bag.metrics import LaunchMetrics, format_metrics, index_runs, launch_metrics
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.vehicle import VehicleParams
@@ -624,7 +624,7 @@ def write_json(path: Path, reports: Sequence[RunReport]) -> None:
 
 def _write_page(reports: Sequence[RunReport], out_dir: Path) -> Path:
     """report.html (comparison.html for several runs), written whole or not at all."""
-    from clutch_bag import html_report
+    from clutch_analysis import html_report
 
     page = out_dir / ("report.html" if len(reports) == 1 else "comparison.html")
     tmp = out_dir / f".{page.name}.tmp"

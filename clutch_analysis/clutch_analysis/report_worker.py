@@ -1,4 +1,4 @@
-"""``clutch-report`` started ahead of its bag: ``python -m clutch_bag.report_worker BAG
+"""``clutch-report`` started ahead of its bag: ``python -m clutch_analysis.report_worker BAG
 [clutch-report options]`` loads the report and its libraries (Python modules, numpy, the bag
 readers, matplotlib, plotly: ~1 s of CPU here) in a thread at SCHED_IDLE, which runs only on
 CPU time nothing else wants, then waits for a line on standard input: 'go' makes the report
@@ -24,7 +24,7 @@ def _load(loaded: dict) -> None:
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     with contextlib.suppress(Exception):  # the main thread imports again and reports it
-        from clutch_bag import report
+        from clutch_analysis import report
 
         report.preload_plotting()
         loaded["report"] = report
@@ -44,7 +44,7 @@ def main(args: list[str] | None = None) -> int:
             os.sched_setscheduler(loader.native_id, os.SCHED_OTHER, os.sched_param(0))
         loader.join()  # pyplot is not for two threads at once
     if "report" not in loaded:
-        from clutch_bag import report  # the import error, if any, as clutch-report says it
+        from clutch_analysis import report  # the import error, if any, as clutch-report says it
     else:
         report = loaded["report"]
     return report.main(args)

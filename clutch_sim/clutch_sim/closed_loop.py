@@ -28,9 +28,9 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 from numba import njit, parallel_chunksize, prange
 
-from clutch_bag.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import (
     N_CONTROL_OUT,
     N_CONTROL_PARAMS,

@@ -14,11 +14,11 @@ import json
 import sys
 from pathlib import Path
 
-from clutch_bag.metrics import format_metrics
-from clutch_msgs_config.config import ConfigError, default_param_files, scenario_names
+from clutch_analysis.metrics import format_metrics
+
+from clutch_msgs_config.config import ConfigError, default_param_files, parse_sets, scenario_names
 from clutch_msgs_config.console import quiet_on_closed_stdout
-from launch_scripts.closed_loop import node_only_notes, repeated_launches, simulate
-from launch_scripts.rig import _parse_sets
+from clutch_sim.closed_loop import node_only_notes, repeated_launches, simulate
 
 REPEAT_COLUMNS = ("launch", "plate_temperature_start", "plate_temperature_peak", "mu_at_lock",
                   "t_lock", "engine_speed_min", "stalled", "dissipated_energy")
@@ -55,7 +55,7 @@ def main(args: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     try:
-        sets = _parse_sets(options.set)
+        sets = parse_sets(options.set)
         if options.repeat > 1:
             rows = repeated_launches(
                 options.scenario, options.repeat, options.pause,

@@ -11,11 +11,12 @@ import argparse
 import json
 from pathlib import Path
 
-from clutch_bag import progress
-from clutch_bag.report import RunReport, plot
+from clutch_analysis.report import RunReport, plot
+
+from clutch_analysis import progress
 from clutch_msgs_config.config import paper_files
-from launch_scripts.closed_loop import simulate
-from launch_scripts.sweep import parse_axis, sweep, write_outputs
+from clutch_sim.closed_loop import simulate
+from clutch_sim.sweep import parse_axis, sweep, write_outputs
 
 
 def _as_report(name: str, run) -> RunReport:

@@ -18,7 +18,7 @@ and every run, and a case is the same alone or in a batch.
 
 Every controller runs the same cases through the offline simulator (the plant kernel and
 the controller kernel of the nodes). Per controller: the share of launches locked within
-``LOCK_WITHIN`` s, the engine minimum, stalls, the lurch of ``clutch_bag.metrics`` against
+``LOCK_WITHIN`` s, the engine minimum, stalls, the lurch of ``clutch_analysis.metrics`` against
 its bound, the dissipated energy and the peak plate temperature; one table (stdout,
 ``robustness.md``, ``robustness.csv`` with every case) and one figure (``robustness.png``).
 """
@@ -36,9 +36,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 
-from clutch_bag import progress
-from clutch_bag.metrics import LaunchMetrics, launch_metrics
+from clutch_analysis import progress
 from clutch_controller.decoupling import clutch_side_model
 from clutch_msgs_config.config import (
     ConfigError,
@@ -48,7 +48,7 @@ from clutch_msgs_config.config import (
 )
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.vehicle import VehicleParams
-from launch_scripts.closed_loop import simulate_batch
+from clutch_sim.closed_loop import simulate_batch
 
 # (name, low, high): the Monte-Carlo box, uniform on each axis
 BOX: tuple[tuple[str, float, float], ...] = (
@@ -220,7 +220,7 @@ def markdown_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
     bound = next((r["lurch_bound"] for r in rows.values() if r["lurch_bound"]), None)
     lines.append("")
     if bound:
-        lines.append(f"Lurch bound C = {bound:.3g} rad/s² (clutch_bag.metrics: 0.063 m/s² · i "
+        lines.append(f"Lurch bound C = {bound:.3g} rad/s² (clutch_analysis.metrics: 0.063 m/s² · i "
                      "/ r_w).")
     return "\n".join(lines)
 

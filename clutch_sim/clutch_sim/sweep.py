@@ -32,15 +32,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from clutch_analysis.metrics import launch_metrics
 
-from clutch_bag import progress
-from clutch_bag.metrics import launch_metrics
+from clutch_analysis import progress
 from clutch_msgs_config.config import ConfigError, Scenario, default_param_files, load_scenario
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.params import SCHEMAS
 from clutch_msgs_config.vehicle import VehicleParams
-from launch_scripts.closed_loop import NODE_ONLY, simulate_batch
+from clutch_sim.closed_loop import NODE_ONLY, simulate_batch
 
 METRIC_SIGNALS = ("time", "engine_speed", "clutch_speed", "wheel_speed", "clutch_torque",
                   "wheel_torque", "clutch_stuck", "engine_stalled", "slip_rate_at_lock",
@@ -323,7 +323,7 @@ def main(args: list[str] | None = None) -> int:
         return 2
     print(format_table(axes, points, metrics))
     figures = write_outputs(axes, points, metrics, Path(options.out))
-    from clutch_bag import html_report
+    from clutch_analysis import html_report
 
     page = html_report.write_sweep([a.name for a in axes],
                                    [{a.name: p[a] for a in axes} for p in points], metrics,
