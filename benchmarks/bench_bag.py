@@ -2,10 +2,8 @@
 
 1. Recorder zero-loss ceiling: two publisher processes send Float64 on 10 topics at stepped
    total rates for 5 s each; the recorder (a separate process, as on the rig) records them.
-   Baseline: a bare rclpy subscriber on the same EventsExecutor that only counts; and the
-   recorder with ``mcap.writer.Writer`` writing its data section (``_LibraryFile``), the
-   reason the writer packs message records itself. The ceiling is the highest offered rate
-   at which every message arrived.
+   Baseline: a bare rclpy subscriber on the same EventsExecutor that only counts. The
+   ceiling is the highest offered rate at which every message arrived.
 2. Recorder at rig rate under load: the real-time rig (plant, controller, recorder) for
    10 s, quiet, then with a CPU hog on each core and a `clutch-param set` every second:
    state samples lost (seq gaps) and samples lost before the recorder (DDS sequence gaps).
@@ -28,7 +26,6 @@ import random
 import resource
 import shutil
 import signal
-import struct
 import subprocess
 import sys
 import tempfile
@@ -90,9 +87,6 @@ while not stop:
 print(count[0], flush=True)
 '''
 
-LIBRARY_RECORDER = ("import clutch_bag.bag as bag; bag.BagWriter.data_section = "
-                    "bag._LibraryFile; from clutch_bag.recorder import main; main()")
-
 HOG = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end: pass\n"
 
 
@@ -110,10 +104,9 @@ def ceiling_step(mode: str, rate: float, topics: int = 10, publishers: int = 2,
 
     env = _env()
     work = Path(tempfile.mkdtemp(prefix="bench-bag-"))
-    if mode.startswith("recorder"):
-        command = ([sys.executable, "-c", LIBRARY_RECORDER] if mode == "recorder-library"
-                   else find_executable("clutch_bag", "recorder"))
-        receiver = subprocess.Popen([*command, "-o", str(work / "bag"), "--regex", "^/bench/"],
+    if mode == "recorder":
+        receiver = subprocess.Popen([*find_executable("clutch_bag", "recorder"), "-o",
+                                     str(work / "bag"), "--regex", "^/bench/"],
                                     env=env, stdout=subprocess.DEVNULL,
                                     stderr=subprocess.DEVNULL)
     else:
@@ -128,7 +121,7 @@ def ceiling_step(mode: str, rate: float, topics: int = 10, publishers: int = 2,
     sent = sum(int(r[0]) for r in results)
     elapsed = max(float(r[1]) for r in results)
     receiver.send_signal(signal.SIGINT)
-    if mode.startswith("recorder"):
+    if mode == "recorder":
         receiver.wait(60)
         received = sum(read_bag(work / "bag", topics=()).counts.values())
     else:
@@ -140,13 +133,13 @@ def ceiling_step(mode: str, rate: float, topics: int = 10, publishers: int = 2,
 def recorder_ceiling(rates: list[float]) -> dict[str, float]:
     """Prints the steps; returns the zero-loss ceilings (msg/s) of "recorder" and "bare"."""
     print("1. zero-loss ceiling (2 publisher processes, 10 topics, 5 s per step)")
-    best = {"bare": 0.0, "recorder": 0.0, "recorder-library": 0.0}
+    best = {"bare": 0.0, "recorder": 0.0}
     for mode in best:
         misses = 0
         for rate in rates:
             sent, offered, received = ceiling_step(mode, rate)
             lost = sent - received
-            print(f"   {mode:16} offered {offered:7.0f} msg/s: received {received}/{sent}, "
+            print(f"   {mode:8} offered {offered:7.0f} msg/s: received {received}/{sent}, "
                   f"lost {lost}", flush=True)
             if lost == 0:
                 best[mode] = max(best[mode], offered)
@@ -157,8 +150,7 @@ def recorder_ceiling(rates: list[float]) -> dict[str, float]:
                     break
     ratio = best["recorder"] / best["bare"] if best["bare"] else float("nan")
     print(f"   ceiling: recorder {best['recorder']:.0f} msg/s, bare subscriber (baseline) "
-          f"{best['bare']:.0f} msg/s, ratio {ratio:.2f}; recorder with mcap.writer.Writer "
-          f"{best['recorder-library']:.0f} msg/s")
+          f"{best['bare']:.0f} msg/s, ratio {ratio:.2f}")
     return best
 
 
@@ -208,44 +200,17 @@ def rig_under_load(seconds: float = 10.0) -> None:
               f"recorder (DDS sequence gaps); {unanswered} states without a command")
 
 
-def _templates():
-    """CDR bytes of the rig's messages with the doubles patched in (byte-equal to rclpy)."""
-    from rclpy.serialization import serialize_message
-    from rosgraph_msgs.msg import Clock
-    from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
-
-    from clutch_msgs_config import interface as itf
-
-    def labelled(labels):
-        msg = Float64MultiArray()
-        msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(labels),
-                                              stride=len(labels))]
-        msg.data = [0.0] * len(labels)
-        raw = serialize_message(msg)
-        return raw[:len(raw) - 8 * len(labels)], struct.Struct(f"<{len(labels)}d")
-
-    state = labelled(itf.STATE_LABELS)
-    command = labelled(itf.COMMAND_LABELS)
-    status = labelled(itf.CONTROLLER_STATUS_LABELS)
-    # check the patching once against rclpy's own serializer
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=",".join(itf.STATE_LABELS),
-                                          size=len(itf.STATE_LABELS),
-                                          stride=len(itf.STATE_LABELS))]
-    msg.data = [float(i) for i in range(len(itf.STATE_LABELS))]
-    assert serialize_message(msg) == state[0] + state[1].pack(*msg.data)
-    clock = serialize_message(Clock())
-    return state, command, status, serialize_message(Float64(data=0.0))[:-8], clock[:4]
-
-
 def write_long_run(path: Path, minutes: float) -> tuple[int, float]:
     """A rig-like bag of ``minutes`` at 1 kHz; returns (messages, write s)."""
     import math
 
     from clutch_bag.bag import BagWriter, qos_dict
     from clutch_msgs_config import interface as itf
+    from clutch_msgs_config.serialized import PackedMultiArray, packed_clock, packed_float64
 
-    (s_head, s_pack), (c_head, c_pack), (r_head, r_pack), f_head, clock_head = _templates()
+    state_cdr, command_cdr, status_cdr = (PackedMultiArray(labels).pack for labels in (
+        itf.STATE_LABELS, itf.COMMAND_LABELS, itf.CONTROLLER_STATUS_LABELS))
+    float64_cdr, clock_cdr = packed_float64().pack, packed_clock().pack
     samples = int(minutes * 60_000) + 1
     start = time.perf_counter()
     count = 0
@@ -273,17 +238,16 @@ def write_long_run(path: Path, minutes: float) -> tuple[int, float]:
             status = dict.fromkeys(itf.CONTROLLER_STATUS_LABELS, 0.0)
             status.update(seq=k, time=t, slip_speed_ref=slip, engine_speed_ref=100.0)
             ns = k * 1_000_000
-            writer.write(itf.CLOCK_TOPIC, ns, clock_head + struct.pack("<iI", k // 1000,
-                                                                        (k % 1000) * 10**6))
-            writer.write(itf.STATE_TOPIC, ns, s_head + s_pack.pack(*values))
-            writer.write(itf.COMMAND_TOPIC, ns, c_head + c_pack.pack(k, 25.0, 20.0 + t))
-            writer.write(itf.CONTROLLER_STATUS_TOPIC, ns, r_head + r_pack.pack(
-                *(status[label] for label in itf.CONTROLLER_STATUS_LABELS)))
+            writer.write(itf.CLOCK_TOPIC, ns, clock_cdr(k // 1000, (k % 1000) * 10**6))
+            writer.write(itf.STATE_TOPIC, ns, state_cdr(values))
+            writer.write(itf.COMMAND_TOPIC, ns, command_cdr((k, 25.0, 20.0 + t)))
+            writer.write(itf.CONTROLLER_STATUS_TOPIC, ns, status_cdr(
+                [status[label] for label in itf.CONTROLLER_STATUS_LABELS]))
             count += 4
             if k % 10 == 0:
                 for name, topic in itf.SIGNAL_TOPICS.items():  # each signal by its label
                     value = values[itf.STATE_INDEX[name]]
-                    writer.write(topic, ns, f_head + struct.pack("<d", value))
+                    writer.write(topic, ns, float64_cdr(value))
                     count += 1
     return count, time.perf_counter() - start
 
@@ -359,10 +323,10 @@ def writer_cost(messages: int = 200_000, rounds: int = 5) -> None:
 
     from clutch_bag.bag import BagWriter, qos_dict
     from clutch_msgs_config import interface as itf
+    from clutch_msgs_config.serialized import PackedMultiArray
 
-    (s_head, s_pack), *_ = _templates()
-    n = len(itf.STATE_LABELS)
-    payloads = [s_head + s_pack.pack(*([float(k)] * n)) for k in range(1000)]
+    state = PackedMultiArray(itf.STATE_LABELS)
+    payloads = [state.pack([float(k)] * state.size) for k in range(1000)]
     work = Path(tempfile.mkdtemp(prefix="bench-writer-"))
 
     def library(path: Path) -> float:

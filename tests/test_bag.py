@@ -413,7 +413,7 @@ def test_recorder_loses_nothing_under_load(procs, probe, tmp_path):
     """Real time, a CPU hog on each core, a parameter set every second (a CLI process,
     as `ros2 param set`): every state sample the plant published is in the bag and DDS
     reported none lost. (Commands the controller did not answer under this load are the
-    controller's real-time matter, issue 10, not the recorder's.)"""
+    controller's real-time matter, not the recorder's.)"""
     bag_dir = tmp_path / "bag"
     seconds = 8.0
     procs.start("recorder", "clutch_bag", "recorder", "-o", str(bag_dir))

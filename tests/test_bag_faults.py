@@ -49,11 +49,10 @@ def _state(k: int, t: float) -> bytes:
 
 def write_run(path: Path, samples: int = 3000, *, drop: set[int] = frozenset(),
               chunk_size: int = 256 * 1024, log_time=lambda k: k * 1_000_000,
-              command_drop: set[int] = frozenset(), compression: str = "zstd",
-              writer_class: type[BagWriter] = BagWriter) -> Path:
+              command_drop: set[int] = frozenset(), compression: str = "zstd") -> Path:
     """A synthetic 1 kHz run: state (labelled), command answering each seq, one signal
     topic every 10th sample, one declared topic that never gets a message."""
-    with writer_class(path, chunk_size=chunk_size, compression=compression) as writer:
+    with BagWriter(path, chunk_size=chunk_size, compression=compression) as writer:
         writer.add_topic(itf.STATE_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
         writer.add_topic(itf.COMMAND_TOPIC, itf.FLOAT64_MULTI_ARRAY, [qos_dict(depth=1000)])
         writer.add_topic("/clutch_rig/engine_speed", itf.FLOAT64, [qos_dict(depth=1000)])
@@ -696,9 +695,9 @@ def _float64_mcap(path: Path, count: int, **options) -> Path:
 
 
 def test_chunks_without_message_indexes_are_said_and_reindex_adds_them(tmp_path):
-    """A file whose chunks have no message indexes (mcap's IndexType.CHUNK; our former
-    writer left one such chunk after a full disk): rosbags' reader skips those chunks, ours
-    reads them and says so; the reindexed bag reads the same in both."""
+    """A file whose chunks have no message indexes (mcap's IndexType.CHUNK): rosbags'
+    reader skips those chunks, ours reads them and says so; the reindexed bag reads the
+    same in both."""
     from mcap.writer import CompressionType, IndexType
     from rosbags.highlevel import AnyReader
 
@@ -717,12 +716,14 @@ def test_chunks_without_message_indexes_are_said_and_reindex_adds_them(tmp_path)
 
 def test_our_chunks_equal_the_mcap_librarys(tmp_path):
     """The data section we write record by record equals mcap.writer.Writer's for the same
-    schemas, channels and messages (checked through the library's own stream reader)."""
+    schemas, channels and messages (checked through the library's own stream reader), and
+    so does its layout: chunk sizes, message index offsets and times, from the first chunk
+    on (the header's library field differs)."""
     from mcap.records import Channel, Message, MessageIndex, Schema
     from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, IndexType, Writer
 
-    from clutch_bag.bag import _ChunkedFile, _Sink
+    from clutch_bag.storage.mcapfile import DataSection, McapFile
 
     rng = np.random.default_rng(5)
     messages = [(int(c), k * 1000 + int(rng.integers(0, 900)), rng.bytes(int(rng.integers(4, 300))))
@@ -740,15 +741,15 @@ def test_our_chunks_equal_the_mcap_librarys(tmp_path):
         for seq, (channel, t, data) in enumerate(messages):
             writer.add_message(channel, t, data, t, seq)
         writer.finish()
-    sink = _Sink(tmp_path / "ours.mcap")
-    ours = _ChunkedFile(sink, chunk_size=8192, compression="zstd")
+    file = McapFile(tmp_path / "ours.mcap")
+    ours = DataSection(file, chunk_size=8192, compression="zstd")
     for record in (schema, *channels):
         ours.add(record)
     for seq, (channel, t, data) in enumerate(messages):
         ours.add_message(channel, seq, t, t, data)
     ours.flush()
-    sink.seal([schema], channels)
-    sink.close()
+    file.seal([schema], channels)
+    file.close()
 
     def data_section(path: Path) -> list:
         return [r for r in StreamReader(str(path), emit_chunks=False, validate_crcs=True).records
@@ -758,45 +759,23 @@ def test_our_chunks_equal_the_mcap_librarys(tmp_path):
     assert len(mine) == len(library) > 3000
     assert mine == library
 
-
-def test_the_library_written_data_section_equals_ours(tmp_path):
-    """BagWriter with mcap.writer.Writer writing its data section (the benchmark's baseline)
-    writes the same records as with our packed message records, and the same summary."""
-    from mcap.records import Channel, Message, MessageIndex, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-
-    from clutch_bag.bag import _LibraryFile
-
-    class LibraryWriter(BagWriter):
-        data_section = _LibraryFile
-
-    for cls, name in ((BagWriter, "ours"), (LibraryWriter, "library")):
-        write_run(tmp_path / name, samples=1500, chunk_size=8192, writer_class=cls)
-
-    def records(bag: Path) -> list:
-        return [r for r in StreamReader(str(_file(bag)), validate_crcs=True).records
-                if isinstance(r, Message | Schema | Channel | MessageIndex | Metadata)
-                and not (isinstance(r, Metadata) and r.name == "rosbag2")]
-
-    ours, library = records(tmp_path / "ours"), records(tmp_path / "library")
-    assert len(ours) > 3150 and ours == library     # 3,150 messages, indexes, records
-
-    def layout(bag: Path) -> list:   # the chunk index, offsets from the first chunk on
-        chunks = _chunks(_file(bag))[0]
+    def layout(path: Path) -> list:   # the chunk index, offsets from the first chunk on
+        chunks = _chunks(path)[0]
         base = chunks[0].chunk_start_offset
         return [(c.chunk_start_offset - base, c.chunk_length, c.message_index_length,
                  {k: v - base for k, v in c.message_index_offsets.items()},
                  c.message_start_time, c.message_end_time, c.uncompressed_size)
                 for c in chunks]
 
-    assert layout(tmp_path / "ours") == layout(tmp_path / "library")
+    assert len(layout(tmp_path / "ours.mcap")) > 10
+    assert layout(tmp_path / "ours.mcap") == layout(tmp_path / "library.mcap")
 
 
 @pytest.mark.parametrize("statistics", [False, True])
 def test_an_unchunked_file_is_read_whole_with_or_without_statistics(tmp_path, statistics):
     """mcap's Writer(use_chunking=False, use_statistics=False) writes a summary with neither
-    chunk indexes nor statistics: it was read as empty (found by a review: the report said
-    'not a clutch rig run', reindex saved 0 messages)."""
+    chunk indexes nor statistics: its messages are read record by record, not taken for
+    an empty file (the report would say 'not a clutch rig run', reindex save 0 messages)."""
     source = _float64_mcap(tmp_path / "unchunked.mcap", 300, use_chunking=False,
                            use_statistics=statistics)
     assert [m.log_time_ns for m in BagReader(source).messages()] == [k * 1000
@@ -809,8 +788,8 @@ def test_an_unchunked_file_is_read_whole_with_or_without_statistics(tmp_path, st
 @pytest.mark.parametrize("option", [["-b", "-1"], ["-d", "-1"], ["-d", "inf"],
                                     ["--chunk-size", "0"]])
 def test_the_recorder_refuses_a_negative_split_or_chunk_size(tmp_path, option):
-    # a negative split size counted as "split": a new file for every message, messages lost
-    # while the recorder said none were (found by a review)
+    # a negative split size would count as "split": a new file for every message, messages
+    # lost while the recorder said none were
     out = _tool("clutch_bag.recorder", "-o", tmp_path / "bag", *option)
     assert out.returncode == 2 and "must be a finite number" in out.stderr, out.stderr
     assert "Traceback" not in out.stderr and not (tmp_path / "bag").exists()
@@ -841,8 +820,8 @@ def _state_count(info: dict, value) -> None:
     (lambda info: _state_count(info, float("inf")), "lists its topics wrongly"),
 ])
 def test_a_lying_metadata_yaml_does_not_change_what_is_read(small_bag, tmp_path, edit, words):
-    # found by a review: a file listed twice was read twice (every sample doubled, also by
-    # reindex); 1e12 messages claimed made the report ask for 127 GiB; .inf a traceback
+    # a file listed twice is read once (not every sample doubled, also by reindex); a claim
+    # of 1e12 messages does not size the report's arrays; .inf gives no traceback
     states = len([m for m in read_bag(small_bag).messages if m.topic == itf.STATE_TOPIC])
     bag = _edited_metadata(small_bag, tmp_path, edit)
     read = read_bag(bag)
@@ -874,7 +853,7 @@ def _foreign_run(path: Path, topic: str, msgtype: str, payload: bytes) -> Path:
 ])
 def test_foreign_messages_on_the_rigs_topics_get_one_line(tmp_path, topic, msgtype, payload,
                                                           words):
-    # found by a review: a String on a rig topic, or bytes that are no CDR, gave tracebacks
+    # a String on a rig topic, or bytes that are no CDR, get one line, not a traceback
     from std_msgs.msg import String
 
     data = payload if payload is not None else serialize_message(String(data="hello"))
@@ -887,8 +866,8 @@ def test_foreign_messages_on_the_rigs_topics_get_one_line(tmp_path, topic, msgty
 
 
 def test_the_player_meets_bad_input_with_one_line(procs, tmp_path):
-    # found by a review: tracebacks for a type not installed, an infinite offset, --lockstep
-    # on a state of another type; a loop starting past the bag's end never ended
+    # one line, not a traceback, for a type not installed, an infinite offset, --lockstep on
+    # a state of another type; a loop starting past the bag's end ends
     from mcap.writer import Writer
     from std_msgs.msg import String
 
@@ -920,8 +899,8 @@ def test_the_player_meets_bad_input_with_one_line(procs, tmp_path):
 
 
 def test_a_wrong_type_in_metadata_yaml_yields_to_the_files_schema(small_bag, tmp_path):
-    # found by a review: metadata.yaml's type won, so reindex wrote a bag declaring the
-    # state as String (which then did not decode) and the player published on a String topic
+    # the file's schema wins over metadata.yaml: otherwise reindex would write a bag declaring
+    # the state as String (which then does not decode) and the player publish a String topic
     def wrong(info):
         for topic in info["topics_with_message_count"]:
             if topic["topic_metadata"]["name"] == itf.STATE_TOPIC:

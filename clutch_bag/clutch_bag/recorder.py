@@ -18,8 +18,7 @@ overwritten) and samples pushed out of our own reader queue all show there. The 
 on ``/diagnostics`` (1 Hz) and in the bag (metadata record ``clutch_rig/recorder``). The
 rmw "message lost" event (``SubscriptionEventCallbacks(message_lost=...)``) is not used:
 with the EventsExecutor, rmw_fastrtps 9.3.3 (the Kilted wheel) deadlocks between its
-``take_event`` and the reader's ``on_sample_lost`` (ros2/rmw_fastrtps#890, fixed upstream
-in 2026, not in the wheel); it hung this recorder at 20 k msg/s here.
+``take_event`` and the reader's ``on_sample_lost`` (ros2/rmw_fastrtps#890).
 
 The recorder raises its own scheduling priority where permitted (``--priority``: a nice
 value, or ``fifo:N`` for SCHED_FIFO) and says in its log and on ``/diagnostics`` what it got.
@@ -38,10 +37,10 @@ instead of being overwritten in the writer's history meanwhile.
 A write error (disk full, file size limit, I/O error) stops the recording with one line on
 stderr ("clutch-record: recording stopped: disk full at t = ...; the bag keeps N messages
 ..., M received messages lost"), keeps every whole chunk on disk, indexed (see
-``clutch_bag.bag``), states the messages lost in the bag's ``clutch_rig/recorder`` record
-(``stopped``, ``messages_lost_writing``) and exits with code 3. SIGINT/SIGTERM finish the
-file and write ``metadata.yaml``; after SIGKILL the finished chunks are on disk (see
-``clutch-bag-reindex``).
+``clutch_bag.storage.writer``), states the messages lost in the bag's
+``clutch_rig/recorder`` record (``stopped``, ``messages_lost_writing``) and exits with
+code 3. SIGINT/SIGTERM finish the file and write ``metadata.yaml``; after SIGKILL the
+finished chunks are on disk (see ``clutch-bag-reindex``).
 """
 
 from __future__ import annotations
@@ -76,6 +75,7 @@ from clutch_bag.bag import INFINITE, BagError, BagWriteError, BagWriter, qos_dic
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.realtime import set_fifo, thread_ids
 from clutch_msgs_config.ros_params import exit_now, publish_diagnostics, run_node
+from clutch_msgs_config.serialized import multiarray_data_offset
 
 RECORDER_NODE = "clutch_recorder"
 RECORDER_METADATA = "clutch_rig/recorder"
@@ -109,30 +109,6 @@ _POLICY_NAMES = {
                        LivelinessPolicy.SYSTEM_DEFAULT: "system_default",
                        LivelinessPolicy.BEST_AVAILABLE: "best_available"},
 }
-
-
-def _cdr_data_offset(raw: bytes) -> int | None:
-    """Byte offset of ``data[0]`` in a little-endian CDR std_msgs/Float64MultiArray (None:
-    not little-endian CDR). Offsets align relative to the payload after the 4-byte header."""
-    if len(raw) < 8 or raw[1] != 0x01:
-        return None
-
-    def align(pos: int, n: int) -> int:
-        return (pos + n - 1) // n * n
-
-    try:
-        pos = 0
-        (dims,) = struct.unpack_from("<I", raw, 4 + pos)
-        pos += 4
-        for _ in range(dims):
-            pos = align(pos, 4)
-            (length,) = struct.unpack_from("<I", raw, 4 + pos)
-            pos = align(pos + 4 + length, 4) + 8  # label chars, then size and stride
-        pos = align(pos, 4) + 4                    # data_offset
-        pos = align(pos, 4) + 4                    # data's length
-        return 4 + align(pos, 8)
-    except struct.error:
-        return None
 
 
 def message_class(msgtype: str):
@@ -329,7 +305,7 @@ class RecorderNode(Node):
         """The ``seq`` of a serialized labelled Float64MultiArray, found by its label. The
         byte offset of that double is worked out once per topic and message length (the
         layout does not change) and checked against a full decode; then every message costs
-        one ``struct.unpack_from`` instead of a deserialization (~1 us against ~10 us)."""
+        one ``struct.unpack_from`` instead of a deserialization."""
         peek = self._seq_peek.get(topic)
         if peek is not None and peek[0] == len(raw):
             return struct.unpack_from("<d", raw, peek[1])[0]
@@ -338,7 +314,7 @@ class RecorderNode(Node):
         if "seq" not in labels or labels.index("seq") >= len(msg.data):
             return None
         seq = float(msg.data[labels.index("seq")])
-        offset = _cdr_data_offset(raw)
+        offset = multiarray_data_offset(raw)
         if offset is not None:
             offset += 8 * labels.index("seq")
             if struct.unpack_from("<d", raw, offset)[0] == seq:
@@ -550,7 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _at_least(kind: type, low: float):
     """An argparse type: a finite ``kind`` >= ``low`` (a negative split size or duration
-    split the bag at every message, found by a review)."""
+    would split the bag at every message)."""
     def parse(text: str):
         try:
             value = kind(text)
