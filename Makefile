@@ -39,9 +39,10 @@ test: env browser
 lint: env
 	$(VENV)/bin/ruff check .
 
-# ONE table with every row of issue 10 (~6 min), each against its baseline in the same run
+# ONE table of the rig's speed (~6 min of full CPU: run it on an idle machine), each row against
+# its baseline in the same run; writes docs/benchmarks.md with the machine it ran on
 bench: env
-	$(VENV)/bin/python benchmarks/bench.py
+	$(VENV)/bin/python benchmarks/bench.py --page docs/benchmarks.md
 
 # every bench script's own detailed figures (~10 min)
 bench-details: env

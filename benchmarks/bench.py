@@ -1,12 +1,14 @@
-"""`make bench`: ONE table with every row of issue 10, each against its baseline in this run.
+"""`make bench`: ONE table of the rig's speed, each row against its baseline in the same run,
+written to docs/benchmarks.md with the machine it ran on.
 
-    python benchmarks/bench.py [--quick] [--json out.json]
+    python benchmarks/bench.py [--quick] [--json out.json] [--page docs/benchmarks.md | --no-page]
+    python benchmarks/bench.py --from-json out.json [--page PATH]   # the page again, no measuring
 
 Rows and their baselines (all measured now, on this machine, under its present load):
-- offline closed loop, one run (3 s launch): the compiled loop against the former per-period
-  Python loop (``bench_closed_loop.previous_loop``), CPU time of one core;
-- sweep, 1,000 x 3 s launches on every core: compiled (simulation only) against the former
-  loop over one batch of 250, scaled;
+- offline closed loop, one run (3 s launch): the compiled whole-run loop against the
+  per-period Python loop (``bench_closed_loop.previous_loop``), CPU time of one core;
+- sweep, 1,000 x 3 s launches on every core: compiled (simulation only) against the
+  per-period loop over one batch of 250, scaled;
 - lockstep over DDS, plant and controller in two processes, recorded (the baseline) and
   ``--no-record``: the plant's own simulated/wall time from its first sample to its stop
   time (start-up excluded);
@@ -23,14 +25,16 @@ Rows and their baselines (all measured now, on this machine, under its present l
   read, peak memory against the bag's size.
 The load generator is built in and ends with its run; the whole table takes ~6 min (quiet
 machine; ``--quick``: ~2 min). Figures taken while other jobs load the machine are not final:
-the load average is printed beside them.
+the load average is printed beside them and written on the page.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import platform
 import re
 import subprocess
 import sys
@@ -42,6 +46,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the other bench scri
 
 LIB = Path(sys.prefix) / "lib"
 DOMAIN = 79
+ROOT = Path(__file__).resolve().parents[1]
+PAGE = ROOT / "docs" / "benchmarks.md"
+NAN = float("nan")
 
 
 def _env() -> dict[str, str]:
@@ -150,51 +157,91 @@ def _measure(name: str, call, default):
     return value
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="shorter runs, fewer repeats")
-    parser.add_argument("--json", help="also write every figure to this file")
-    options = parser.parse_args()
+def machine() -> dict[str, str]:
+    """What the figures were measured on: CPUs, CPU model, Python, kernel, date, commit."""
+    model = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain",
+                                "--untracked-files=no"], capture_output=True, text=True,
+                               timeout=10).stdout.strip()
+        commit = (commit + (" with local changes" if dirty else "")) if commit else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        commit = "unknown"
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    return {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "commit": commit, "nproc": str(usable or os.cpu_count()),
+            "cpu_model": model, "python": platform.python_version(),
+            "system": f"{platform.system()} {platform.release()}"}
+
+
+def measure(quick: bool) -> dict:
+    """Every figure of the table (a failed row is NaN, with its line printed)."""
     import bench_bag
     import bench_realtime
 
-    quick = options.quick
-    load = {"start": os.getloadavg()[0]}
-    figures: dict[str, object] = {}
-    print(f"clutch-rig benchmark: {os.cpu_count()} cores, load average {load['start']:.1f} "
-          "at start", flush=True)
-    nan = float("nan")
-    figures["offline"] = off = _measure("offline", lambda: offline_rows(quick), {
-        "one_run_x": nan, "one_run_old_x": nan, "sweep_rate": nan, "sweep_old_rate": nan})
+    figures: dict = {"load": {"start": os.getloadavg()[0]}, "quick": quick}
+    print(f"clutch-rig benchmark: {os.cpu_count()} cores, load average "
+          f"{figures['load']['start']:.1f} at start", flush=True)
+    figures["offline"] = _measure("offline", lambda: offline_rows(quick), {
+        "one_run_x": NAN, "one_run_old_x": NAN, "sweep_rate": NAN, "sweep_old_rate": NAN})
     seconds = 5.0 if quick else 10.0
-    two = _measure("lockstep, two processes", lambda: lockstep_run(seconds), nan)
-    two_bare = _measure("lockstep, two processes, no recorder",
-                        lambda: two_processes_without_recorder(seconds), nan)
-    one = _measure("lockstep, one process", lambda: lockstep_run(seconds, "--one-process"),
-                   nan)
-    bare = _measure("lockstep, one process, no recorder",
-                    lambda: one_process_without_recorder(seconds), nan)
-    figures["lockstep"] = {"two_processes_x": two, "two_processes_no_recorder_x": two_bare,
-                           "one_process_x": one,
-                           "one_process_no_recorder_x": bare}
-    figures["make_run_s"] = run_s = _measure("make run", make_run, nan)
+    figures["lockstep"] = {
+        "two_processes_x": _measure("lockstep, two processes",
+                                    lambda: lockstep_run(seconds), NAN),
+        "two_processes_no_recorder_x": _measure(
+            "lockstep, two processes, no recorder",
+            lambda: two_processes_without_recorder(seconds), NAN),
+        "one_process_x": _measure("lockstep, one process",
+                                  lambda: lockstep_run(seconds, "--one-process"), NAN),
+        "one_process_no_recorder_x": _measure(
+            "lockstep, one process, no recorder",
+            lambda: one_process_without_recorder(seconds), NAN)}
+    figures["make_run_s"] = _measure("make run", make_run, NAN)
     rt_seconds = 5.0 if quick else 10.0
-    quiet = _measure("real time, quiet",
-                     lambda: bench_realtime.run(rt_seconds, DOMAIN, loaded=False), {})
-    loaded = _measure("real time, loaded",
-                      lambda: bench_realtime.run(rt_seconds, DOMAIN, loaded=True), {})
-    figures["realtime"] = {"quiet": quiet, "loaded": loaded}
+    figures["realtime"] = {
+        "quiet": _measure("real time, quiet",
+                          lambda: bench_realtime.run(rt_seconds, DOMAIN, loaded=False), {}),
+        "loaded": _measure("real time, loaded",
+                           lambda: bench_realtime.run(rt_seconds, DOMAIN, loaded=True), {})}
     print("\n(recorder ceiling and long-run report: bench_bag's own lines)", flush=True)
-    ceiling = _measure("recorder ceiling", lambda: bench_bag.recorder_ceiling(
+    figures["recorder_ceiling"] = _measure("recorder ceiling", lambda: bench_bag.recorder_ceiling(
         [10_000, 20_000, 30_000, 50_000] if quick else [10_000, 20_000, 30_000, 40_000,
                                                         50_000, 70_000]),
-        {"recorder": nan, "bare": nan})
-    report = _measure("report on a long run",
-                      lambda: bench_bag.report_streaming([1.0 if quick else 10.0])[0],
-                      {"read_rate": nan, "raw_rate": nan, "peak_ratio": nan,
-                       "above_interpreter_ratio": nan, "minutes": nan})
-    figures["recorder_ceiling"], figures["report"] = ceiling, report
-    load["end"] = os.getloadavg()[0]
+        {"recorder": NAN, "bare": NAN})
+    figures["report"] = _measure("report on a long run",
+                                 lambda: bench_bag.report_streaming([1.0 if quick else 10.0])[0],
+                                 {"read_rate": NAN, "raw_rate": NAN, "peak_ratio": NAN,
+                                  "above_interpreter_ratio": NAN, "minutes": NAN})
+    figures["load"]["end"] = os.getloadavg()[0]
+    return figures
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b else NAN
+
+
+def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
+    """(what, figure, baseline, ratio) of every row, from ``measure``'s figures."""
+    off = figures.get("offline", {})
+    lockstep = figures.get("lockstep", {})
+    two, two_bare = lockstep.get("two_processes_x", NAN), lockstep.get(
+        "two_processes_no_recorder_x", NAN)
+    one, bare = lockstep.get("one_process_x", NAN), lockstep.get("one_process_no_recorder_x",
+                                                                  NAN)
+    run_s = figures.get("make_run_s", NAN)
+    quiet = figures.get("realtime", {}).get("quiet", {})
+    loaded = figures.get("realtime", {}).get("loaded", {})
+    ceiling = figures.get("recorder_ceiling", {})
+    report = figures.get("report", {})
 
     def pct(d: dict, key: str) -> float:
         return 100.0 * d.get(key, 0) / max(d.get("periods", 1), 1)
@@ -209,20 +256,22 @@ def main() -> int:
         return (f"{pct(d, 'answered'):.2f} % answered, {pct(d, 'late_periods'):.2f} % late, "
                 f"{trips(d)} trips, p99 {d.get('p99_us')} us, max {d.get('max_us')} us")
 
-    rows = [
-        ("offline closed loop, one run, one core", f"{off['one_run_x']:,.0f}x real time",
-         f"per-period loop {off['one_run_old_x']:,.0f}x",
-         f"{off['one_run_x'] / off['one_run_old_x']:,.0f}x"),
-        ("sweep 1,000 x 3 s, all cores", f"{off['sweep_rate']:,.0f} sim s / wall s",
-         f"per-period loop {off['sweep_old_rate']:,.0f}",
-         f"{off['sweep_rate'] / off['sweep_old_rate']:,.0f}x"),
+    minutes = report.get("minutes", NAN)
+    return [
+        ("offline closed loop, one run, one core",
+         f"{off.get('one_run_x', NAN):,.0f}x real time",
+         f"per-period loop {off.get('one_run_old_x', NAN):,.0f}x",
+         f"{_ratio(off.get('one_run_x', NAN), off.get('one_run_old_x', NAN)):,.0f}x"),
+        ("sweep 1,000 x 3 s, all cores", f"{off.get('sweep_rate', NAN):,.0f} sim s / wall s",
+         f"per-period loop {off.get('sweep_old_rate', NAN):,.0f}",
+         f"{_ratio(off.get('sweep_rate', NAN), off.get('sweep_old_rate', NAN)):,.0f}x"),
         ("lockstep, two processes (recorded)", f"{two:.2f}x real time", "(baseline)", ""),
         ("lockstep, two processes, no recorder", f"{two_bare:.2f}x real time",
-         f"two processes recorded {two:.2f}x", f"{two_bare / two:.1f}x"),
+         f"two processes recorded {two:.2f}x", f"{_ratio(two_bare, two):.1f}x"),
         ("lockstep, one process (recorded)", f"{one:.2f}x real time", f"two processes "
-         f"{two:.2f}x", f"{one / two:.1f}x"),
+         f"{two:.2f}x", f"{_ratio(one, two):.1f}x"),
         ("lockstep, one process, no recorder", f"{bare:.2f}x real time", f"two processes "
-         f"{two:.2f}x", f"{bare / two:.1f}x"),
+         f"{two:.2f}x", f"{_ratio(bare, two):.1f}x"),
         ("make run (3 s launch, report, offline)", f"{run_s:.1f} s wall", "3 s simulated",
          f"{run_s / 3.0:.2f}x"),
         ("real time 1 kHz, quiet", rt_text(quiet), "(baseline)", ""),
@@ -232,23 +281,138 @@ def main() -> int:
          f"p99 {loaded.get('p99_us', 0) / max(quiet.get('p99_us', 1), 1):.1f}x"),
         ("recorder under load (real time)", f"{lost(loaded)} states lost of "
          f"{int(loaded.get('periods', 0)) + 1}", f"quiet: {lost(quiet)} lost", ""),
-        ("recorder zero-loss ceiling", f"{ceiling['recorder']:,.0f} msg/s",
-         f"bare subscriber {ceiling['bare']:,.0f}",
-         f"{ceiling['recorder'] / max(ceiling['bare'], 1):.2f}x"),
-        (f"report, {report['minutes']:.0f} min run at 1 kHz",
-         f"{report['read_rate']:,.0f} msg/s, peak memory {report['peak_ratio']:.1f}x bag "
-         f"({report['above_interpreter_ratio']:.1f}x above the interpreter)",
-         f"rosbags raw read {report['raw_rate']:,.0f}",
-         f"{report['read_rate'] / report['raw_rate']:.2f}x"),
+        ("recorder zero-loss ceiling", f"{ceiling.get('recorder', NAN):,.0f} msg/s",
+         f"bare subscriber {ceiling.get('bare', NAN):,.0f}",
+         f"{ceiling.get('recorder', NAN) / max(ceiling.get('bare', 1), 1):.2f}x"),
+        (f"report, {minutes:.0f} min run at 1 kHz" if math.isfinite(minutes)
+         else "report, long run at 1 kHz",
+         f"{report.get('read_rate', NAN):,.0f} msg/s, peak memory "
+         f"{report.get('peak_ratio', NAN):.1f}x bag "
+         f"({report.get('above_interpreter_ratio', NAN):.1f}x above the interpreter)",
+         f"rosbags raw read {report.get('raw_rate', NAN):,.0f}",
+         f"{_ratio(report.get('read_rate', NAN), report.get('raw_rate', NAN)):.2f}x"),
     ]
-    print("\n| what | figure | baseline (same run) | ratio |\n|---|---|---|---|")
-    for what, figure, baseline, ratio in rows:
-        print(f"| {what} | {figure} | {baseline} | {ratio} |")
-    print(f"\n{os.cpu_count()} cores; load average {load['start']:.1f} at start, "
-          f"{load['end']:.1f} at the end (other jobs' load makes figures not final)")
-    if options.json:
-        Path(options.json).write_text(json.dumps({"load": load, **figures}, indent=1,
-                                                 default=str))
+
+
+def markdown_table(rows: list[tuple[str, str, str, str]]) -> str:
+    lines = ["| what | figure | baseline (same run) | ratio |", "|---|---|---|---|"]
+    lines += [f"| {what} | {figure} | {baseline} | {ratio} |"
+              for what, figure, baseline, ratio in rows]
+    return "\n".join(lines)
+
+
+ABOUT_ROWS = """\
+## What each row measures
+
+- **offline closed loop, one run**: the compiled whole-run loop of `clutch_sim.closed_loop`
+  (plant, sensors and controller in one numba call) on the 3 s standard launch at 1 kHz,
+  4 RK4 substeps per period, CPU time of one core; baseline: the same run through the
+  per-period Python loop (`bench_closed_loop.previous_loop`), which the tests keep as the
+  reference the compiled loop must equal.
+- **sweep**: 1,000 launches of 3 s on every core in batches of 250 (simulation only, the
+  metrics not included); baseline: the per-period loop over one batch, scaled.
+- **lockstep**: the plant's own simulated time over wall time from its first sample to its
+  stop time (start-up excluded), plant and controller in two processes or in one
+  (`--one-process`), with and without the recorder.
+- **make run**: `clutch-rig` on the standard launch from start to its report and the offline
+  comparison, as `make run` runs it once the environment exists.
+- **real time**: `clutch-rig --mode realtime`, quiet and under the built-in load (a busy loop
+  on every core, the recorder, a `clutch-param set` started every second): controller answers,
+  late periods, watchdog trips and the plant's wake-up latency (`benchmarks/bench_realtime.py`).
+- **recorder**: states lost in the loaded real-time run, and the highest message rate the
+  recorder takes without a loss against an rclpy subscriber on the same executor that only
+  counts (`bench_bag.recorder_ceiling`).
+- **report**: `clutch-report` reading and judging a synthetic, rig-shaped long bag (state,
+  command, status and /clock at 1 kHz, 7 signals at 100 Hz) against rosbags' raw read of the
+  same bag, and its peak resident memory against the bag's size (`bench_bag.report_streaming`).
+
+## What bounds the figures
+
+- The offline rows are bound by the plant kernel (the RK4 substeps of the driveline); the
+  controller is a small share. On a virtual machine two vCPUs do not always run as two cores,
+  so the sweep row varies most from run to run.
+- A two-process lockstep period is bound by Fast DDS: a state and its command cross between
+  processes every period, against a few µs of Python work. Recorded, the recorder is a third
+  process that takes several messages a period. In one process the cost left is the rclpy
+  publishes and the two callbacks. `benchmarks/bench_lockstep.py` breaks a period down
+  (the pieces, a bare two-process ping-pong floor, each process's CPU per period).
+- Late periods in real time depend on how the host schedules the vCPUs, quiet or loaded.
+  Under the built-in load, `clutch-param set` processes (normal priority, a new DDS
+  participant each) may not find the node within their 5 s; the rig's answers and recording
+  are not affected by that.
+- The recorder's ceiling is measured against a subscriber that does nothing but count: it
+  cannot be above that subscriber's own ceiling on the same machine.
+
+Every bench script also runs alone with its own detailed figures (`make bench-details`);
+`python benchmarks/soak.py --minutes 5 --record` runs the real-time rig and prints memory and
+late periods over time.
+"""
+
+
+def page(figures: dict) -> str:
+    """docs/benchmarks.md: the table, the machine it was measured on, how to regenerate it."""
+    host = figures.get("machine", {})
+    load = figures.get("load", {})
+    quick = " with `--quick` (shorter runs, fewer repeats: not final)" if figures.get(
+        "quick") else ""
+    return "\n".join([
+        "# Benchmarks",
+        "",
+        "This page is written by `make bench` (`benchmarks/bench.py`); do not edit it by hand.",
+        "To regenerate it, run `make bench` on an otherwise idle machine (about 6 minutes of",
+        "full CPU); `python benchmarks/bench.py --quick` is shorter but its figures are not",
+        "final. Every row is measured against its baseline in the same run.",
+        "",
+        "## Machine",
+        "",
+        f"- measured {host.get('date', 'unknown')}{quick}, commit {host.get('commit', 'unknown')}",
+        f"- {host.get('nproc', '?')} CPUs (nproc), {host.get('cpu_model', 'unknown')}",
+        f"- Python {host.get('python', '?')}, {host.get('system', '?')}",
+        f"- load average {load.get('start', NAN):.1f} at the start, {load.get('end', NAN):.1f}"
+        " at the end (the benchmark's own load included; other jobs' load makes figures not"
+        " final)",
+        "",
+        "## Results",
+        "",
+        markdown_table(table_rows(figures)),
+        "",
+        ABOUT_ROWS,
+    ])
+
+
+def write_page(path: Path, figures: dict) -> Path:
+    """The page, written whole or not at all."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(page(figures))
+    tmp.replace(path)
+    return path
+
+
+def main(args: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="shorter runs, fewer repeats")
+    parser.add_argument("--json", help="also write every figure to this file")
+    parser.add_argument("--page", default=str(PAGE),
+                        help="the Markdown page to write (default docs/benchmarks.md)")
+    parser.add_argument("--no-page", action="store_true", help="print the table only")
+    parser.add_argument("--from-json", metavar="FILE",
+                        help="write the page from the figures a --json run saved; measure "
+                        "nothing")
+    options = parser.parse_args(args)
+    if options.from_json:
+        figures = json.loads(Path(options.from_json).read_text())
+    else:
+        figures = measure(options.quick)
+        figures["machine"] = machine()
+    print("\n" + markdown_table(table_rows(figures)))
+    load = figures.get("load", {})
+    print(f"\n{figures.get('machine', {}).get('nproc', '?')} CPUs; load average "
+          f"{load.get('start', NAN):.1f} at start, {load.get('end', NAN):.1f} at the end "
+          "(other jobs' load makes figures not final)")
+    if options.json and not options.from_json:
+        Path(options.json).write_text(json.dumps(figures, indent=1, default=str))
+    if not options.no_page:
+        print(f"page: {write_page(Path(options.page), figures)}")
     return 0
 
 

@@ -24,8 +24,8 @@ def _launch_file(tmp_path, *, mode="lockstep", duration="", record="true", param
 
 @pytest.mark.ros
 def test_the_mode_argument_wins_over_a_node_specific_time_mode(procs, probe, tmp_path):
-    # the old launch lost here: plant.yaml's `clutch_plant: time_mode: realtime` outranked
-    # the launch's own {"time_mode": mode}, which launch_ros writes under /**
+    # a node-specific `clutch_plant: time_mode: realtime` in a parameter file must not
+    # outrank the launch's mode (launch_ros writes its own parameters under /**)
     user = tmp_path / "user.yaml"
     user.write_text("clutch_plant:\n  ros__parameters:\n    time_mode: realtime\n")
     path = _launch_file(tmp_path, mode="lockstep", duration="2.5", params_file=str(user))

@@ -134,9 +134,9 @@ def set_param(probe, node: str, name: str, value):
     from rcl_interfaces.msg import Parameter
     from rcl_interfaces.srv import SetParameters
 
-    from launch_scripts.param import _value_msg
+    from launch_scripts.param import parameter_value
 
-    request = SetParameters.Request(parameters=[Parameter(name=name, value=_value_msg(value))])
+    request = SetParameters.Request(parameters=[Parameter(name=name, value=parameter_value(value))])
     return probe.call(SetParameters, f"/{node}/set_parameters", request).results[0]
 
 

@@ -31,8 +31,7 @@ def test_gamma_sets_the_engagement_time():
     # paper VI.4.1: gamma 2, 5, 8; larger gamma, faster lock-up. The paper's "larger gamma,
     # larger lurch" is not what this plant does at the instant of lock-up: the slip rate of
     # its last slipping step is set by the controller's lock-up clamp ramp (+0.5 N m per
-    # period on the 0.01 kg m^2 disc), -129, -157, -131 rad/s^2 for gamma 2, 5, 8 (measured;
-    # docs/paper_reproduction.md)
+    # period on the 0.01 kg m^2 disc), not by gamma (docs/paper_reproduction.md)
     runs = {g: simulate(f"gamma_{g}").metrics for g in (2, 5, 8)}
     assert runs[2].t_lock > runs[5].t_lock > runs[8].t_lock
     assert 1.2 <= runs[5].t_lock <= 1.8

@@ -1,4 +1,4 @@
-"""Self-contained HTML pages of runs and sweeps: tables and interactive plotly plots.
+"""The HTML view: self-contained pages of runs and sweeps, tables and interactive plotly plots.
 
 - ``write_report(report, path)``: one run (``report.html``): launch metrics, the gains in force
   at start and every recorded change, and plots of speeds, slip against its reference and the
@@ -25,7 +25,7 @@ import numpy as np
 from clutch_analysis.metrics import METRIC_UNITS
 
 if TYPE_CHECKING:
-    from clutch_analysis.report import RunReport
+    from clutch_analysis.run_report import RunReport
 
 MAX_POINTS = 4000          # per curve on a page
 MAX_TABLE_ROWS = 5000      # rows of a sweep table on the page (sweep.csv has all)

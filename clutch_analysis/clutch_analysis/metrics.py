@@ -1,4 +1,4 @@
-"""Launch-quality metrics of SPEC §4 from a run's traces (no ROS imports).
+"""Launch-quality metrics of one engagement from its trace (no ROS imports; docs/model.md).
 
 A *trace* is a mapping of signal name to a 1-D numpy array sampled at the plant's control
 rate, with the names of ``interface.STATE_LABELS`` (``time``, ``engine_speed``, ...). The
@@ -7,29 +7,30 @@ figure is taken at the instant it names; nothing is smoothed.
 
 Slip rate at lock-up (rad/s^2). From the trace's ``slip_rate_at_lock`` column when it has
 one (the plant's d(slip)/dt over its last slipping integration step, read at the lock-up
-sample; source ``"plant"``). Otherwise (older bags, measured data) the backward difference
-over the last sample interval whose both ends slip, [t_k-2, t_k-1] with k the lock-up sample
-(source ``"sample interval"``): exact for a slip that closes at a constant rate, the mean rate
-over that interval otherwise, blind to a command step inside the final, partial interval.
+sample; source ``"plant"``). Otherwise (a trace without that column, e.g. measured data) the
+backward difference over the last sample interval whose both ends slip, [t_k-2, t_k-1] with k
+the lock-up sample
+(source ``"sample interval"``): exact for a slip that closes at a constant rate, the mean
+rate over that interval otherwise, blind to a command step inside the final, partial
+interval.
 
 Every stick, not only lock-up: a friction coefficient that falls with slip makes the disc
 stick and break free again (stick-slip); each stick is a lock-up a driver feels.
 ``stick_events`` counts them (the last is lock-up when the run locks), ``worst_lurch`` is the
 largest Δ over all of them with its time, and ``no_lurch`` holds only when every one is under
-the bound (``lurch`` itself is lock-up's, SPEC's instant).
+the bound (``lurch`` itself is lock-up's).
 
-Lurch (SPEC §3): Δ = J_e |ω̇_sl(t⁻)| / (J_e + J_1), rad/s^2, the jump of the clutch-side
-acceleration at lock-up in the rigid two-inertia model the controller is designed on (J_1 =
-everything downstream of the clutch reflected to it). The rigid driveline turns it into a step
-of vehicle acceleration Δa = Δ r_w / i (i = gear ratio × final drive).
+Lurch (the no-lurch condition of the decoupling design): Δ = J_e |ω̇_sl(t⁻)| / (J_e + J_1),
+rad/s^2, the jump of the clutch-side acceleration at lock-up in the rigid two-inertia model
+the controller is designed on (J_1 = everything downstream of the clutch reflected to it).
+The rigid driveline turns it into a step of vehicle acceleration Δa = Δ r_w / i (i = gear
+ratio × final drive).
 
-Δ is SPEC's figure, not a measurement of the vehicle: in the compliant driveline of SPEC §2
+Δ is the design model's figure, not a measurement of the vehicle: in the compliant driveline
 the slip rate in the last steps before lock-up is mostly the light clutch disc (J_c) swinging
-on the damper, and the torque step that reaches the driveline scales with J_c, not J_1. On
-the standard launch with the paper's controller (preset ``paper``) Δ = 38.2 rad/s^2 stands
-for a 0.84 m/s^2 vehicle step, while the transmitted clutch torque steps by -0.8 N*m at
-lock-up (7.20 -> 6.38 N*m; -1.3 N*m below its ramp) and the vehicle jerk at lock-up is
-1.3 m/s^3: ``jerk_at_lock`` and ``accel_peak_to_peak`` are the measured vehicle side.
+on the damper, and the torque step that reaches the driveline scales with J_c, not J_1, so a
+large Δ can come with a small step of the vehicle (docs/paper_reproduction.md shows both for
+the paper's controller). ``jerk_at_lock`` and ``accel_peak_to_peak`` are the vehicle side.
 
 No-lurch bound C. The clutch-control literature we could read states the no-lurch condition
 without a number: Glielmo & Vasca (SAE 2000-01-0837) and Bemporad et al. (ECC 2001) ask for
@@ -43,13 +44,12 @@ Med. 57(11):1088-1096, 1986: direction detection at p = 0.67, mean of 24 subject
 cosine-bell motions; shorter stimuli gave lower thresholds, so a sudden step is if anything
 felt earlier). Converted to the
 clutch side through the rigid driveline: C = 0.063 m/s^2 · i / r_w, in rad/s^2; first gear
-of SPEC §2 (i = 13.65, r_w = 0.3 m): C = 2.87 rad/s^2.
+of the shipped vehicle (i = 13.65, r_w = 0.3 m): C = 2.87 rad/s^2.
 
-Vehicle acceleration and jerk (m/s^2, m/s^3). a = r_w ω̇_w from the wheel balance of SPEC §2,
+Vehicle acceleration and jerk (m/s^2, m/s^3). a = r_w ω̇_w from the wheel balance of the model,
 J_w ω̇_w = T_w − r_w F_road(ω_w), with the ``wheel_torque`` of the trace: no differentiation
-(it equals the plant's own ω̇_w; against a finite difference of the wheel speed it agrees to
-1e-4 m/s^2 on the standard launch). Without ``wheel_torque`` the wheel speed is
-differentiated (central differences). Jerk is the central difference of a at sample
+(it is the plant's own ω̇_w). Without ``wheel_torque`` the wheel speed is differentiated
+(central differences). Jerk is the central difference of a at sample
 resolution, unfiltered: its response is sin(2πf dt)/(2πf dt), -3 dB at 0.22/dt (221 Hz at
 1 kHz); any smoothing wide enough to matter would spread the ~1 ms lock-up event over its
 width and hide it. Noisy measured torque or speed must be filtered before this function.
@@ -64,9 +64,10 @@ quadratic trend removed from the wheel acceleration, amplitude scaled back to wh
 1/(2πf)). Its amplitude is always reported, in rad/s and as vehicle acceleration r_w 2πf A
 (m/s^2); a frequency only for a local maximum inside the band whose vehicle-acceleration
 amplitude reaches ``JUDDER_FLOOR`` = the same 0.063 m/s^2 perception threshold: below it the
-oscillation is not judder a driver feels (the numerical dust of a smooth launch is ~1e-4
-m/s^2). The threshold was measured on slow transients; applying it at 5-15 Hz is our choice,
-and the amplitude is reported either way so another criterion can be applied to it. A
+oscillation is not judder a driver feels (a smooth launch's numerical residue lies orders of
+magnitude below it). The threshold was measured on slow transients; applying it at 5-15 Hz is
+our choice, and the amplitude is reported either way so another criterion can be applied to
+it. A
 maximum on the band's edge is the leakage of the launch's trend, not a mode: no frequency,
 and the amplitude is then only an upper bound.
 """
@@ -81,7 +82,7 @@ import numpy as np
 from clutch_msgs_config.vehicle import VehicleParams
 
 PERCEPTION_ACCELERATION = 0.063  # m/s^2, fore-aft whole-body threshold (Benson et al. 1986)
-LOCK_JERK_WINDOW = 0.05    # s either side of lock-up for the jerk at lock-up (SPEC §4)
+LOCK_JERK_WINDOW = 0.05    # s either side of lock-up for the jerk at lock-up
 AFTER_LOCK_WINDOW = 1.0    # s after lock-up for the acceleration peak-to-peak
 JUDDER_BAND = (5.0, 15.0)  # Hz
 JUDDER_SKIP = 0.1          # s at the start of the slip phase left out of the spectrum
@@ -184,8 +185,8 @@ def index_runs(indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _slip_window(stuck: np.ndarray, stop: int, skip: int) -> tuple[int, int]:
     """[start, stop) of the longest run of slipping samples before ``stop`` (lock-up), the
-    first ``skip`` samples of the engagement left out: judder is an oscillation *during slip*
-    (SPEC §4); a stick-slip engagement's stuck intervals are not in its spectrum."""
+    first ``skip`` samples of the engagement left out: judder is an oscillation *during
+    slip*; a stick-slip engagement's stuck intervals are not in its spectrum."""
     slipping = np.flatnonzero(~stuck[:stop])
     if not len(slipping):
         return stop, stop
@@ -225,7 +226,7 @@ def _judder(time: np.ndarray, wheel_accel: np.ndarray, start: int, stop: int, dt
 def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | None = None,
                    *, engine_speed_min: float = 90.0) -> LaunchMetrics:
     """Judge one engagement. ``vehicle`` gives J_e, J_1, i, r_w, J_w and the road load
-    (defaults: SPEC §2); ``engine_speed_min`` (rad/s) is the no-kill bound."""
+    (defaults: the shipped vehicle); ``engine_speed_min`` (rad/s) is the no-kill bound."""
     vehicle = vehicle or VehicleParams()
     time = np.asarray(trace["time"], dtype=float)
     if len(time) < 2:
@@ -243,7 +244,7 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
 
     je, j1 = vehicle.engine_inertia, vehicle.reflected_inertia
 
-    def delta(rate: float) -> float:  # SPEC §3's lurch of a slip closing at ``rate``
+    def delta(rate: float) -> float:  # the lurch of a slip closing at ``rate``
         return je * abs(rate) / (je + j1)
 
     slip_rate, source = slip_rate_at_lock(trace, k_lock, vehicle.stick_band)

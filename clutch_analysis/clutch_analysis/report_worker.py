@@ -1,12 +1,12 @@
 """``clutch-report`` started ahead of its bag: ``python -m clutch_analysis.report_worker BAG
 [clutch-report options]`` loads the report and its libraries (Python modules, numpy, the bag
-readers, matplotlib, plotly: ~1 s of CPU here) in a thread at SCHED_IDLE, which runs only on
-CPU time nothing else wants, then waits for a line on standard input: 'go' makes the report
-exactly as ``clutch-report`` would (its output, its exit code), anything else or the input's
-end exits 0 without one. clutch-rig starts its report this way beside the run. The main
-thread imports nothing heavy, so the process takes no CPU from the rig's start-up; only the
-loading thread is idle (Linux schedules threads): the report itself runs at normal priority,
-which an unprivileged process could not get back once it left it.
+readers, matplotlib, plotly: most of a short run's report time) in a thread at SCHED_IDLE,
+which runs only on CPU time nothing else wants, then waits for a line on standard input: 'go'
+makes the report exactly as ``clutch-report`` would (its output, its exit code), anything
+else or the input's end exits 0 without one. clutch-rig starts its report this way beside the
+run. The main thread imports nothing heavy, so the process takes no CPU from the rig's
+start-up; only the loading thread is idle (Linux schedules threads): the report itself runs
+at normal priority, which an unprivileged process could not get back once it left it.
 """
 
 from __future__ import annotations

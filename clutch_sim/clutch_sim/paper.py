@@ -11,7 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
-from clutch_analysis.report import RunReport, plot
+from clutch_analysis.report_plots import plot
+from clutch_analysis.run_report import RunReport
 
 from clutch_analysis import progress
 from clutch_msgs_config.config import paper_files

@@ -5,8 +5,8 @@
     clutch-robustness --corners                    # also the 32 corners of the box
     clutch-robustness --controller mine=my_gains.yaml --controller paper
 
-Each launch is the standard launch (standing start in first gear, SPEC §4b) on a plant with
-errors drawn uniformly and independently from the box of issue 9 (``BOX``): engine torque
+Each launch is the standard launch (standing start in first gear) on a plant with errors
+drawn uniformly and independently from the Monte-Carlo box (``BOX``): engine torque
 error (``faults.actuator_offset.engine``) ±10 N·m, clutch torque offset
 (``faults.actuator_offset.clutch``) ±10 N·m, friction error (``faults.friction_error``, actual
 over believed μ minus 1) ±30 %, actuator lag (``faults.actuator_lag``, on both actuators)
@@ -61,7 +61,7 @@ BOX: tuple[tuple[str, float, float], ...] = (
 WHEEL_NOISE_SHARE = 0.25
 LOCK_WITHIN = 3.0       # s: the target's lock-up time
 DURATION = 4.0          # s simulated per launch: a lock-up must last to the end to count
-ENGINE_SPEED_BOUND = 90.0  # rad/s, SPEC §3 no-kill bound
+ENGINE_SPEED_BOUND = 90.0  # rad/s, the no-kill bound of the decoupling design
 SCENARIO = "standard_launch"
 CONTROLLERS = {"default": None, "paper": "paper.yaml"}  # name -> parameter file (None: none)
 SIGNALS = ("time", "engine_speed", "clutch_speed", "wheel_speed", "clutch_torque",

@@ -56,7 +56,7 @@ class InProcessLink:
         def post(msg) -> None:
             # the sample as it is now: the publishers never change a layout after creation
             # and give every sample a new data array (PackedMultiArray.fill), so holding
-            # both is a copy (an rclpy message copy cost ~2.5 us a sample)
+            # both is a copy, and a far cheaper one than copying the rclpy message
             self.queue.append((deliver, Snapshot(msg.layout, msg.data)))
         return post
 

@@ -24,7 +24,9 @@ SERVICE_TIMEOUT = 5.0  # s
 INT64 = range(-2 ** 63, 2 ** 63)
 
 
-def _value_msg(value):
+def parameter_value(value):
+    """``value`` (bool, int, float, a list of floats or of ints, else its text) as an
+    rcl_interfaces/ParameterValue of the matching type."""
     from rcl_interfaces.msg import ParameterType, ParameterValue
 
     msg = ParameterValue()
@@ -65,7 +67,7 @@ class ParamClient:
         return future.result()
 
     def set(self, name: str, value) -> tuple[bool, str]:
-        return self.set_value(name, _value_msg(value))
+        return self.set_value(name, parameter_value(value))
 
     def set_value(self, name: str, value) -> tuple[bool, str]:
         """Set one rcl_interfaces/ParameterValue."""

@@ -293,9 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 class _ReportProcess:
     """``clutch-report`` of the run's bag in its own process (``clutch_analysis.report_worker``),
-    started with the rig: it loads the report and its libraries (~1 s of CPU here) at
-    SCHED_IDLE, on CPU time the rig leaves idle, and reports once ``make()`` says the bag is
-    closed. Left without ``make()`` it exits without a report."""
+    started with the rig: it loads the report and its libraries (most of a short run's report
+    time) at SCHED_IDLE, on CPU time the rig leaves idle, and reports once ``make()`` says the
+    bag is closed. Left without ``make()`` it exits without a report."""
 
     def __init__(self, bag_dir: Path, out_dir: Path) -> None:
         self.process = subprocess.Popen(

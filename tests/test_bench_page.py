@@ -1,0 +1,84 @@
+"""benchmarks/bench.py's page: docs/benchmarks.md written from the figures of a run (here from
+saved figures, ``--from-json``: the page without measuring anything)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench.py"
+
+FIGURES = {
+    "load": {"start": 0.4, "end": 1.7}, "quick": False,
+    "machine": {"date": "2030-01-02 03:04 UTC", "commit": "abc1234", "nproc": "8",
+                "cpu_model": "Test CPU 3000", "python": "3.11.9", "system": "Linux 6.1"},
+    "offline": {"one_run_x": 1500.0, "one_run_old_x": 50.0, "sweep_rate": 3000.0,
+                "sweep_old_rate": 1000.0},
+    "lockstep": {"two_processes_x": 2.0, "two_processes_no_recorder_x": 2.5,
+                 "one_process_x": 8.0, "one_process_no_recorder_x": 20.0},
+    "make_run_s": 4.5,
+    "realtime": {"quiet": {"periods": 10000, "answered": 10000, "late_periods": 10,
+                           "p99_us": 100, "max_us": 900, "recorded_states": 10001},
+                 "loaded": {"periods": 10000, "answered": 9990, "late_periods": 50,
+                            "p99_us": 300, "max_us": 2000, "recorded_states": 9999,
+                            "param_sets": 9, "param_sets_failed": 1}},
+    "recorder_ceiling": {"recorder": 30000.0, "bare": 40000.0},
+    "report": {"read_rate": float("nan"), "raw_rate": 300000.0, "peak_ratio": 2.5,
+               "above_interpreter_ratio": 2.0, "minutes": 10.0},
+}
+
+
+def _page(tmp_path: Path, figures: dict) -> str:
+    saved = tmp_path / "figures.json"
+    saved.write_text(json.dumps(figures))
+    page = tmp_path / "benchmarks.md"
+    out = subprocess.run([sys.executable, str(BENCH), "--from-json", str(saved), "--page",
+                          str(page)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert f"page: {page}" in out.stdout
+    return page.read_text()
+
+
+def test_the_page_holds_the_table_and_the_machine_it_ran_on(tmp_path):
+    text = _page(tmp_path, FIGURES)
+    assert text.startswith("# Benchmarks\n")
+    assert "written by `make bench`" in text
+    for line in ("- measured 2030-01-02 03:04 UTC, commit abc1234",
+                 "- 8 CPUs (nproc), Test CPU 3000", "- Python 3.11.9, Linux 6.1",
+                 "- load average 0.4 at the start, 1.7 at the end"):
+        assert line in text, line
+    rows = [line for line in text.splitlines() if line.startswith("| ")]
+    assert rows[0] == "| what | figure | baseline (same run) | ratio |"
+    assert "| offline closed loop, one run, one core | 1,500x real time | per-period loop 50x " \
+           "| 30x |" in rows
+    assert "| lockstep, one process (recorded) | 8.00x real time | two processes 2.00x " \
+           "| 4.0x |" in rows
+    assert "| make run (3 s launch, report, offline) | 4.5 s wall | 3 s simulated | 1.50x |" \
+        in rows
+    assert "| recorder under load (real time) | 2 states lost of 10001 | quiet: 0 lost |  |" \
+        in rows
+    assert any(r.startswith("| real time 1 kHz, loaded | 99.90 % answered, 0.50 % late")
+               and r.endswith("| quiet | p99 3.0x |") for r in rows)
+    report = next(r for r in rows if r.startswith("| report, 10 min run"))
+    assert "nan msg/s" in report  # a row that failed says so instead of a number
+    assert len(rows) == 1 + 12
+
+
+def test_a_quick_run_is_marked_not_final(tmp_path):
+    assert "with `--quick`" in _page(tmp_path, {**FIGURES, "quick": True})
+    assert "with `--quick`" not in _page(tmp_path, FIGURES)
+
+
+def test_the_machine_is_this_one():
+    sys.path.insert(0, str(BENCH.parent))
+    try:
+        import bench
+    finally:
+        sys.path.remove(str(BENCH.parent))
+    host = bench.machine()
+    assert host["nproc"] == str(len(os.sched_getaffinity(0)))
+    assert host["python"] == ".".join(map(str, sys.version_info[:3]))
+    assert host["date"].endswith(" UTC")
