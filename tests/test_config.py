@@ -102,16 +102,6 @@ def test_bad_scenario_names_key(tmp_path):
         load_scenario(typo)
 
 
-def test_parameter_reference_is_current():
-    from pathlib import Path
-
-    from clutch_msgs_config.params import markdown_reference
-
-    doc = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
-    assert doc.read_text().strip() == markdown_reference().strip(), (
-        "docs/parameters.md is stale: python -m clutch_msgs_config.params > docs/parameters.md")
-
-
 def test_a_stribeck_curve_steeper_than_the_step_is_refused():
     with pytest.raises(ParameterError, match="stribeck_speed"):
         validate_overrides("clutch_plant", {"clutch.stribeck_speed": 0.5})

@@ -1,4 +1,4 @@
-"""Launch metrics (SPEC §4) on cases whose answer is known, and the standard launch a second way.
+"""Launch metrics on cases whose answer is known, and the standard launch a second way.
 
 Synthetic traces carry exactly the signals a plant or a bag gives (``interface.STATE_LABELS``);
 the vehicle-side ones are built from an analytic motion through the wheel balance
@@ -25,19 +25,11 @@ from clutch_sim.closed_loop import simulate
 
 from clutch_msgs_config.config import paper_files
 from clutch_msgs_config.vehicle import VehicleParams
-from clutch_plant.driveline import (
-    CLUTCH,
-    DAMPER,
-    ENGINE,
-    GEARBOX,
-    N_OUT,
-    P_DV,
-    SHAFT,
-    STUCK,
-    WHEEL,
-    Driveline,
-    advance_rig,
-)
+from clutch_plant.driveline import N_OUT, STATUS, Driveline, P, X, advance_rig
+
+ENGINE, CLUTCH, DAMPER, GEARBOX, SHAFT, WHEEL = (
+    X.engine_speed, X.clutch_speed, X.damper_twist, X.gearbox_speed, X.shaft_twist, X.wheel_speed)
+STUCK, P_DV = STATUS.clutch_stuck, P.stick_band
 
 DT = 1e-3
 VEHICLE = VehicleParams()
@@ -96,7 +88,7 @@ def test_slip_rate_without_the_field_is_the_last_slipping_sample_interval():
     m = launch_metrics(make_trace(t, slip))
     assert m.slip_rate_at_lock == pytest.approx(-150.0, rel=1e-9)
     assert m.slip_rate_source == SLIP_RATE_FROM_SAMPLES
-    # the old 20 ms fit is what this replaces: it would report a fraction of the true rate
+    # a 20 ms fit over the approach would report a fraction of the true rate
     k = int(np.flatnonzero(slip == 0.0)[0])
     fit = np.polyfit(t[k - 20:k], slip[k - 20:k], 1)[0]
     assert abs(fit) < 0.7 * 150.0
@@ -243,7 +235,7 @@ def test_judder_frequency_and_amplitude_of_a_sinusoid(frequency):
 
 def test_judder_is_measured_during_slip_not_over_stuck_intervals():
     # 8 Hz while slipping; a stuck interval in the middle carries a larger 12 Hz motion: the
-    # spectrum is taken over slipping samples only (SPEC §4 "during slip")
+    # spectrum is taken over slipping samples only (judder is an oscillation during slip)
     trace = judder_trace(8.0, 0.02)
     t = trace["time"]
     stuck_part = (t >= 1.1) & (t < 1.4)
@@ -352,7 +344,7 @@ def without_plant_field(trace: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def test_standard_launch_plant_field_is_the_kernels_last_slipping_step(standard_launch):
     run, rate = standard_launch["run"], standard_launch["last_step_rate"]
     trace = dict(run.trace)
-    if "slip_rate_at_lock" not in trace:  # an older plant: the field as SPEC defines it
+    if "slip_rate_at_lock" not in trace:  # no plant field: make it as the plant does
         k_lock = int(round(run.metrics.t_lock / DT))
         trace["slip_rate_at_lock"] = np.where(np.arange(len(trace["time"])) >= k_lock, rate,
                                               np.nan)
@@ -416,7 +408,7 @@ def test_standard_launch_energy_equals_the_kernels_slip_power_integral(standard_
     # trapezoid over 1 ms samples against the per-step integral: the capacity steps at every
     # sample, which the sampled torque shows one sample late (0.09 %)
     assert m.dissipated_energy == pytest.approx(standard_launch["energy"], rel=2e-3)
-    assert m.dissipated_energy == pytest.approx(3320.0, rel=0.01)  # SPEC §4a: ~3.3 kJ
+    assert m.dissipated_energy == pytest.approx(3320.0, rel=0.01)  # a launch's ~3.3 kJ
 
 
 def test_standard_launch_torque_step_at_lock_up_is_far_below_the_rigid_model(standard_launch):
@@ -459,7 +451,7 @@ def test_open_loop_judder_is_the_slipping_drivelines_first_mode():
 
 
 def test_a_smooth_third_gear_launch_reports_no_judder_frequency():
-    # the case of issue 9: sub-perceptible spectral bumps in gears 3-5 were called judder
+    # sub-perceptible spectral bumps in gears 3-5 are not judder
     run = simulate("standard_launch", plant_overrides={"vehicle.gear": 3}, duration=4.5)
     assert run.metrics.locked
     assert run.metrics.judder_frequency is None

@@ -173,23 +173,12 @@ def test_a_rejected_loop_does_not_disturb_the_others():
 
 
 def test_gains_pack_into_their_columns():
-    from clutch_controller.pid import (
-        G_ANTIWINDUP,
-        G_D,
-        G_D_FILTER_TIME_CONSTANT,
-        G_I,
-        G_I_CLAMP_MAX,
-        G_I_CLAMP_MIN,
-        G_P,
-        G_TRACKING_TIME_CONSTANT,
-        G_U_CLAMP_MAX,
-        G_U_CLAMP_MIN,
-    )
+    from clutch_controller.pid import GAINS as G
 
     row = Gains(p=1.0, i=2.0, d=3.0, i_clamp_min=-4.0, i_clamp_max=5.0, u_clamp_min=-6.0,
                 u_clamp_max=7.0, antiwindup_strategy="back_calculation",
                 tracking_time_constant=0.8, d_filter_time_constant=0.9).as_array(2)[1]
-    assert (row[G_P], row[G_I], row[G_D], row[G_I_CLAMP_MIN], row[G_I_CLAMP_MAX],
-            row[G_U_CLAMP_MIN], row[G_U_CLAMP_MAX], row[G_ANTIWINDUP],
-            row[G_TRACKING_TIME_CONSTANT], row[G_D_FILTER_TIME_CONSTANT]) == (
+    assert (row[G.p], row[G.i], row[G.d], row[G.i_clamp_min], row[G.i_clamp_max],
+            row[G.u_clamp_min], row[G.u_clamp_max], row[G.antiwindup_strategy],
+            row[G.tracking_time_constant], row[G.d_filter_time_constant]) == (
         1.0, 2.0, 3.0, -4.0, 5.0, -6.0, 7.0, 1.0, 0.8, 0.9)

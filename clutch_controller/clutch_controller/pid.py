@@ -24,7 +24,8 @@ Rules, stated once (per loop of a batch; loops never affect each other):
 
 Array layout of one loop (index constants below; a batch is a 2-D array, one row per loop,
 and a loop may live at an offset inside a longer row, as in the decoupling controller):
-gains ``G_*`` (``N_GAINS`` values), state ``PID_*`` (``N_PID_STATE`` values).
+gains ``GAINS`` (the fields of ``Gains``, ``N_GAINS`` values), state ``PID_STATE``
+(``N_PID_STATE`` values).
 """
 
 from __future__ import annotations
@@ -37,131 +38,18 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from clutch_msgs_config.numba_cache import stamp_module_kernels
+from clutch_msgs_config.params import ANTIWINDUP
+from clutch_msgs_config.schema import choice_reason, kernel_layout, layout_size, order_reason
+
 # Compiled without the numba runtime (NRT): nothing here allocates, and without it numba
-# does not reference-count the array views passed at every call (numba issues #2345,
-# #2350: ~5x per rig step here). IEEE division (error_model="numpy"), as numpy.
+# does not reference-count the array views passed at every call. IEEE division
+# (error_model="numpy"), as numpy.
 kernel = njit(cache=True, error_model="numpy", _nrt=False)
 
-ANTIWINDUP_STRATEGIES = ("none", "back_calculation", "conditional_integration")
-AW_NONE, AW_BACK_CALCULATION, AW_CONDITIONAL_INTEGRATION = range(len(ANTIWINDUP_STRATEGIES))
-
-# gains of one loop (the fields of ``Gains``; the strategy as its index in ANTIWINDUP_STRATEGIES)
-N_GAINS = 10
-(G_P, G_I, G_D, G_I_CLAMP_MIN, G_I_CLAMP_MAX, G_U_CLAMP_MIN, G_U_CLAMP_MAX, G_ANTIWINDUP,
- G_TRACKING_TIME_CONSTANT, G_D_FILTER_TIME_CONSTANT) = range(N_GAINS)
-# state of one loop
-N_PID_STATE = 8
-(PID_I_TERM,          # stored integral term sum(i*e*dt), output units
- PID_D_STATE,         # filtered error derivative, error units / s
- PID_PREV_ERROR,      # last accepted error (NaN after a reset: no derivative kick)
- PID_OUTPUT,          # last output (clamped)
- PID_UNSATURATED,     # last output before the clamp
- PID_LAST_INCREMENT,  # change of the integral term in the last step
- PID_LAST_DT,         # dt of the last step, s (0: that step updated nothing)
- PID_REJECTED,        # count of non-finite inputs refused
- ) = range(N_PID_STATE)
-
-
-@kernel
-def _clip(value, lo, hi):
-    return min(max(value, lo), hi)
-
-
-@kernel
-def _sign(value):
-    return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
-
-
-@kernel
-def pid_reset(s, so):
-    """Forget the loop's history (state row ``s`` from offset ``so``); ``rejected`` stays."""
-    s[so + PID_I_TERM] = 0.0
-    s[so + PID_D_STATE] = 0.0
-    s[so + PID_PREV_ERROR] = np.nan
-    s[so + PID_OUTPUT] = 0.0
-    s[so + PID_UNSATURATED] = 0.0
-    s[so + PID_LAST_INCREMENT] = 0.0
-    s[so + PID_LAST_DT] = 0.0
-
-
-@kernel
-def pid_step(g, go, s, so, error, dt, feedforward):
-    """One step of the loop whose gains start at ``g[go]`` and state at ``s[so]``; returns
-    the output. Error and feed-forward in the loop's units, ``dt`` in s."""
-    if not (dt > 0.0 and np.isfinite(dt)):
-        s[so + PID_LAST_DT] = 0.0
-        return s[so + PID_OUTPUT]
-    if not (np.isfinite(error) and np.isfinite(feedforward)):
-        s[so + PID_REJECTED] += 1.0
-        s[so + PID_LAST_DT] = 0.0
-        return s[so + PID_OUTPUT]
-    prev_error = s[so + PID_PREV_ERROR]
-    raw = 0.0 if np.isnan(prev_error) else (error - prev_error) / dt
-    alpha = dt / (g[go + G_D_FILTER_TIME_CONSTANT] + dt)
-    d_state = s[so + PID_D_STATE] + alpha * (raw - s[so + PID_D_STATE])
-    increment = g[go + G_I] * error * dt
-    i_old = s[so + PID_I_TERM]
-    i_min, i_max = g[go + G_I_CLAMP_MIN], g[go + G_I_CLAMP_MAX]
-    u_min, u_max = g[go + G_U_CLAMP_MIN], g[go + G_U_CLAMP_MAX]
-    i_term = _clip(i_old + increment, i_min, i_max)
-    unsaturated = g[go + G_P] * error + i_term + g[go + G_D] * d_state + feedforward
-    output = _clip(unsaturated, u_min, u_max)
-    strategy = g[go + G_ANTIWINDUP]
-    if strategy == AW_CONDITIONAL_INTEGRATION:
-        if (unsaturated > u_max and increment > 0.0) or (
-                unsaturated < u_min and increment < 0.0):
-            i_term = i_old
-    elif strategy == AW_BACK_CALCULATION:
-        i_term = _clip(i_term + (output - unsaturated) * dt / g[go + G_TRACKING_TIME_CONSTANT],
-                       i_min, i_max)
-    s[so + PID_LAST_INCREMENT] = i_term - i_old
-    s[so + PID_I_TERM] = i_term
-    s[so + PID_D_STATE] = d_state
-    s[so + PID_PREV_ERROR] = error
-    s[so + PID_UNSATURATED] = unsaturated
-    s[so + PID_OUTPUT] = output
-    s[so + PID_LAST_DT] = dt
-    return output
-
-
-@kernel
-def pid_track(g, go, s, so, applied):
-    """Tell the loop the output the actuator really got after this step (anti-windup)."""
-    dt = s[so + PID_LAST_DT]
-    if dt <= 0.0:
-        return
-    output = s[so + PID_OUTPUT]
-    if not (np.isfinite(applied) and abs(applied - output) > 1e-12):
-        return
-    strategy = g[go + G_ANTIWINDUP]
-    i_term = s[so + PID_I_TERM]
-    if strategy == AW_CONDITIONAL_INTEGRATION:
-        # undo this step's integration where it pushed further into the limit
-        increment = s[so + PID_LAST_INCREMENT]
-        if _sign(increment) == _sign(output - applied):
-            i_term = i_term - increment
-    elif strategy == AW_BACK_CALCULATION:
-        i_term = i_term + (applied - output) * dt / g[go + G_TRACKING_TIME_CONSTANT]
-    s[so + PID_I_TERM] = _clip(i_term, g[go + G_I_CLAMP_MIN], g[go + G_I_CLAMP_MAX])
-
-
-@kernel
-def pid_step_batch(g, go, s, so, error, dt, feedforward, out):
-    """``pid_step`` for every row: error, feedforward and out are (N,) arrays."""
-    for r in range(error.shape[0]):
-        out[r] = pid_step(g[r], go, s[r], so, error[r], dt, feedforward[r])
-
-
-@kernel
-def pid_track_batch(g, go, s, so, applied):
-    for r in range(applied.shape[0]):
-        pid_track(g[r], go, s[r], so, applied[r])
-
-
-@kernel
-def pid_reset_batch(s, so):
-    for r in range(s.shape[0]):
-        pid_reset(s[r], so)
+ANTIWINDUP_STRATEGIES = ANTIWINDUP
+AW_NONE, AW_BACK_CALCULATION, AW_CONDITIONAL_INTEGRATION = (
+    ANTIWINDUP.index(name) for name in ("none", "back_calculation", "conditional_integration"))
 
 
 @dataclass(frozen=True)
@@ -189,20 +77,13 @@ class Gains:
                         & (v >= 0)):
                 return f"gain {name} must be finite and >= 0, got {value}"
         for lo, hi in (("i_clamp_min", "i_clamp_max"), ("u_clamp_min", "u_clamp_max")):
-            a, b = getattr(self, lo), getattr(self, hi)
-            if _is_number(a) and _is_number(b):
-                fine = a < b  # False for a NaN
-            else:
-                a_, b_ = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-                fine = not (np.any(np.isnan(a_)) or np.any(np.isnan(b_))) and bool(
-                    np.all(a_ < b_))
-            if not fine:
-                return f"{lo} ({a}) must be below {hi} ({b})"
-        strategies = _strategy_names(self.antiwindup_strategy)
-        unknown = [s for s in strategies if s not in ANTIWINDUP_STRATEGIES]
-        if unknown:
-            return (f"antiwindup_strategy must be one of {', '.join(ANTIWINDUP_STRATEGIES)}, "
-                    f"got {unknown[0]!r}")
+            reason = order_reason(lo, getattr(self, lo), hi, getattr(self, hi), below=_below)
+            if reason:
+                return reason
+        for name in _strategy_names(self.antiwindup_strategy):
+            reason = choice_reason("antiwindup_strategy", ANTIWINDUP_STRATEGIES, name)
+            if reason:
+                return reason
         if not _all(self.tracking_time_constant, lambda v: v > 0, lambda v: v > 0):
             return "tracking_time_constant must be > 0"
         if not _all(self.d_filter_time_constant, lambda v: v >= 0, lambda v: v >= 0):
@@ -220,28 +101,154 @@ class Gains:
         return cls(**kwargs)
 
     def as_array(self, size: int) -> np.ndarray:
-        """The gains of ``size`` loops as a (size, N_GAINS) array (``G_*`` columns)."""
+        """The gains of ``size`` loops as a (size, N_GAINS) array (``GAINS`` columns)."""
         out = np.empty((size, N_GAINS))
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "antiwindup_strategy":
                 value = [ANTIWINDUP_STRATEGIES.index(s) for s in _strategy_names(value)]
-            # a scalar or (size,) values, broadcast by the assignment (np.broadcast_to cost
-            # ~5 us a field, most of a controller's construction)
-            out[:, _GAIN_COLUMNS[f.name]] = value
+            # a scalar or (size,) values, broadcast by the assignment (cheaper than
+            # np.broadcast_to for every field)
+            out[:, getattr(GAINS, f.name)] = value
         return out
 
 
-_GAIN_COLUMNS = {
-    "p": G_P, "i": G_I, "d": G_D, "i_clamp_min": G_I_CLAMP_MIN, "i_clamp_max": G_I_CLAMP_MAX,
-    "u_clamp_min": G_U_CLAMP_MIN, "u_clamp_max": G_U_CLAMP_MAX,
-    "antiwindup_strategy": G_ANTIWINDUP, "tracking_time_constant": G_TRACKING_TIME_CONSTANT,
-    "d_filter_time_constant": G_D_FILTER_TIME_CONSTANT,
-}
+# gains of one loop: the fields of ``Gains`` in order (the strategy as its index in
+# ANTIWINDUP_STRATEGIES), as the parameters ``<loop>.<field>`` of params._pid_specs
+GAINS = kernel_layout("PidGains", tuple(f.name for f in fields(Gains)))
+N_GAINS = layout_size(GAINS)
+# state of one loop
+PID_STATE = kernel_layout("PidState", (
+    "i_term",           # stored integral term sum(i*e*dt), output units
+    "d_state",          # filtered error derivative, error units / s
+    "prev_error",       # last accepted error (NaN after a reset: no derivative kick)
+    "output",           # last output (clamped)
+    "unsaturated",      # last output before the clamp
+    "last_increment",   # change of the integral term in the last step
+    "last_dt",          # dt of the last step, s (0: that step updated nothing)
+    "rejected",         # count of non-finite inputs refused
+))
+N_PID_STATE = layout_size(PID_STATE)
+
+
+@kernel
+def _clip(value, lo, hi):
+    return min(max(value, lo), hi)
+
+
+@kernel
+def _sign(value):
+    return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
+
+
+@kernel
+def pid_reset(s, so):
+    """Forget the loop's history (state row ``s`` from offset ``so``); ``rejected`` stays."""
+    s[so + PID_STATE.i_term] = 0.0
+    s[so + PID_STATE.d_state] = 0.0
+    s[so + PID_STATE.prev_error] = np.nan
+    s[so + PID_STATE.output] = 0.0
+    s[so + PID_STATE.unsaturated] = 0.0
+    s[so + PID_STATE.last_increment] = 0.0
+    s[so + PID_STATE.last_dt] = 0.0
+
+
+@kernel
+def pid_step(g, go, s, so, error, dt, feedforward):
+    """One step of the loop whose gains start at ``g[go]`` and state at ``s[so]``; returns
+    the output. Error and feed-forward in the loop's units, ``dt`` in s."""
+    if not (dt > 0.0 and np.isfinite(dt)):
+        s[so + PID_STATE.last_dt] = 0.0
+        return s[so + PID_STATE.output]
+    if not (np.isfinite(error) and np.isfinite(feedforward)):
+        s[so + PID_STATE.rejected] += 1.0
+        s[so + PID_STATE.last_dt] = 0.0
+        return s[so + PID_STATE.output]
+    prev_error = s[so + PID_STATE.prev_error]
+    raw = 0.0 if np.isnan(prev_error) else (error - prev_error) / dt
+    alpha = dt / (g[go + GAINS.d_filter_time_constant] + dt)
+    d_state = s[so + PID_STATE.d_state] + alpha * (raw - s[so + PID_STATE.d_state])
+    increment = g[go + GAINS.i] * error * dt
+    i_old = s[so + PID_STATE.i_term]
+    i_min, i_max = g[go + GAINS.i_clamp_min], g[go + GAINS.i_clamp_max]
+    u_min, u_max = g[go + GAINS.u_clamp_min], g[go + GAINS.u_clamp_max]
+    i_term = _clip(i_old + increment, i_min, i_max)
+    unsaturated = g[go + GAINS.p] * error + i_term + g[go + GAINS.d] * d_state + feedforward
+    output = _clip(unsaturated, u_min, u_max)
+    strategy = g[go + GAINS.antiwindup_strategy]
+    if strategy == AW_CONDITIONAL_INTEGRATION:
+        if (unsaturated > u_max and increment > 0.0) or (
+                unsaturated < u_min and increment < 0.0):
+            i_term = i_old
+    elif strategy == AW_BACK_CALCULATION:
+        i_term = _clip(i_term + (output - unsaturated) * dt / g[go + GAINS.tracking_time_constant],
+                       i_min, i_max)
+    s[so + PID_STATE.last_increment] = i_term - i_old
+    s[so + PID_STATE.i_term] = i_term
+    s[so + PID_STATE.d_state] = d_state
+    s[so + PID_STATE.prev_error] = error
+    s[so + PID_STATE.unsaturated] = unsaturated
+    s[so + PID_STATE.output] = output
+    s[so + PID_STATE.last_dt] = dt
+    return output
+
+
+@kernel
+def pid_track(g, go, s, so, applied):
+    """Tell the loop the output the actuator really got after this step (anti-windup)."""
+    dt = s[so + PID_STATE.last_dt]
+    if dt <= 0.0:
+        return
+    output = s[so + PID_STATE.output]
+    if not (np.isfinite(applied) and abs(applied - output) > 1e-12):
+        return
+    strategy = g[go + GAINS.antiwindup_strategy]
+    i_term = s[so + PID_STATE.i_term]
+    if strategy == AW_CONDITIONAL_INTEGRATION:
+        # undo this step's integration where it pushed further into the limit
+        increment = s[so + PID_STATE.last_increment]
+        if _sign(increment) == _sign(output - applied):
+            i_term = i_term - increment
+    elif strategy == AW_BACK_CALCULATION:
+        i_term = i_term + (applied - output) * dt / g[go + GAINS.tracking_time_constant]
+    s[so + PID_STATE.i_term] = _clip(i_term, g[go + GAINS.i_clamp_min], g[go + GAINS.i_clamp_max])
+
+
+@kernel
+def pid_step_batch(g, go, s, so, error, dt, feedforward, out):
+    """``pid_step`` for every row: error, feedforward and out are (N,) arrays."""
+    for r in range(error.shape[0]):
+        out[r] = pid_step(g[r], go, s[r], so, error[r], dt, feedforward[r])
+
+
+@kernel
+def pid_track_batch(g, go, s, so, applied):
+    for r in range(applied.shape[0]):
+        pid_track(g[r], go, s[r], so, applied[r])
+
+
+@kernel
+def pid_reset_batch(s, so):
+    for r in range(s.shape[0]):
+        pid_reset(s[r], so)
+
+
+# the cached kernels bake in the layouts' slots (schema.kernel_layout) and the strategies'
+# order (params.ANTIWINDUP)
+stamp_module_kernels(globals(), ("clutch_msgs_config.params", "clutch_msgs_config.schema"))
 
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _below(low: Any, high: Any) -> bool:
+    """``low < high`` for numbers or, element by element, for a batch's arrays (a NaN is
+    never below)."""
+    if _is_number(low) and _is_number(high):
+        return low < high
+    low, high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    return not (np.any(np.isnan(low)) or np.any(np.isnan(high))) and bool(np.all(low < high))
 
 
 def _all(value: Any, scalar_rule: Callable[[float], bool],
@@ -282,7 +289,7 @@ class Pid:
         self._out = np.zeros(self.size)
         self._applied = np.zeros(self.size)
         self._put_gains(gains)
-        self._s[:, self._so + PID_REJECTED] = 0.0
+        self._s[:, self._so + PID_STATE.rejected] = 0.0
         self.reset()
 
     def _put_gains(self, gains: Gains) -> None:
@@ -302,10 +309,10 @@ class Pid:
         if reason:
             raise ValueError(reason)
         self._put_gains(gains)
-        column = self._so + PID_I_TERM
+        column = self._so + PID_STATE.i_term
         self._s[:, column] = np.clip(self._s[:, column],
-                                     self._g[:, self._go + G_I_CLAMP_MIN],
-                                     self._g[:, self._go + G_I_CLAMP_MAX])
+                                     self._g[:, self._go + GAINS.i_clamp_min],
+                                     self._g[:, self._go + GAINS.i_clamp_max])
 
     def step(self, error, dt: float, feedforward=0.0) -> np.ndarray:
         """Output for ``error`` after ``dt`` seconds; see the module docstring for the rules."""
@@ -324,24 +331,24 @@ class Pid:
     @property
     def rejected(self) -> int:
         """Non-finite inputs refused so far (all loops of the batch)."""
-        return int(self._s[:, self._so + PID_REJECTED].sum())
+        return int(self._s[:, self._so + PID_STATE.rejected].sum())
 
     @property
     def i_term(self) -> np.ndarray:
-        return self._column(PID_I_TERM)
+        return self._column(PID_STATE.i_term)
 
     @property
     def d_state(self) -> np.ndarray:
-        return self._column(PID_D_STATE)
+        return self._column(PID_STATE.d_state)
 
     @property
     def prev_error(self) -> np.ndarray:
-        return self._column(PID_PREV_ERROR)
+        return self._column(PID_STATE.prev_error)
 
     @property
     def output(self) -> np.ndarray:
-        return self._column(PID_OUTPUT)
+        return self._column(PID_STATE.output)
 
     @property
     def unsaturated(self) -> np.ndarray:
-        return self._column(PID_UNSATURATED)
+        return self._column(PID_STATE.unsaturated)

@@ -14,46 +14,73 @@ open-loop work from ``ros2 topic pub``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 NAMESPACE = "/clutch_rig"
 
 # --- the plant's feedback snapshot: Float64MultiArray, layout.dim[0].label = ",".join(labels)
 STATE_TOPIC = f"{NAMESPACE}/state"
-STATE_FIELDS: tuple[tuple[str, str, str], ...] = (
-    # (label, unit, meaning)
-    ("seq", "1", "sample counter of the plant, starts at 0"),
-    ("time", "s", "plant (simulation) time of the sample"),
-    ("engine_speed", "rad/s", "engine speed omega_e"),
-    ("clutch_speed", "rad/s", "clutch disc speed omega_c"),
-    ("gearbox_speed", "rad/s", "gearbox input shaft speed omega_g"),
-    ("wheel_speed", "rad/s", "wheel speed omega_w"),
-    ("slip_speed", "rad/s", "omega_e - omega_c"),
-    ("clutch_torque", "N*m", "torque transmitted by the clutch T_cl"),
-    ("wheel_torque", "N*m", "driveshaft torque at the wheels T_w"),
-    ("engine_torque", "N*m", "engine torque produced T_e (after its lag, errors and limits)"),
-    ("clutch_capacity", "N*m", "clutch capacity T_cap the actuator applies (after its "
-     "dynamics, offset and limits; at the believed friction mu_k)"),
-    ("clutch_stuck", "bool", "1.0 while the clutch is stuck (Karnopp stick state)"),
-    ("engine_stalled", "bool", "1.0 once the engine has stalled (latched)"),
-    ("commands_stale", "bool", "1.0 while the plant's command watchdog holds safe torques"),
-    ("plate_temperature", "degC", "lumped clutch plate temperature"),
-    ("slip_rate_at_lock", "rad/s^2", "d(slip)/dt of the plant's last slipping integration "
-     "step before the clutch most recently stuck (NaN until it has stuck)"),
-    ("friction_coefficient", "1", "actual clutch friction coefficient at the present slip "
-     "and plate temperature (the static one while stuck)"),
+
+
+class Signal(NamedTuple):
+    """One column of a labelled array: its label, unit (``bool``: 0.0/1.0), meaning and
+    source. The state's columns come from a vector of the plant's compiled kernel
+    (``state``, ``output``, ``status``: ``clutch_plant.driveline`` lays those vectors out
+    from these columns), the sample's clock (``time``), other columns (``derived``) or the
+    node itself (``node``); the controller status's from the controller's command row
+    (``command``) or the node."""
+
+    label: str
+    unit: str
+    meaning: str
+    source: str = ""
+
+
+STATE_FIELDS: tuple[Signal, ...] = (
+    Signal("seq", "1", "sample counter of the plant, starts at 0", "node"),
+    Signal("time", "s", "plant (simulation) time of the sample", "time"),
+    Signal("engine_speed", "rad/s", "engine speed omega_e", "state"),
+    Signal("clutch_speed", "rad/s", "clutch disc speed omega_c", "state"),
+    Signal("gearbox_speed", "rad/s", "gearbox input shaft speed omega_g", "state"),
+    Signal("wheel_speed", "rad/s", "wheel speed omega_w", "state"),
+    Signal("slip_speed", "rad/s", "omega_e - omega_c", "derived"),
+    Signal("clutch_torque", "N*m", "torque transmitted by the clutch T_cl", "output"),
+    Signal("wheel_torque", "N*m", "driveshaft torque at the wheels T_w", "output"),
+    Signal("engine_torque", "N*m", "engine torque produced T_e (after its lag, errors and "
+           "limits)", "output"),
+    Signal("clutch_capacity", "N*m", "clutch capacity T_cap the actuator applies (after its "
+           "dynamics, offset and limits; at the believed friction mu_k)", "output"),
+    Signal("clutch_stuck", "bool", "1.0 while the clutch is stuck (Karnopp stick state)",
+           "status"),
+    Signal("engine_stalled", "bool", "1.0 once the engine has stalled (latched)", "status"),
+    Signal("commands_stale", "bool", "1.0 while the plant's command watchdog holds safe "
+           "torques", "node"),
+    Signal("plate_temperature", "degC", "lumped clutch plate temperature", "state"),
+    Signal("slip_rate_at_lock", "rad/s^2", "d(slip)/dt of the plant's last slipping "
+           "integration step before the clutch most recently stuck (NaN until it has stuck)",
+           "status"),
+    Signal("friction_coefficient", "1", "actual clutch friction coefficient at the present "
+           "slip and plate temperature (the static one while stuck)", "output"),
 )
-STATE_LABELS: tuple[str, ...] = tuple(f[0] for f in STATE_FIELDS)
+STATE_LABELS: tuple[str, ...] = tuple(f.label for f in STATE_FIELDS)
 STATE_INDEX: dict[str, int] = {name: i for i, name in enumerate(STATE_LABELS)}
+
+
+def state_labels_from(source: str) -> tuple[str, ...]:
+    """The state's labels the plant takes from ``source`` (a ``Signal.source``), in order."""
+    return tuple(f.label for f in STATE_FIELDS if f.source == source)
+
 
 # --- the controller's command: Float64MultiArray with labels COMMAND_LABELS
 COMMAND_TOPIC = f"{NAMESPACE}/command"
-COMMAND_FIELDS: tuple[tuple[str, str, str], ...] = (
-    ("seq", "1", "seq of the state sample this command answers (lockstep handshake); -1: a "
-     "safe command (stale feedback, or the controller's greeting before its first state)"),
-    ("engine_torque", "N*m", "engine torque demand T_e"),
-    ("clutch_torque", "N*m", "clutch torque capacity demand T_cap >= 0"),
+COMMAND_FIELDS: tuple[Signal, ...] = (
+    Signal("seq", "1", "seq of the state sample this command answers (lockstep handshake); "
+           "-1: a safe command (stale feedback, or the controller's greeting before its first "
+           "state)"),
+    Signal("engine_torque", "N*m", "engine torque demand T_e"),
+    Signal("clutch_torque", "N*m", "clutch torque capacity demand T_cap >= 0"),
 )
-COMMAND_LABELS: tuple[str, ...] = tuple(f[0] for f in COMMAND_FIELDS)
+COMMAND_LABELS: tuple[str, ...] = tuple(f.label for f in COMMAND_FIELDS)
 
 # --- per-signal topics (Float64 unless noted), published by the plant with every sample
 SIGNAL_TOPICS: dict[str, str] = {
@@ -79,19 +106,24 @@ TRIGGER = "std_srvs/srv/Trigger"
 
 # --- controller outputs beside the command, for analysis (Float64MultiArray, labelled)
 CONTROLLER_STATUS_TOPIC = f"{NAMESPACE}/controller_status"
-CONTROLLER_STATUS_LABELS: tuple[str, ...] = (
-    "seq",
-    "time",
-    "slip_speed_ref",
-    "engine_speed_ref",
-    "v1",
-    "v2",
-    "locked",
-    "feedback_stale",
-    "engine_disturbance",   # N*m, the observer law's engine-side torque error estimate
-    "clutch_disturbance",   # N*m, its clutch-side one (0 with the paper's law)
-    "no_kill_limit",        # code into NO_KILL_REASONS: why the engine is below its minimum
+CONTROLLER_STATUS_FIELDS: tuple[Signal, ...] = (
+    Signal("seq", "1", "seq of the state sample the step answered", "node"),
+    Signal("time", "s", "time of that sample", "node"),
+    Signal("slip_speed_ref", "rad/s", "slip reference", "command"),
+    Signal("engine_speed_ref", "rad/s", "engine speed reference", "command"),
+    Signal("v1", "rad/s^2", "engine-loop virtual input", "command"),
+    Signal("v2", "rad/s^2", "slip-loop virtual input (0 after lock-up)", "command"),
+    Signal("locked", "bool", "1.0 once the controller has declared lock-up", "command"),
+    Signal("feedback_stale", "bool", "1.0 while the controller commands safe torques on stale "
+           "feedback", "node"),
+    Signal("engine_disturbance", "N*m", "the observer law's engine-side torque error "
+           "estimate", "command"),
+    Signal("clutch_disturbance", "N*m", "its clutch-side one (0 with the paper's law)",
+           "command"),
+    Signal("no_kill_limit", "1", "code into NO_KILL_REASONS: why the engine is below its "
+           "minimum", "command"),
 )
+CONTROLLER_STATUS_LABELS: tuple[str, ...] = tuple(f.label for f in CONTROLLER_STATUS_FIELDS)
 # why the engine runs below engine_speed_min while engaging (controller status no_kill_limit)
 NO_KILL_REASONS: tuple[str, ...] = (
     "",  # not below
@@ -143,14 +175,14 @@ class QosSpec:
 
 # Publishers keep 1000 samples (1 s at 1 kHz): a reliable writer holds what a slow reader (the
 # recorder on a busy machine) has not acknowledged yet, so nothing is lost while it catches
-# up. Control subscriptions keep 100: depth >= 2 removes the ~1 % drops a depth-1 queue shows
-# at 1 kHz, but the VM stalls up to ~10 ms now and then (SPEC §6), and a replayed or lockstep
-# run should lose no sample to such a stall; 0.1 s of backlog is answered in a few ms.
+# up. Control subscriptions keep 100: a queue of one drops samples at 1 kHz, the VM stalls
+# for milliseconds now and then (SPEC §6), and a replayed or lockstep run should lose no
+# sample to such a stall; 0.1 s of backlog is answered in a few ms.
 PUBLISH_QOS = QosSpec(depth=1000)
 CONTROL_QOS = QosSpec(depth=100)
 SIGNAL_QOS = PUBLISH_QOS
 # /clock is reliable with the same history as the samples: a recorder gets every tick (a
-# best-effort /clock lost ~2 % of them under load), and rclpy's own best-effort /clock
+# best-effort /clock loses ticks under load), and rclpy's own best-effort /clock
 # subscriptions (use_sim_time) still match a reliable writer.
 CLOCK_QOS = PUBLISH_QOS
 

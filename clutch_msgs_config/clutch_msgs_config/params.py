@@ -1,91 +1,35 @@
-"""Parameter schema shared by the nodes and the offline tools (no ROS imports).
+"""The rig's parameters, declared once (no ROS imports).
 
-Each parameter is a ``ParamSpec``: name, default, unit, range, description and whether it may
-change while a node runs. The nodes turn these into ROS parameter descriptors and validate
-every set request with ``check_value`` / ``check_consistency``; the offline simulator and the
-sweep validate their overrides with the very same functions.
+Each parameter is a ``schema.ParamSpec`` (name, default, description, unit, range, choices,
+read-only) in one table per block: ``VEHICLE``; the plant's ``TWO_PLATE``,
+``SENSOR_FAULTS``, ``ACTUATOR_FAULTS`` and ``CLUTCH_ENGINE`` inside ``PLANT``; ``CONTROLLER``;
+``PROCESS``; ``FOXGLOVE``. From these tables come the nodes' ROS descriptors and checks
+(``ros_params``), the typed values (``vehicle.VehicleParams`` / ``PlantParams``,
+``clutch_plant.faults.FaultSettings``, ``clutch_plant.two_plate.TwoPlateParams``), the plant
+kernel's parameter layout (``vehicle.KERNEL_LAYOUT``), docs/parameters.md and the shipped
+parameter files (``python -m clutch_msgs_config.params [yaml DIR]``).
+
+A value is checked by ``schema.check_value`` (type, choices, range), a set of values by the
+``CROSS_RULES`` (``check_consistency``): the nodes for every set request, the offline
+simulator and the sweep for their overrides (``validate_overrides``).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
-ParamValue = bool | int | float | str | list[float]
+from clutch_msgs_config.schema import (
+    ParameterError,
+    ParamSpec,
+    ParamValue,
+    check_value,
+    coerce,
+    order_reason,
+)
+from clutch_msgs_config.schema import spec as _spec
 
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: its type is the type of ``default``."""
-
-    name: str
-    default: ParamValue
-    description: str
-    unit: str = ""
-    min: float | None = None
-    max: float | None = None
-    read_only: bool = False
-    choices: tuple[str, ...] = field(default_factory=tuple)
-
-    @property
-    def kind(self) -> type:
-        return type(self.default)
-
-    def describe(self) -> str:
-        text = self.description
-        if self.unit:
-            text += f" [{self.unit}]"
-        if self.choices:
-            text += f" (one of: {', '.join(self.choices)})"
-        return text
-
-
-class ParameterError(ValueError):
-    """A parameter value or name that is not accepted; the message says which and why."""
-
-
-def check_value(spec: ParamSpec, value: Any) -> str | None:
-    """Return why ``value`` is not acceptable for ``spec``, or None when it is."""
-    kind = spec.kind
-    if kind is bool:
-        if not isinstance(value, bool):
-            return f"{spec.name} must be a bool, got {type(value).__name__}"
-        return None
-    if kind is str:
-        if not isinstance(value, str):
-            return f"{spec.name} must be a string, got {type(value).__name__}"
-        if spec.choices and value not in spec.choices:
-            return f"{spec.name} must be one of {', '.join(spec.choices)}, got {value!r}"
-        return None
-    if kind is list:
-        if not isinstance(value, list | tuple) or not value:
-            return f"{spec.name} must be a non-empty list of numbers"
-        for item in value:
-            reason = _check_number(spec, item, float)
-            if reason:
-                return reason
-        return None
-    return _check_number(spec, value, kind)
-
-
-def _check_number(spec: ParamSpec, value: Any, kind: type) -> str | None:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return f"{spec.name} must be a number, got {type(value).__name__}"
-    if kind is int and not isinstance(value, int):
-        return f"{spec.name} must be an integer, got {value!r}"
-    if not math.isfinite(value):
-        return f"{spec.name} must be finite, got {value!r}"
-    if spec.min is not None and value < spec.min:
-        return f"{spec.name} = {value} is below its minimum {spec.min} {spec.unit}".rstrip()
-    if spec.max is not None and value > spec.max:
-        return f"{spec.name} = {value} is above its maximum {spec.max} {spec.unit}".rstrip()
-    return None
-
-
-def _spec(name: str, default: ParamValue, description: str, unit: str = "", **kw) -> ParamSpec:
-    return ParamSpec(name=name, default=default, description=description, unit=unit, **kw)
+__all__ = ["ParamSpec", "ParamValue", "ParameterError", "check_value"]
 
 
 # --------------------------------------------------------------------------- vehicle model
@@ -125,22 +69,105 @@ VEHICLE: tuple[ParamSpec, ...] = tuple(
 )
 
 # --------------------------------------------------------------------------- plant node
+# The paper's basic two-plate model (clutch_plant.two_plate.TwoPlateParams)
+TWO_PLATE: tuple[ParamSpec, ...] = tuple(
+    _spec(f"two_plate.{n}", d, desc, u, min=lo, max=hi, read_only=True)
+    for n, d, desc, u, lo, hi in (
+        ("driver_inertia", 1.0, "two-plate model: driver plate inertia J_1", "kg*m^2",
+         1e-4, 1e3),
+        ("driven_inertia", 1.0, "two-plate model: driven plate inertia J_2", "kg*m^2",
+         1e-4, 1e3),
+        ("viscous", 0.6, "two-plate model: viscous friction (each plate, and coupling)",
+         "N*m*s/rad", 0.0, 1e3),
+        ("coulomb", 0.4, "two-plate model: Coulomb friction of the coupling", "N*m", 0.0,
+         1e3),
+        ("stiffness", 2000.0, "two-plate model: K of the plotted plate torque K*theta",
+         "N*m/rad", 0.0, 1e7),
+    )
+)
+
+# Sensor faults between the driveline and the interface (live; clutch_plant.faults.FaultSettings)
+SENSOR_FAULTS: tuple[ParamSpec, ...] = (
+    _spec("faults.noise.engine_speed", 0.0, "white noise on the measured engine speed (sigma)",
+          "rad/s", min=0.0, max=100.0),
+    _spec("faults.noise.clutch_speed", 0.0, "white noise on the measured clutch speed (sigma)",
+          "rad/s", min=0.0, max=100.0),
+    _spec("faults.noise.wheel_speed", 0.0, "white noise on the measured wheel speed (sigma)",
+          "rad/s", min=0.0, max=100.0),
+    _spec("faults.sensor_delay", 0.0, "pure delay of the measured speeds", "s", min=0.0,
+          max=1.0),
+    _spec("faults.drop_rate", 0.0, "probability that a state sample is not published "
+          "(realtime only)", "1", min=0.0, max=1.0),
+    _spec("faults.frozen", False, "the measured speeds stop changing (a dead sensor)"),
+    _spec("faults.seed", 0, "seed of the noise and drop generator", "1", min=0, max=2**31 - 1,
+          read_only=True),
+)
+
+# Actuator side and model mismatch (live), simulated inside the plant kernel (PlantParams)
+ACTUATOR_FAULTS: tuple[ParamSpec, ...] = (
+    _spec("faults.actuator_lag", 0.0, "extra first-order lag of both torque actuators, added "
+          "to engine.torque_lag and clutch.actuator_lag", "s", min=0.0, max=5.0),
+    _spec("faults.actuator_offset.engine", 0.0, "offset added to the demanded engine torque "
+          "(absolute engine torque error)", "N*m", min=-500.0, max=500.0,
+          field="engine_torque_offset"),
+    _spec("faults.actuator_offset.clutch", 0.0, "offset added to the commanded clutch "
+          "capacity", "N*m", min=-500.0, max=500.0, field="clutch_torque_offset"),
+    _spec("faults.engine_torque_error", 0.0, "relative engine torque error: the engine "
+          "produces (1 + this) * demand + actuator_offset.engine, within its limits", "1",
+          min=-0.9, max=1.0),
+    _spec("faults.friction_error", 0.0, "actual over believed friction coefficient minus 1 "
+          "(e.g. -0.2: the clutch transmits 20 % less than commanded)", "1", min=-0.9,
+          max=2.0),
+)
+
+# Realistic clutch and engine of SPEC 4a (PlantParams); the defaults keep the SPEC 2 model
+# exactly. The field names of PlantParams say which actuator a lag or rate belongs to.
+_CLUTCH_ENGINE_FIELDS = {"engine.torque_lag": "engine_torque_lag",
+                         "clutch.actuator_lag": "clutch_actuator_lag",
+                         "clutch.actuator_rise_rate": "clutch_rise_rate",
+                         "clutch.actuator_fall_rate": "clutch_fall_rate"}
+CLUTCH_ENGINE: tuple[ParamSpec, ...] = tuple(
+    _spec(n, d, desc, u, min=lo, max=hi, read_only=True, field=_CLUTCH_ENGINE_FIELDS.get(n, ""))
+    for n, d, desc, u, lo, hi in (
+        ("clutch.mu_kinetic", 0.35, "kinetic friction coefficient mu_k at the reference "
+         "temperature; the controller's capacity command assumes it (mu_nominal); "
+         "mu_s = vehicle.friction_ratio * mu_k", "1", 0.01, 2.0),
+        ("clutch.stribeck_speed", 0.0, "slip speed omega_s over which mu falls from mu_s "
+         "to mu_k (exp(-(|slip|/omega_s)^2); 0: a step at breakaway, the Karnopp clutch; "
+         "else at least 1, steeper curves need a finer integration_step)", "rad/s", 0.0,
+         1000.0),
+        ("clutch.friction_slope", 0.0, "slope sigma of mu over |slip| (a negative slope "
+         "excites judder of the first driveline mode)", "s/rad", -0.01, 0.01),
+        ("clutch.fade_coefficient", 0.0, "relative change of mu per kelvin of plate "
+         "temperature above clutch.reference_temperature (fade: < 0)", "1/K", -0.01,
+         0.01),
+        ("clutch.reference_temperature", 20.0, "plate temperature at which mu has its "
+         "nominal value", "degC", -50.0, 500.0),
+        ("clutch.thermal_capacity", 3000.0, "heat capacity C_th of the lumped plates "
+         "(pressure plate and flywheel face)", "J/K", 10.0, 1e6),
+        ("clutch.thermal_resistance", 0.2, "thermal resistance R_th from the plates to the "
+         "bell housing air (R_th * C_th >= 0.01 s, far above an integration step)", "K/W",
+         1e-3, 1e6),
+        ("clutch.ambient_temperature", 20.0, "bell housing air temperature T_amb", "degC",
+         -50.0, 200.0),
+        ("clutch.initial_temperature", 20.0, "plate temperature at start", "degC", -50.0,
+         500.0),
+        ("engine.torque_lag", 0.0, "first-order time constant from demanded to produced "
+         "engine torque (manifold filling; 0: none)", "s", 0.0, 5.0),
+        ("clutch.actuator_lag", 0.0, "first-order time constant from commanded to applied "
+         "clutch capacity (0: none)", "s", 0.0, 5.0),
+        ("clutch.actuator_rise_rate", 0.0, "rise rate limit of the applied capacity "
+         "(0: none)", "N*m/s", 0.0, 1e6),
+        ("clutch.actuator_fall_rate", 0.0, "fall rate limit of the applied capacity "
+         "(0: none)", "N*m/s", 0.0, 1e6),
+    )
+)
+
 PLANT: tuple[ParamSpec, ...] = (
     _spec("model", "driveline", "plant model: the driveline of SPEC 2, or the paper's basic "
           "two-plate model (section III; its engine-torque command is the input torque)",
           read_only=True, choices=("driveline", "basic_two_plate")),
-    *(_spec(f"two_plate.{n}", d, desc, u, min=lo, max=hi, read_only=True)
-      for n, d, desc, u, lo, hi in (
-          ("driver_inertia", 1.0, "two-plate model: driver plate inertia J_1", "kg*m^2",
-           1e-4, 1e3),
-          ("driven_inertia", 1.0, "two-plate model: driven plate inertia J_2", "kg*m^2",
-           1e-4, 1e3),
-          ("viscous", 0.6, "two-plate model: viscous friction (each plate, and coupling)",
-           "N*m*s/rad", 0.0, 1e3),
-          ("coulomb", 0.4, "two-plate model: Coulomb friction of the coupling", "N*m", 0.0,
-           1e3),
-          ("stiffness", 2000.0, "two-plate model: K of the plotted plate torque K*theta",
-           "N*m/rad", 0.0, 1e7))),
+    *TWO_PLATE,
     _spec("time_mode", "realtime", "realtime: step on the wall clock; lockstep: publish /clock "
           "and advance only when the controller has answered", read_only=True,
           choices=("realtime", "lockstep")),
@@ -175,68 +202,9 @@ PLANT: tuple[ParamSpec, ...] = (
     _spec("record_lead_max", 500, "lockstep with wait_for_recorder: samples the plant may run "
           "ahead of the last sample the recorder wrote (below the writers' history of 1000)",
           "1", min=1, max=900, read_only=True),
-    # fault injection (live): what a real rig's sensors and actuators do to a controller
-    _spec("faults.noise.engine_speed", 0.0, "white noise on the measured engine speed (sigma)",
-          "rad/s", min=0.0, max=100.0),
-    _spec("faults.noise.clutch_speed", 0.0, "white noise on the measured clutch speed (sigma)",
-          "rad/s", min=0.0, max=100.0),
-    _spec("faults.noise.wheel_speed", 0.0, "white noise on the measured wheel speed (sigma)",
-          "rad/s", min=0.0, max=100.0),
-    _spec("faults.sensor_delay", 0.0, "pure delay of the measured speeds", "s", min=0.0,
-          max=1.0),
-    _spec("faults.drop_rate", 0.0, "probability that a state sample is not published "
-          "(realtime only)", "1", min=0.0, max=1.0),
-    _spec("faults.frozen", False, "the measured speeds stop changing (a dead sensor)"),
-    # actuator side and model mismatch (live), simulated inside the plant kernel
-    _spec("faults.actuator_lag", 0.0, "extra first-order lag of both torque actuators, added "
-          "to engine.torque_lag and clutch.actuator_lag", "s", min=0.0, max=5.0),
-    _spec("faults.actuator_offset.engine", 0.0, "offset added to the demanded engine torque "
-          "(absolute engine torque error)", "N*m", min=-500.0, max=500.0),
-    _spec("faults.actuator_offset.clutch", 0.0, "offset added to the commanded clutch "
-          "capacity", "N*m", min=-500.0, max=500.0),
-    _spec("faults.engine_torque_error", 0.0, "relative engine torque error: the engine "
-          "produces (1 + this) * demand + actuator_offset.engine, within its limits", "1",
-          min=-0.9, max=1.0),
-    _spec("faults.friction_error", 0.0, "actual over believed friction coefficient minus 1 "
-          "(e.g. -0.2: the clutch transmits 20 % less than commanded)", "1", min=-0.9,
-          max=2.0),
-    _spec("faults.seed", 0, "seed of the noise and drop generator", "1", min=0, max=2**31 - 1,
-          read_only=True),
-    # realistic clutch and engine (SPEC 4a); the defaults keep the SPEC 2 model exactly
-    *(_spec(n, d, desc, u, min=lo, max=hi, read_only=True)
-      for n, d, desc, u, lo, hi in (
-          ("clutch.mu_kinetic", 0.35, "kinetic friction coefficient mu_k at the reference "
-           "temperature; the controller's capacity command assumes it (mu_nominal); "
-           "mu_s = vehicle.friction_ratio * mu_k", "1", 0.01, 2.0),
-          ("clutch.stribeck_speed", 0.0, "slip speed omega_s over which mu falls from mu_s "
-           "to mu_k (exp(-(|slip|/omega_s)^2); 0: a step at breakaway, the Karnopp clutch; "
-           "else at least 1, steeper curves need a finer integration_step)", "rad/s", 0.0,
-           1000.0),
-          ("clutch.friction_slope", 0.0, "slope sigma of mu over |slip| (a negative slope "
-           "excites judder of the first driveline mode)", "s/rad", -0.01, 0.01),
-          ("clutch.fade_coefficient", 0.0, "relative change of mu per kelvin of plate "
-           "temperature above clutch.reference_temperature (fade: < 0)", "1/K", -0.01,
-           0.01),
-          ("clutch.reference_temperature", 20.0, "plate temperature at which mu has its "
-           "nominal value", "degC", -50.0, 500.0),
-          ("clutch.thermal_capacity", 3000.0, "heat capacity C_th of the lumped plates "
-           "(pressure plate and flywheel face)", "J/K", 10.0, 1e6),
-          ("clutch.thermal_resistance", 0.2, "thermal resistance R_th from the plates to the "
-           "bell housing air (R_th * C_th >= 0.01 s, far above an integration step)", "K/W",
-           1e-3, 1e6),
-          ("clutch.ambient_temperature", 20.0, "bell housing air temperature T_amb", "degC",
-           -50.0, 200.0),
-          ("clutch.initial_temperature", 20.0, "plate temperature at start", "degC", -50.0,
-           500.0),
-          ("engine.torque_lag", 0.0, "first-order time constant from demanded to produced "
-           "engine torque (manifold filling; 0: none)", "s", 0.0, 5.0),
-          ("clutch.actuator_lag", 0.0, "first-order time constant from commanded to applied "
-           "clutch capacity (0: none)", "s", 0.0, 5.0),
-          ("clutch.actuator_rise_rate", 0.0, "rise rate limit of the applied capacity "
-           "(0: none)", "N*m/s", 0.0, 1e6),
-          ("clutch.actuator_fall_rate", 0.0, "fall rate limit of the applied capacity "
-           "(0: none)", "N*m/s", 0.0, 1e6),
-      )),
+    *SENSOR_FAULTS,
+    *ACTUATOR_FAULTS,
+    *CLUTCH_ENGINE,
     _spec("publish_signals", True, "also publish every signal as its own Float64/Bool topic",
           read_only=True),
     _spec("signal_rate", 100.0, "rate of the per-signal topics (plots, dashboards); the state "
@@ -271,9 +239,9 @@ def _pid_specs(prefix: str, p: float, i: float, d: float, u_max: float,
     )
 
 
-# Defaults: the disturbance-observer law of docs/robustness.md (config/controller.yaml says
-# the same). The paper's controller (section V: engine 0.875/0.012/0.017, slip
-# 1.52/0.0085/0.018, gamma 5) is the preset config/paper.yaml.
+# Defaults: the disturbance-observer law of docs/robustness.md. The paper's controller
+# (section V: engine 0.875/0.012/0.017, slip 1.52/0.0085/0.018, gamma 5) is the preset
+# config/paper.yaml.
 OBSERVER_LAW = "disturbance_observer: "
 CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("law", "disturbance_observer", "control law: decoupling (the paper's, on the "
@@ -431,29 +399,54 @@ def defaults(specs: Iterable[ParamSpec]) -> dict[str, ParamValue]:
             for s in specs}
 
 
-def check_consistency(values: Mapping[str, Any]) -> str | None:
-    """Cross-parameter rules on a complete set of values; None when consistent."""
-    for prefix in ("engine_pid", "slip_pid"):
-        for lo, hi in (("i_clamp_min", "i_clamp_max"), ("u_clamp_min", "u_clamp_max")):
-            a, b = values.get(f"{prefix}.{lo}"), values.get(f"{prefix}.{hi}")
-            if a is not None and b is not None and not a < b:
-                return f"{prefix}.{lo} ({a}) must be below {prefix}.{hi} ({b})"
-    lo, hi = values.get("vehicle.engine_torque_min"), values.get("vehicle.engine_torque_max")
-    if lo is not None and hi is not None and not lo < hi:
-        return f"vehicle.engine_torque_min ({lo}) must be below vehicle.engine_torque_max ({hi})"
-    ratios, gear = values.get("vehicle.gear_ratios"), values.get("vehicle.gear")
-    if ratios is not None and gear is not None and not 1 <= gear <= len(ratios):
+def integration_step_reason(control_period: float, integration_step: float) -> str | None:
+    """Why ``integration_step`` (s) does not divide ``control_period`` (s) into a whole
+    number of RK4 steps, or None."""
+    substeps = control_period / integration_step if integration_step > 0 else 0.0
+    if control_period <= 0 or abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
+        return (f"integration_step {integration_step} s must divide the control period "
+                f"{control_period} s into a whole number of steps")
+    return None
+
+
+def _ordered(low: str, high: str) -> tuple[tuple[str, ...], Callable[..., str | None]]:
+    return (low, high), lambda a, b: order_reason(low, a, high, b)
+
+
+def _gear_reason(ratios: list[float], gear: int) -> str | None:
+    if not 1 <= gear <= len(ratios):
         return f"vehicle.gear {gear} does not exist (gear_ratios has {len(ratios)} gears)"
-    stribeck = values.get("clutch.stribeck_speed")
-    if stribeck is not None and 0.0 < stribeck < 1.0:
-        return (f"clutch.stribeck_speed {stribeck} rad/s must be 0 (off) or at least 1 rad/s "
+    return None
+
+
+def _stribeck_reason(speed: float) -> str | None:
+    if 0.0 < speed < 1.0:
+        return (f"clutch.stribeck_speed {speed} rad/s must be 0 (off) or at least 1 rad/s "
                 "(a steeper friction curve is stiffer than the integration step)")
-    rate, step = values.get("control_rate"), values.get("integration_step")
-    if rate is not None and step is not None:
-        substeps = (1.0 / rate) / step
-        if abs(substeps - round(substeps)) > 1e-6 or round(substeps) < 1:
-            return (f"integration_step {step} s must divide the control period "
-                    f"{1.0 / rate} s into a whole number of steps")
+    return None
+
+
+# Rules between parameters, in the order they are checked: the names each one reads and the
+# reason it gives (None: fine). A rule is checked when every name it reads has a value.
+CROSS_RULES: tuple[tuple[tuple[str, ...], Callable[..., str | None]], ...] = (
+    *(_ordered(f"{loop}.{kind}_clamp_min", f"{loop}.{kind}_clamp_max")
+      for loop in ("engine_pid", "slip_pid") for kind in ("i", "u")),
+    _ordered("vehicle.engine_torque_min", "vehicle.engine_torque_max"),
+    (("vehicle.gear_ratios", "vehicle.gear"), _gear_reason),
+    (("clutch.stribeck_speed",), _stribeck_reason),
+    (("control_rate", "integration_step"),
+     lambda rate, step: integration_step_reason(1.0 / rate, step)),
+)
+
+
+def check_consistency(values: Mapping[str, Any]) -> str | None:
+    """The first ``CROSS_RULES`` reason on a set of values; None when consistent."""
+    for names, rule in CROSS_RULES:
+        args = [values.get(name) for name in names]
+        if all(arg is not None for arg in args):
+            reason = rule(*args)
+            if reason:
+                return reason
     return None
 
 
@@ -465,12 +458,11 @@ def validate_overrides(schema: str, overrides: Mapping[str, Any]) -> dict[str, P
         spec = specs.get(name)
         if spec is None:
             raise ParameterError(f"unknown parameter {name!r} for {schema}")
-        if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
+        value = coerce(spec, value)
         reason = check_value(spec, value)
         if reason:
             raise ParameterError(reason)
-        values[name] = list(value) if isinstance(value, tuple) else value
+        values[name] = value
     reason = check_consistency(values)
     if reason:
         raise ParameterError(reason)
@@ -499,5 +491,76 @@ def markdown_reference() -> str:
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------- parameter files
+# The shipped parameter files (config/): every parameter of the block, at its default, in
+# the ``--params-file`` layout. Generated from the tables above; a test keeps them current.
+PARAMETER_FILES: dict[str, tuple[str, tuple[ParamSpec, ...], str]] = {
+    "vehicle.yaml": ("/**", VEHICLE, "Vehicle and driveline of the rig (SPEC 2 defaults) for "
+                     "every node (/**): the plant\nsimulates it, the controller uses it as its "
+                     "model (J_1, T_L, limits)."),
+    "plant.yaml": ("clutch_plant", PLANT, "Plant node (clutch_plant): model, time, watchdog, "
+                   "faults, clutch and engine."),
+    "controller.yaml": ("clutch_controller", CONTROLLER, "Controller node (clutch_controller): "
+                        "the disturbance-observer law by default\n(docs/robustness.md); the "
+                        "paper's controller is the preset paper.yaml."),
+}
+
+
+def _yaml_scalar(value: ParamValue) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list):
+        return "[" + ", ".join(_yaml_scalar(v) for v in value) + "]"
+    if isinstance(value, str):
+        plain = value.replace("_", "").isalnum() and value.islower()
+        return value if plain else "'" + value.replace("'", "''") + "'"
+    return repr(value)
+
+
+def parameter_file(name: str) -> str:
+    """The text of the shipped parameter file ``name`` (a key of ``PARAMETER_FILES``): the
+    block's parameters nested by their dotted names, each group where it first appears."""
+    section, specs, about = PARAMETER_FILES[name]
+    tree: dict[str, Any] = {}
+    for s in specs:
+        *groups, leaf = s.name.split(".")
+        node = tree
+        for group in groups:
+            node = node.setdefault(group, {})
+        node[leaf] = s
+    lines = [f"# {line}" for line in about.split("\n")]
+    lines += ["# Generated from clutch_msgs_config/params.py by `python -m clutch_msgs_config."
+              "params yaml DIR`;", "# a test keeps it current (docs/parameters.md describes "
+              "each parameter).", f"{section}:", "  ros__parameters:"]
+
+    def emit(node: dict[str, Any], depth: int) -> None:
+        for key, item in node.items():
+            if isinstance(item, dict):
+                lines.append(f"{'  ' * depth}{key}:")
+                emit(item, depth + 1)
+            else:
+                unit = f"  # {item.unit}" if item.unit and item.unit != "1" else ""
+                lines.append(f"{'  ' * depth}{key}: {_yaml_scalar(item.default)}{unit}")
+
+    emit(tree, 2)
+    return "\n".join(lines) + "\n"
+
+
+def _main(args: list[str]) -> None:  # pragma: no cover - the generators' command line
+    """``python -m clutch_msgs_config.params``: docs/parameters.md on stdout; with ``yaml
+    DIR``: the shipped parameter files written into DIR."""
+    if args[:1] == ["yaml"] and len(args) == 2:
+        from pathlib import Path
+
+        for name in PARAMETER_FILES:
+            (Path(args[1]) / name).write_text(parameter_file(name), encoding="utf-8")
+    elif not args:
+        print(markdown_reference())
+    else:
+        raise SystemExit("usage: python -m clutch_msgs_config.params [yaml DIR]")
+
+
 if __name__ == "__main__":  # pragma: no cover
-    print(markdown_reference())
+    import sys
+
+    _main(sys.argv[1:])

@@ -24,7 +24,8 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_service import ParameterService
 
 from clutch_msgs_config.config import ConfigError, node_params
-from clutch_msgs_config.params import ParamSpec, check_consistency, check_value
+from clutch_msgs_config.params import check_consistency
+from clutch_msgs_config.schema import ParamSpec, check_value, coerce, kind_fits
 
 EXIT_CONFIG_ERROR = 2
 
@@ -63,17 +64,6 @@ _KIND_WORDS = {bool: "true or false", int: "an integer", float: "a number",
                str: "a string", list: "a list of numbers"}
 
 
-def coerce(spec: ParamSpec, value: Any) -> Any:
-    """An integer where a double (or a double array) is declared, as that double: people
-    type ``ros2 param set /node gain 2``; any other value is returned unchanged."""
-    if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if spec.kind is list and isinstance(value, list | tuple | array.array) and value and all(
-            isinstance(v, int) and not isinstance(v, bool) for v in value):
-        return [float(v) for v in value]
-    return value
-
-
 def _plain(value: Any) -> Any:
     return list(value) if isinstance(value, tuple | array.array) else value
 
@@ -95,21 +85,11 @@ def _value_words(value: Any) -> str:
 
 
 def type_reason(spec: ParamSpec, value: Any) -> str | None:
-    """Why ``value`` (already coerced) has the wrong type for ``spec``, in words."""
-    kind = spec.kind
-    if kind is list:
-        fits = isinstance(value, list) and all(
-            isinstance(v, float) for v in value)
-    elif kind is float:
-        fits = isinstance(value, float)
-    elif kind is int:
-        fits = isinstance(value, int) and not isinstance(value, bool)
-    else:
-        fits = isinstance(value, kind)
-    if fits:
+    """Why ``value`` (already coerced) has the wrong type for ``spec``, in ROS words."""
+    if kind_fits(spec, value):
         return None
     unit = f" [{spec.unit}]" if spec.unit else ""
-    return f"{spec.name} takes {_KIND_WORDS[kind]}{unit}, not {_value_words(value)}"
+    return f"{spec.name} takes {_KIND_WORDS[spec.kind]}{unit}, not {_value_words(value)}"
 
 
 def check_setting(spec: ParamSpec, value: Any) -> str | None:

@@ -7,14 +7,14 @@ independent rigs by one control period with a fixed RK4 step; the plant node run
 one, the sweep runs thousands (the same source compiled with threads). With
 ``NUMBA_DISABLE_JIT=1`` the same code runs interpreted: the tests' scalar reference.
 
-States per rig (twists, not absolute angles), SI units, integrated by RK4:
-    0 engine_speed      omega_e             rad/s
-    1 clutch_speed      omega_c             rad/s
-    2 damper_twist      phi_c - phi_g       rad
-    3 gearbox_speed     omega_g             rad/s
-    4 shaft_twist       phi_g / i - phi_w   rad
-    5 wheel_speed       omega_w             rad/s
-    6 plate_temperature T                   degC, C_th dT/dt = |T_cl slip| - (T - T_amb)/R_th
+States per rig (twists, not absolute angles), SI units, integrated by RK4 (layout ``X``):
+    engine_speed      omega_e             rad/s
+    clutch_speed      omega_c             rad/s
+    gearbox_speed     omega_g             rad/s
+    wheel_speed       omega_w             rad/s
+    plate_temperature T                   degC, C_th dT/dt = |T_cl slip| - (T - T_amb)/R_th
+    damper_twist      phi_c - phi_g       rad
+    shaft_twist       phi_g / i - phi_w   rad
 
 Actuators (once per integration step, before it; exact for a first-order lag):
 - engine: the demand T_d (limited to [T_min, T_max]) becomes the target
@@ -67,118 +67,132 @@ no torque); it cannot turn backwards (omega_e >= 0).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import make_dataclass
 
 import numpy as np
 from numba import njit, prange
 
+from clutch_msgs_config.interface import STATE_FIELDS, state_labels_from
 from clutch_msgs_config.numba_cache import stamp_module_kernels
+from clutch_msgs_config.params import integration_step_reason
+from clutch_msgs_config.schema import kernel_layout, layout_size
 from clutch_msgs_config.vehicle import (
-    GRAVITY,
-    KERNEL_FIELDS,
+    KERNEL_LAYOUT,
+    N_KERNEL_PARAMS,
     PlantParams,
     VehicleParams,
     kernel_parameters,
+    road_load_terms,
+    road_load_torque,
 )
 
-N_STATES = 7
-ENGINE, CLUTCH, DAMPER, GEARBOX, SHAFT, WHEEL, TEMPERATURE = range(N_STATES)
-# status columns: stuck flag, stalled flag, slip at the start of the last step (of its
-# slipping part), broke-free flag (set at a breakaway, cleared once the slip leaves the band
-# or the clutch sticks), slip rate of the last slipping step before the clutch last stuck,
-# produced engine torque and applied capacity (the actuators' states), the time the last
-# step slipped (s)
-N_STATUS = 8
-(STUCK, STALLED, LAST_SLIP, BROKE_FREE, SLIP_RATE_AT_LOCK, ENGINE_APPLIED,
- CAPACITY_APPLIED, SLIP_SPAN) = range(N_STATUS)
-# output columns: transmitted clutch torque, wheel torque, produced engine torque, applied
-# capacity, actual friction coefficient
-N_OUT = 5
-OUT_CLUTCH_TORQUE, OUT_WHEEL_TORQUE, OUT_ENGINE_TORQUE, OUT_CAPACITY, OUT_FRICTION = \
-    range(N_OUT)
-
-N_PARAMS = len(KERNEL_FIELDS)
-_P = {name: i for i, name in enumerate(KERNEL_FIELDS)}
-(P_JE, P_JC, P_JG, P_BE, P_K1, P_C1, P_RATIO, P_K2, P_C2, P_MASS, P_RW, P_JWHEEL, P_CRR,
- P_CDA, P_RHO, P_GRADE, P_VBAND, P_MURATIO, P_DV, P_TCLMAX, P_TEMAX, P_TEMIN,
- P_STALL, P_MUK, P_WS, P_SIGMA, P_FADE, P_TREF, P_CTH, P_RTH, P_TAMB, P_TINIT, P_ENGLAG,
- P_CLLAG, P_RISE, P_FALL, P_FAULTLAG, P_ENGOFF, P_CLOFF, P_ENGERR,
- P_FRICERR) = (_P[n] for n in KERNEL_FIELDS)
+# The kernel's vectors per rig, SI units: the state integrated by RK4 (the published speeds
+# and plate temperature of interface.STATE_FIELDS, then the two twists), the status (the
+# published flags and lock-up slip rate, then the stick-slip bookkeeping and the actuators'
+# states) and the output (the published torques and friction coefficient)
+X = kernel_layout("PlantState", (
+    *state_labels_from("state"),
+    "damper_twist",       # rad, phi_c - phi_g
+    "shaft_twist",        # rad, phi_g / i - phi_w
+))
+STATUS = kernel_layout("PlantStatus", (
+    *state_labels_from("status"),
+    "last_slip",          # rad/s, slip at the start of the last step (of its slipping part)
+    "broke_free",         # flag: set at a breakaway, cleared once the slip leaves the band
+    #                       or the clutch sticks
+    "engine_applied",     # N*m, produced engine torque (the engine actuator's state)
+    "capacity_applied",   # N*m, applied capacity (the clutch actuator's state)
+    "slip_span",          # s the last step slipped
+))
+OUT = kernel_layout("PlantOutput", state_labels_from("output"))
+N_STATES, N_STATUS, N_OUT = layout_size(X), layout_size(STATUS), layout_size(OUT)
+P = KERNEL_LAYOUT  # the rig's parameter vector (clutch_msgs_config.vehicle.KERNEL_FIELDS)
+N_PARAMS = N_KERNEL_PARAMS
+# the one road-load formula, compiled into the derivatives as if written there (numba inlines
+# it before LLVM sees it)
+_road_load_terms = njit(_nrt=False, inline="always")(road_load_terms)
+_road_load_torque = njit(_nrt=False, inline="always")(road_load_torque)
 
 
 @njit(cache=True, _nrt=False)
 def _thermal_factor(temperature, p):
-    return 1.0 + p[P_FADE] * (temperature - p[P_TREF])
+    return 1.0 + p[P.fade_coefficient] * (temperature - p[P.reference_temperature])
 
 
 @njit(cache=True, _nrt=False)
 def _kinetic_factor(abs_slip, temperature, p):
     """mu(slip, T) / mu_k while slipping (exactly 1 with the default parameters)."""
-    mu_k = p[P_MUK]
-    mu = mu_k + p[P_SIGMA] * abs_slip
-    if p[P_WS] > 0.0:
-        mu += (p[P_MURATIO] - 1.0) * mu_k * np.exp(-(abs_slip / p[P_WS]) ** 2)
+    mu_k = p[P.mu_kinetic]
+    mu = mu_k + p[P.friction_slope] * abs_slip
+    if p[P.stribeck_speed] > 0.0:
+        mu += (p[P.friction_ratio] - 1.0) * mu_k * np.exp(-(abs_slip / p[P.stribeck_speed]) ** 2)
     mu *= _thermal_factor(temperature, p)
-    return max(mu, 0.0) * (1.0 + p[P_FRICERR]) / mu_k
+    return max(mu, 0.0) * (1.0 + p[P.friction_error]) / mu_k
 
 
 @njit(cache=True, _nrt=False)
 def _static_factor(temperature, p):
     """mu(0, T) / mu_k: the static capacity over the commanded one (friction_ratio by
     default)."""
-    return p[P_MURATIO] * max(_thermal_factor(temperature, p), 0.0) * (1.0 + p[P_FRICERR])
+    return (p[P.friction_ratio] * max(_thermal_factor(temperature, p), 0.0)
+            * (1.0 + p[P.friction_error]))
 
 
 @njit(cache=True, _nrt=False)
-def _road_terms(p):
-    """The rig's constant factors, computed once per period: (1/J_w, m g,
-    c_rr cos(theta), sin(theta), rho C_d A / 2) of the road load, then the reciprocals
-    1/J_e, 1/J_c, 1/J_g, 1/i, 1/v_band, 1/R_th, 1/C_th, 1/(J_e + J_c). The derivatives
-    multiply by them instead of dividing 13 times per evaluation (a division has several
-    times a multiplication's latency): the sweep's kernel took 9-16 % less CPU (2.08 ->
-    1.75-1.90 ms a 3 s launch, one core); results move by round-off only."""
-    return (1.0 / (p[P_MASS] * p[P_RW] ** 2 + p[P_JWHEEL]), p[P_MASS] * GRAVITY,
-            p[P_CRR] * np.cos(p[P_GRADE]), np.sin(p[P_GRADE]), 0.5 * p[P_RHO] * p[P_CDA],
-            1.0 / p[P_JE], 1.0 / p[P_JC], 1.0 / p[P_JG], 1.0 / p[P_RATIO], 1.0 / p[P_VBAND],
-            1.0 / p[P_RTH], 1.0 / p[P_CTH], 1.0 / (p[P_JE] + p[P_JC]))
+def _constants(p):
+    """The rig's constant factors, computed once per period: 1/J_w and ``road_load_terms``,
+    then the reciprocals 1/J_e, 1/J_c, 1/J_g, 1/i, 1/v_band (of the road load's terms), 1/R_th,
+    1/C_th, 1/(J_e + J_c): the derivatives multiply by them (a division has several times a
+    multiplication's latency)."""
+    je, jc = p[P.engine_inertia], p[P.clutch_inertia]
+    weight, rolling, climbing, drag, inv_band = _road_load_terms(
+        p[P.mass], p[P.rolling_resistance], p[P.road_grade], p[P.rolling_speed_band],
+        p[P.air_density], p[P.drag_area])
+    return (1.0 / (p[P.mass] * p[P.wheel_radius] ** 2 + p[P.wheel_inertia]), weight, rolling,
+            climbing, drag, 1.0 / je, 1.0 / jc, 1.0 / p[P.gearbox_inertia], 1.0 / p[P.ratio],
+            inv_band, 1.0 / p[P.thermal_resistance], 1.0 / p[P.thermal_capacity],
+            1.0 / (je + jc))
 
 
 @njit(cache=True, _nrt=False)
-def _derivatives(x, p, road_terms, engine_torque, capacity, stuck, direction, dx):
+def _derivatives(x, p, constants, engine_torque, capacity, stuck, direction, dx):
     """Time derivatives of one rig's state for a fixed clutch mode; returns T_cl (N*m).
-    ``road_terms`` is ``_road_terms(p)``."""
-    je, jc = p[P_JE], p[P_JC]
-    inv_jw, weight, rolling, climbing, drag, inv_je, inv_jc, inv_jg, inv_ratio, inv_vband, \
-        inv_rth, inv_cth, inv_locked = road_terms
-    t1 = p[P_K1] * x[DAMPER] + p[P_C1] * (x[CLUTCH] - x[GEARBOX])
-    shaft_rate = x[GEARBOX] * inv_ratio - x[WHEEL]
-    tw = p[P_K2] * x[SHAFT] + p[P_C2] * shaft_rate
-    speed = p[P_RW] * x[WHEEL]
-    road = p[P_RW] * (weight * (rolling * np.tanh(speed * inv_vband) + climbing)
-                      + drag * speed * abs(speed))
-    te_net = engine_torque - p[P_BE] * x[ENGINE]
-    slip = x[ENGINE] - x[CLUTCH]
+    ``constants`` is ``_constants(p)``."""
+    je, jc = p[P.engine_inertia], p[P.clutch_inertia]
+    (inv_jw, weight, rolling, climbing, drag, inv_je, inv_jc, inv_jg, inv_ratio, inv_band,
+     inv_rth, inv_cth, inv_locked) = constants
+    t1 = p[P.damper_stiffness] * x[X.damper_twist] + p[P.damper_damping] * (
+        x[X.clutch_speed] - x[X.gearbox_speed])
+    shaft_rate = x[X.gearbox_speed] * inv_ratio - x[X.wheel_speed]
+    tw = p[P.driveshaft_stiffness] * x[X.shaft_twist] + p[P.driveshaft_damping] * shaft_rate
+    road = _road_load_torque(x[X.wheel_speed], p[P.wheel_radius], weight, rolling, climbing,
+                             drag, inv_band)
+    te_net = engine_torque - p[P.engine_damping] * x[X.engine_speed]
+    slip = x[X.engine_speed] - x[X.clutch_speed]
     if stuck:
         tcl = (jc * te_net + je * t1) * inv_locked
         heat = 0.0
     else:
-        tcl = capacity * _kinetic_factor(abs(slip), x[TEMPERATURE], p) * direction
+        tcl = capacity * _kinetic_factor(abs(slip), x[X.plate_temperature], p) * direction
         heat = abs(tcl * slip)
-    dx[ENGINE] = (te_net - tcl) * inv_je
-    dx[CLUTCH] = (tcl - t1) * inv_jc
-    dx[DAMPER] = x[CLUTCH] - x[GEARBOX]
-    dx[GEARBOX] = (t1 - tw * inv_ratio) * inv_jg
-    dx[SHAFT] = shaft_rate
-    dx[WHEEL] = (tw - road) * inv_jw
-    dx[TEMPERATURE] = (heat - (x[TEMPERATURE] - p[P_TAMB]) * inv_rth) * inv_cth
+    dx[X.engine_speed] = (te_net - tcl) * inv_je
+    dx[X.clutch_speed] = (tcl - t1) * inv_jc
+    dx[X.damper_twist] = x[X.clutch_speed] - x[X.gearbox_speed]
+    dx[X.gearbox_speed] = (t1 - tw * inv_ratio) * inv_jg
+    dx[X.shaft_twist] = shaft_rate
+    dx[X.wheel_speed] = (tw - road) * inv_jw
+    dx[X.plate_temperature] = (heat - (x[X.plate_temperature] - p[P.ambient_temperature])
+                               * inv_rth) * inv_cth
     return tcl
 
 
 @njit(cache=True, _nrt=False)
 def _stick_torque(x, p, engine_torque):
-    je, jc = p[P_JE], p[P_JC]
-    t1 = p[P_K1] * x[DAMPER] + p[P_C1] * (x[CLUTCH] - x[GEARBOX])
-    return (jc * (engine_torque - p[P_BE] * x[ENGINE]) + je * t1) * (1.0 / (je + jc))
+    je, jc = p[P.engine_inertia], p[P.clutch_inertia]
+    t1 = p[P.damper_stiffness] * x[X.damper_twist] + p[P.damper_damping] * (
+        x[X.clutch_speed] - x[X.gearbox_speed])
+    return ((jc * (engine_torque - p[P.engine_damping] * x[X.engine_speed]) + je * t1)
+            * (1.0 / (je + jc)))
 
 
 @njit(cache=True, _nrt=False)
@@ -210,18 +224,18 @@ def _follow(value, target, decay, rise, fall):
 
 
 @njit(cache=True, _nrt=False)
-def _rk4(xr, p, road, engine_torque, capacity, stuck, direction, h, k1, k2, k3, k4, tmp):
+def _rk4(xr, p, constants, engine_torque, capacity, stuck, direction, h, k1, k2, k3, k4, tmp):
     """One classical Runge-Kutta step of ``h`` seconds in a fixed clutch mode (in place)."""
-    _derivatives(xr, p, road, engine_torque, capacity, stuck, direction, k1)
+    _derivatives(xr, p, constants, engine_torque, capacity, stuck, direction, k1)
     for i in range(N_STATES):
         tmp[i] = xr[i] + 0.5 * h * k1[i]
-    _derivatives(tmp, p, road, engine_torque, capacity, stuck, direction, k2)
+    _derivatives(tmp, p, constants, engine_torque, capacity, stuck, direction, k2)
     for i in range(N_STATES):
         tmp[i] = xr[i] + 0.5 * h * k2[i]
-    _derivatives(tmp, p, road, engine_torque, capacity, stuck, direction, k3)
+    _derivatives(tmp, p, constants, engine_torque, capacity, stuck, direction, k3)
     for i in range(N_STATES):
         tmp[i] = xr[i] + h * k3[i]
-    _derivatives(tmp, p, road, engine_torque, capacity, stuck, direction, k4)
+    _derivatives(tmp, p, constants, engine_torque, capacity, stuck, direction, k4)
     for i in range(N_STATES):
         xr[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -248,20 +262,21 @@ def advance_rig(xr, status_r, demand_cmd, capacity_cmd, p, dt, substeps, out_r):
 def _try_stick(xr, status_r, p, t_stick, static_capacity):
     """The stick rule of a slipping clutch (module docstring); on sticking the speeds are
     merged (momentum conserved) and the slip rate at lock-up is recorded. True if stuck."""
-    slip = xr[ENGINE] - xr[CLUTCH]
-    band = p[P_DV]
+    slip = xr[X.engine_speed] - xr[X.clutch_speed]
+    band = p[P.stick_band]
     if abs(slip) >= band:
-        status_r[BROKE_FREE] = 0.0
-    crossed = slip * status_r[LAST_SLIP] < 0.0
-    may_stick = crossed or (abs(slip) < band and status_r[BROKE_FREE] < 0.5)
+        status_r[STATUS.broke_free] = 0.0
+    crossed = slip * status_r[STATUS.last_slip] < 0.0
+    may_stick = crossed or (abs(slip) < band and status_r[STATUS.broke_free] < 0.5)
     if not (may_stick and abs(t_stick) <= static_capacity):
         return False
-    status_r[SLIP_RATE_AT_LOCK] = (slip - status_r[LAST_SLIP]) / status_r[SLIP_SPAN]
-    status_r[BROKE_FREE] = 0.0
-    je, jc = p[P_JE], p[P_JC]
-    common = (je * xr[ENGINE] + jc * xr[CLUTCH]) / (je + jc)
-    xr[ENGINE] = common
-    xr[CLUTCH] = common
+    status_r[STATUS.slip_rate_at_lock] = ((slip - status_r[STATUS.last_slip])
+                                          / status_r[STATUS.slip_span])
+    status_r[STATUS.broke_free] = 0.0
+    je, jc = p[P.engine_inertia], p[P.clutch_inertia]
+    common = (je * xr[X.engine_speed] + jc * xr[X.clutch_speed]) / (je + jc)
+    xr[X.engine_speed] = common
+    xr[X.clutch_speed] = common
     return True
 
 
@@ -285,57 +300,58 @@ def advance_rig_into(xr, status_r, demand_cmd, capacity_cmd, p, dt, substeps, ou
     capacity_target = capacity_cmd
     if not np.isfinite(capacity_target):
         capacity_target = 0.0
-    capacity_target = min(max(capacity_target, 0.0), p[P_TCLMAX])
+    capacity_target = min(max(capacity_target, 0.0), p[P.clutch_torque_max])
     demand = demand_cmd
     if not np.isfinite(demand):
         demand = 0.0
-    demand = min(max(demand, p[P_TEMIN]), p[P_TEMAX])
-    engine_target = (1.0 + p[P_ENGERR]) * demand + p[P_ENGOFF]
-    engine_target = min(max(engine_target, p[P_TEMIN]), p[P_TEMAX])
-    capacity_target = min(max(capacity_target + p[P_CLOFF], 0.0), p[P_TCLMAX])
-    engine_decay = _lag_decay(p[P_ENGLAG] + p[P_FAULTLAG], dt)
-    engine_half = _lag_decay(p[P_ENGLAG] + p[P_FAULTLAG], 0.5 * dt)
-    clutch_decay = _lag_decay(p[P_CLLAG] + p[P_FAULTLAG], dt)
-    clutch_half = _lag_decay(p[P_CLLAG] + p[P_FAULTLAG], 0.5 * dt)
-    rise = p[P_RISE] * dt if p[P_RISE] > 0.0 else np.inf
-    fall = p[P_FALL] * dt if p[P_FALL] > 0.0 else np.inf
-    band = p[P_DV]
-    road = _road_terms(p)
+    demand = min(max(demand, p[P.engine_torque_min]), p[P.engine_torque_max])
+    engine_target = (1.0 + p[P.engine_torque_error]) * demand + p[P.engine_torque_offset]
+    engine_target = min(max(engine_target, p[P.engine_torque_min]), p[P.engine_torque_max])
+    capacity_target = min(max(capacity_target + p[P.clutch_torque_offset], 0.0),
+                          p[P.clutch_torque_max])
+    engine_decay = _lag_decay(p[P.engine_torque_lag] + p[P.actuator_lag], dt)
+    engine_half = _lag_decay(p[P.engine_torque_lag] + p[P.actuator_lag], 0.5 * dt)
+    clutch_decay = _lag_decay(p[P.clutch_actuator_lag] + p[P.actuator_lag], dt)
+    clutch_half = _lag_decay(p[P.clutch_actuator_lag] + p[P.actuator_lag], 0.5 * dt)
+    rise = p[P.clutch_rise_rate] * dt if p[P.clutch_rise_rate] > 0.0 else np.inf
+    fall = p[P.clutch_fall_rate] * dt if p[P.clutch_fall_rate] > 0.0 else np.inf
+    band = p[P.stick_band]
+    constants = _constants(p)
     for _ in range(substeps):
-        if status_r[STALLED] > 0.5:
+        if status_r[STATUS.engine_stalled] > 0.5:
             engine_torque = 0.0
-            status_r[ENGINE_APPLIED] = 0.0
+            status_r[STATUS.engine_applied] = 0.0
         else:
-            produced = status_r[ENGINE_APPLIED]
+            produced = status_r[STATUS.engine_applied]
             engine_torque = _follow(produced, engine_target, engine_half, np.inf, np.inf)
-            status_r[ENGINE_APPLIED] = _follow(produced, engine_target, engine_decay, np.inf,
+            status_r[STATUS.engine_applied] = _follow(produced, engine_target, engine_decay, np.inf,
                                                np.inf)
-        applied = status_r[CAPACITY_APPLIED]
+        applied = status_r[STATUS.capacity_applied]
         capacity = _follow(applied, capacity_target, clutch_half, 0.5 * rise, 0.5 * fall)
-        status_r[CAPACITY_APPLIED] = _follow(applied, capacity_target, clutch_decay, rise,
+        status_r[STATUS.capacity_applied] = _follow(applied, capacity_target, clutch_decay, rise,
                                              fall)
         t_stick = _stick_torque(xr, p, engine_torque)
-        static_capacity = capacity * _static_factor(xr[TEMPERATURE], p)
-        stuck = status_r[STUCK] > 0.5
+        static_capacity = capacity * _static_factor(xr[X.plate_temperature], p)
+        stuck = status_r[STATUS.clutch_stuck] > 0.5
         if stuck:
             if abs(t_stick) > static_capacity:
                 stuck = False
-                status_r[BROKE_FREE] = 1.0
+                status_r[STATUS.broke_free] = 1.0
         else:
             stuck = _try_stick(xr, status_r, p, t_stick, static_capacity)
-        slip = xr[ENGINE] - xr[CLUTCH]
-        direction = _direction(slip, t_stick, status_r[BROKE_FREE] > 0.5, band)
-        status_r[STUCK] = 1.0 if stuck else 0.0
-        status_r[LAST_SLIP] = slip
-        status_r[SLIP_SPAN] = dt
+        slip = xr[X.engine_speed] - xr[X.clutch_speed]
+        direction = _direction(slip, t_stick, status_r[STATUS.broke_free] > 0.5, band)
+        status_r[STATUS.clutch_stuck] = 1.0 if stuck else 0.0
+        status_r[STATUS.last_slip] = slip
+        status_r[STATUS.slip_span] = dt
         if stuck:
             for i in range(N_STATES):
                 start[i] = xr[i]
-            _rk4(xr, p, road, engine_torque, capacity, stuck, direction, dt, k1, k2, k3, k4,
+            _rk4(xr, p, constants, engine_torque, capacity, stuck, direction, dt, k1, k2, k3, k4,
                  tmp)
-            xr[CLUTCH] = xr[ENGINE]  # exact in theory; remove round-off drift
+            xr[X.clutch_speed] = xr[X.engine_speed]  # exact in theory; remove round-off drift
             excess = (abs(_stick_torque(xr, p, engine_torque))
-                      - capacity * _static_factor(xr[TEMPERATURE], p))
+                      - capacity * _static_factor(xr[X.plate_temperature], p))
             if excess > 0.0:
                 # it broke free during this step: locate the instant (linear in the excess
                 # of |T_stick| over the static capacity), stick up to it, slip after it
@@ -343,45 +359,47 @@ def advance_rig_into(xr, status_r, demand_cmd, capacity_cmd, p, dt, substeps, ou
                                                             - excess)
                 for i in range(N_STATES):
                     xr[i] = start[i]
-                _rk4(xr, p, road, engine_torque, capacity, stuck, direction, theta * dt, k1, k2,
-                     k3, k4, tmp)
-                xr[CLUTCH] = xr[ENGINE]
+                _rk4(xr, p, constants, engine_torque, capacity, stuck, direction, theta * dt,
+                     k1, k2, k3, k4, tmp)
+                xr[X.clutch_speed] = xr[X.engine_speed]
                 direction = _sign(_stick_torque(xr, p, engine_torque))
-                _rk4(xr, p, road, engine_torque, capacity, not stuck, direction,
+                _rk4(xr, p, constants, engine_torque, capacity, not stuck, direction,
                      (1.0 - theta) * dt, k1, k2, k3, k4, tmp)
-                status_r[STUCK] = 0.0
-                status_r[BROKE_FREE] = 1.0
-                status_r[SLIP_SPAN] = (1.0 - theta) * dt  # LAST_SLIP = 0: slip at the break
+                status_r[STATUS.clutch_stuck] = 0.0
+                status_r[STATUS.broke_free] = 1.0
+                # last_slip stays 0: the slip at the break
+                status_r[STATUS.slip_span] = (1.0 - theta) * dt
         else:
-            _rk4(xr, p, road, engine_torque, capacity, stuck, direction, dt, k1, k2, k3, k4,
+            _rk4(xr, p, constants, engine_torque, capacity, stuck, direction, dt, k1, k2, k3, k4,
                  tmp)
-        xr[ENGINE] = max(xr[ENGINE], 0.0)  # the engine cannot turn backwards
-        if xr[ENGINE] < p[P_STALL]:
-            status_r[STALLED] = 1.0
-    if status_r[STALLED] > 0.5:
-        status_r[ENGINE_APPLIED] = 0.0
-    engine_torque = status_r[ENGINE_APPLIED]
-    capacity = status_r[CAPACITY_APPLIED]
-    stuck = status_r[STUCK] > 0.5
+        xr[X.engine_speed] = max(xr[X.engine_speed], 0.0)  # the engine cannot turn backwards
+        if xr[X.engine_speed] < p[P.engine_stall_speed]:
+            status_r[STATUS.engine_stalled] = 1.0
+    if status_r[STATUS.engine_stalled] > 0.5:
+        status_r[STATUS.engine_applied] = 0.0
+    engine_torque = status_r[STATUS.engine_applied]
+    capacity = status_r[STATUS.capacity_applied]
+    stuck = status_r[STATUS.clutch_stuck] > 0.5
     if not stuck:
         # the sample at the period's end obeys the stick rule too (with this period's
         # torques): a clutch whose slip entered the band in the last step is published
         # stuck, not one sample late
         stuck = _try_stick(xr, status_r, p, _stick_torque(xr, p, engine_torque),
-                           capacity * _static_factor(xr[TEMPERATURE], p))
-        status_r[STUCK] = 1.0 if stuck else 0.0
-    slip = xr[ENGINE] - xr[CLUTCH]
+                           capacity * _static_factor(xr[X.plate_temperature], p))
+        status_r[STATUS.clutch_stuck] = 1.0 if stuck else 0.0
+    slip = xr[X.engine_speed] - xr[X.clutch_speed]
     direction = _direction(slip, _stick_torque(xr, p, engine_torque),
-                           status_r[BROKE_FREE] > 0.5, band)
-    out_r[OUT_CLUTCH_TORQUE] = _derivatives(xr, p, road, engine_torque, capacity, stuck,
+                           status_r[STATUS.broke_free] > 0.5, band)
+    out_r[OUT.clutch_torque] = _derivatives(xr, p, constants, engine_torque, capacity, stuck,
                                             direction, k1)
-    out_r[OUT_WHEEL_TORQUE] = (p[P_K2] * xr[SHAFT]
-                               + p[P_C2] * (xr[GEARBOX] / p[P_RATIO] - xr[WHEEL]))
-    out_r[OUT_ENGINE_TORQUE] = engine_torque
-    out_r[OUT_CAPACITY] = capacity
-    factor = _static_factor(xr[TEMPERATURE], p) if stuck else \
-        _kinetic_factor(abs(slip), xr[TEMPERATURE], p)
-    out_r[OUT_FRICTION] = p[P_MUK] * factor
+    out_r[OUT.wheel_torque] = (p[P.driveshaft_stiffness] * xr[X.shaft_twist]
+                               + p[P.driveshaft_damping] * (xr[X.gearbox_speed] / p[P.ratio]
+                                                            - xr[X.wheel_speed]))
+    out_r[OUT.engine_torque] = engine_torque
+    out_r[OUT.clutch_capacity] = capacity
+    factor = _static_factor(xr[X.plate_temperature], p) if stuck else \
+        _kinetic_factor(abs(slip), xr[X.plate_temperature], p)
+    out_r[OUT.friction_coefficient] = p[P.mu_kinetic] * factor
 
 
 # two compilations: serial for the node's batch of one, threaded for sweeps. Two functions,
@@ -407,30 +425,39 @@ def advance_parallel(x, status, engine_cmd, capacity_cmd, params, dt, substeps, 
         advance_rig(x[r], status[r], engine_cmd[r], capacity_cmd[r], params[r], dt, substeps,
                     out[r])
 PARALLEL_FROM = 64  # rigs in a batch from which the threaded kernel pays off
-# the cached kernels bake in vehicle.py's parameter layout (KERNEL_FIELDS indices)
-stamp_module_kernels(globals(), ("clutch_msgs_config.vehicle",))
+# the modules the compiled kernels bake in: this one, the layouts' slots (vehicle.py's
+# parameters from params.py, the interface's state columns, schema.kernel_layout's
+# numbering) and vehicle.py's road load
+PLANT_SOURCES = ("clutch_plant.driveline", "clutch_msgs_config.vehicle",
+                 "clutch_msgs_config.params", "clutch_msgs_config.interface",
+                 "clutch_msgs_config.schema")
+stamp_module_kernels(globals(), PLANT_SOURCES[1:])
 
 
-@dataclass(frozen=True)
-class Sample:
-    """One plant sample (SI units, temperature in degC); the fields of
-    interface.STATE_FIELDS after seq/time (commands_stale is the node's)."""
+# One plant sample (SI units, temperature in degC): the columns of interface.STATE_FIELDS
+# but the node's own (seq, commands_stale), flags as bools
+SAMPLE_FIELDS = tuple(f for f in STATE_FIELDS if f.source != "node")
+Sample = make_dataclass("Sample", [(f.label, bool if f.unit == "bool" else float)
+                                   for f in SAMPLE_FIELDS], frozen=True)
+Sample.__module__ = __name__
+Sample.__doc__ = ("One plant sample (SI units, temperature in degC): the columns of "
+                  "interface.STATE_FIELDS but the node's own (seq, commands_stale).")
+_LAYOUTS = {"state": X, "output": OUT, "status": STATUS}
+_DERIVED = {"slip_speed": lambda rows: (rows["state"][X.engine_speed]
+                                        - rows["state"][X.clutch_speed])}
 
-    time: float
-    engine_speed: float
-    clutch_speed: float
-    gearbox_speed: float
-    wheel_speed: float
-    slip_speed: float
-    clutch_torque: float
-    wheel_torque: float
-    engine_torque: float
-    clutch_capacity: float
-    clutch_stuck: bool
-    engine_stalled: bool
-    plate_temperature: float
-    slip_rate_at_lock: float
-    friction_coefficient: float
+
+def _reader(field):
+    """How ``Driveline.sample`` reads one field from the rig's vectors as lists."""
+    if field.source == "derived":
+        return _DERIVED[field.label]
+    vector, slot = field.source, getattr(_LAYOUTS[field.source], field.label)
+    if field.unit == "bool":
+        return lambda rows: rows[vector][slot] > 0.5
+    return lambda rows: rows[vector][slot]
+
+
+_SAMPLE_READERS = tuple(_reader(f) for f in SAMPLE_FIELDS if f.source != "time")
 
 
 def _per_rig(value, n: int, what: str) -> list:
@@ -466,13 +493,12 @@ class Driveline:
         if isinstance(vehicles, VehicleParams):
             vehicles = [vehicles] * batch
         self.vehicles = list(vehicles)
-        substeps = control_period / integration_step
-        if control_period <= 0 or integration_step <= 0 or abs(substeps - round(substeps)) > 1e-6:
-            raise ValueError(f"integration_step {integration_step} s must divide the control "
-                             f"period {control_period} s into a whole number of steps")
+        reason = integration_step_reason(control_period, integration_step)
+        if reason:
+            raise ValueError(reason)
         self.control_period = control_period
         self.integration_step = integration_step
-        self.substeps = int(round(substeps))
+        self.substeps = int(round(control_period / integration_step))
         n = len(self.vehicles)
         self.plants = _per_rig(plant if plant is not None else PlantParams(), n,
                                "plant parameter sets")
@@ -527,33 +553,31 @@ class Driveline:
         temperature, actuators at rest (no torque, no capacity)."""
         self.periods = 0
         self.status[:] = 0.0
-        self.status[:, LAST_SLIP] = np.nan  # no step taken yet
-        self.status[:, SLIP_RATE_AT_LOCK] = np.nan  # not stuck yet
-        self.status[:, SLIP_SPAN] = np.nan
+        self.status[:, STATUS.last_slip] = np.nan  # no step taken yet
+        self.status[:, STATUS.slip_rate_at_lock] = np.nan  # not stuck yet
+        self.status[:, STATUS.slip_span] = np.nan
         self.out[:] = 0.0
         for r, v in enumerate(self.vehicles):
             wheel = float(np.broadcast_to(vehicle_speed, (self.size,))[r]) / v.wheel_radius
             shaft_torque = float(v.road_load_torque(wheel))
-            self.x[r] = (
-                float(np.broadcast_to(engine_speed, (self.size,))[r]),
-                wheel * v.ratio,
-                shaft_torque / v.ratio / v.damper_stiffness,
-                wheel * v.ratio,
-                shaft_torque / v.driveshaft_stiffness,
-                wheel,
-                self.plants[r].initial_temperature,
-            )
-            self.out[r, OUT_WHEEL_TORQUE] = shaft_torque
-            slip = self.x[r, ENGINE] - self.x[r, CLUTCH]
-            self.out[r, OUT_FRICTION] = self.params[r, P_MUK] * _kinetic_factor(
-                abs(slip), self.x[r, TEMPERATURE], self.params[r])
+            xr = self.x[r]
+            xr[X.engine_speed] = float(np.broadcast_to(engine_speed, (self.size,))[r])
+            xr[X.clutch_speed] = xr[X.gearbox_speed] = wheel * v.ratio
+            xr[X.damper_twist] = shaft_torque / v.ratio / v.damper_stiffness
+            xr[X.shaft_twist] = shaft_torque / v.driveshaft_stiffness
+            xr[X.wheel_speed] = wheel
+            xr[X.plate_temperature] = self.plants[r].initial_temperature
+            self.out[r, OUT.wheel_torque] = shaft_torque
+            slip = xr[X.engine_speed] - xr[X.clutch_speed]
+            self.out[r, OUT.friction_coefficient] = self.params[r, P.mu_kinetic] * (
+                _kinetic_factor(abs(slip), xr[X.plate_temperature], self.params[r]))
 
     def step(self, engine_torque, clutch_capacity, *, kernel=None) -> None:
         """Hold the commands (N*m, scalars or (N,) arrays) for one control period."""
         n = self.size
         if kernel is None:
             kernel = advance_parallel if n >= PARALLEL_FROM else advance
-        # fresh writable arrays: a read-only broadcast view costs numba ~1 ms per call
+        # fresh writable arrays: numba is slow to take a read-only broadcast view
         te = np.empty(n)
         te[:] = engine_torque
         tc = np.empty(n)
@@ -565,83 +589,68 @@ class Driveline:
     # --- views on the batch (arrays of shape (N,))
     @property
     def engine_speed(self) -> np.ndarray:
-        return self.x[:, ENGINE]
+        return self.x[:, X.engine_speed]
 
     @property
     def clutch_speed(self) -> np.ndarray:
-        return self.x[:, CLUTCH]
+        return self.x[:, X.clutch_speed]
 
     @property
     def gearbox_speed(self) -> np.ndarray:
-        return self.x[:, GEARBOX]
+        return self.x[:, X.gearbox_speed]
 
     @property
     def wheel_speed(self) -> np.ndarray:
-        return self.x[:, WHEEL]
+        return self.x[:, X.wheel_speed]
 
     @property
     def slip_speed(self) -> np.ndarray:
-        return self.x[:, ENGINE] - self.x[:, CLUTCH]
+        return self.x[:, X.engine_speed] - self.x[:, X.clutch_speed]
 
     @property
     def plate_temperature(self) -> np.ndarray:
         """Lumped plate temperature, degC."""
-        return self.x[:, TEMPERATURE]
+        return self.x[:, X.plate_temperature]
 
     @property
     def clutch_torque(self) -> np.ndarray:
-        return self.out[:, OUT_CLUTCH_TORQUE]
+        return self.out[:, OUT.clutch_torque]
 
     @property
     def wheel_torque(self) -> np.ndarray:
-        return self.out[:, OUT_WHEEL_TORQUE]
+        return self.out[:, OUT.wheel_torque]
 
     @property
     def engine_torque(self) -> np.ndarray:
         """Torque the engine produces (after its lag, errors and limits), N*m."""
-        return self.out[:, OUT_ENGINE_TORQUE]
+        return self.out[:, OUT.engine_torque]
 
     @property
     def clutch_capacity(self) -> np.ndarray:
         """Capacity the actuator applies (after its dynamics and offset), N*m at mu_k."""
-        return self.out[:, OUT_CAPACITY]
+        return self.out[:, OUT.clutch_capacity]
 
     @property
     def friction_coefficient(self) -> np.ndarray:
         """Actual friction coefficient at the current slip and temperature (the static one
         while stuck)."""
-        return self.out[:, OUT_FRICTION]
+        return self.out[:, OUT.friction_coefficient]
 
     @property
     def slip_rate_at_lock(self) -> np.ndarray:
         """d(slip)/dt of the last slipping step before the clutch last stuck, rad/s^2."""
-        return self.status[:, SLIP_RATE_AT_LOCK]
+        return self.status[:, STATUS.slip_rate_at_lock]
 
     @property
     def stuck(self) -> np.ndarray:
-        return self.status[:, STUCK] > 0.5
+        return self.status[:, STATUS.clutch_stuck] > 0.5
 
     @property
     def stalled(self) -> np.ndarray:
-        return self.status[:, STALLED] > 0.5
+        return self.status[:, STATUS.engine_stalled] > 0.5
 
     def sample(self, rig: int = 0) -> Sample:
         """The published quantities of one rig."""
-        x, out, status = self.x[rig], self.out[rig], self.status[rig]
-        return Sample(
-            time=self.time,
-            engine_speed=float(x[ENGINE]),
-            clutch_speed=float(x[CLUTCH]),
-            gearbox_speed=float(x[GEARBOX]),
-            wheel_speed=float(x[WHEEL]),
-            slip_speed=float(x[ENGINE] - x[CLUTCH]),
-            clutch_torque=float(out[OUT_CLUTCH_TORQUE]),
-            wheel_torque=float(out[OUT_WHEEL_TORQUE]),
-            engine_torque=float(out[OUT_ENGINE_TORQUE]),
-            clutch_capacity=float(out[OUT_CAPACITY]),
-            clutch_stuck=bool(status[STUCK] > 0.5),
-            engine_stalled=bool(status[STALLED] > 0.5),
-            plate_temperature=float(x[TEMPERATURE]),
-            slip_rate_at_lock=float(status[SLIP_RATE_AT_LOCK]),
-            friction_coefficient=float(out[OUT_FRICTION]),
-        )
+        rows = {"state": self.x[rig].tolist(), "output": self.out[rig].tolist(),
+                "status": self.status[rig].tolist()}
+        return Sample(self.time, *(read(rows) for read in _SAMPLE_READERS))

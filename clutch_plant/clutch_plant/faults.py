@@ -29,40 +29,35 @@ numbers as the compiled one.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from collections.abc import Sequence
+from dataclasses import fields
 from functools import cached_property
-from typing import Any
 
 import numpy as np
 from numba import njit
 
-FAULT_PARAMS = {  # ROS parameter name -> FaultSettings field
-    "faults.noise.engine_speed": "noise_engine_speed",
-    "faults.noise.clutch_speed": "noise_clutch_speed",
-    "faults.noise.wheel_speed": "noise_wheel_speed",
-    "faults.sensor_delay": "sensor_delay",
-    "faults.drop_rate": "drop_rate",
-    "faults.frozen": "frozen",
-    "faults.seed": "seed",
-}
+from clutch_msgs_config.numba_cache import stamp_module_kernels
+from clutch_msgs_config.params import SENSOR_FAULTS
+from clutch_msgs_config.schema import kernel_layout, layout_size, values_dataclass
 
-# settings of one rig (one row per rig)
-N_SENSOR_PARAMS = 8
-(F_SIGMA_ENGINE, F_SIGMA_CLUTCH, F_SIGMA_WHEEL,  # rad/s
- F_DELAY,        # whole control periods
- F_DROP_RATE,    # probability
- F_FROZEN,       # flag
- F_KEY0, F_KEY1,  # Philox key words (the seed)
- ) = range(N_SENSOR_PARAMS)
+# settings of one rig (one row per rig; ``FaultSettings.row``)
+SETTINGS = kernel_layout("SensorSettings", (
+    "sigma_engine", "sigma_clutch", "sigma_wheel",  # rad/s
+    "delay",                # whole control periods
+    "drop_rate",            # probability
+    "frozen",               # flag
+    "key0", "key1",         # Philox key words (the seed)
+))
+N_SENSOR_PARAMS = layout_size(SETTINGS)
 # state of one rig
-N_SENSOR_STATE = 7
-(S_COUNT,        # samples measured (the generator's counter)
- S_KEPT,         # samples held in the delay line (at most its depth)
- S_FROZEN_SET,   # flag: the frozen value below is held
- S_FROZEN_ENGINE, S_FROZEN_CLUTCH, S_FROZEN_WHEEL,  # rad/s
- S_DROPPED,      # samples dropped
- ) = range(N_SENSOR_STATE)
+STATE = kernel_layout("SensorState", (
+    "count",                # samples measured (the generator's counter)
+    "kept",                 # samples held in the delay line (at most its depth)
+    "frozen_set",           # flag: the frozen value below is held
+    "frozen_engine", "frozen_clutch", "frozen_wheel",  # rad/s
+    "dropped",              # samples dropped
+))
+N_SENSOR_STATE = layout_size(STATE)
 
 _MASK32 = np.uint64(0xFFFFFFFF)
 _SHIFT32 = np.uint64(32)
@@ -99,8 +94,8 @@ def _unit(hi, lo):
 def draws(f, count):
     """The random numbers of a rig's sample ``count``: three standard normal deviates and
     one uniform in [0, 1), from the rig's settings row ``f`` (its key)."""
-    k0 = np.uint64(f[F_KEY0])
-    k1 = np.uint64(f[F_KEY1])
+    k0 = np.uint64(f[SETTINGS.key0])
+    k1 = np.uint64(f[SETTINGS.key1])
     c0 = np.uint64(count) & _MASK32
     c1 = np.uint64(count) >> _SHIFT32
     a0, a1, a2, a3 = philox4x32(c0, c1, np.uint64(0), np.uint64(0), k0, k1)
@@ -122,33 +117,33 @@ def sense_rig(engine, clutch, wheel, f, s, ring, allow_drop, measured):
     than the delay). Returns False when the sample is dropped (``measured`` is written
     anyway)."""
     depth = ring.shape[0]
-    count = int(s[S_COUNT])
+    count = int(s[STATE.count])
     slot = count % depth
     ring[slot, 0] = engine
     ring[slot, 1] = clutch
     ring[slot, 2] = wheel
-    kept = min(int(s[S_KEPT]) + 1, depth)
-    s[S_KEPT] = kept
-    age = min(int(f[F_DELAY]), kept - 1)
+    kept = min(int(s[STATE.kept]) + 1, depth)
+    s[STATE.kept] = kept
+    age = min(int(f[SETTINGS.delay]), kept - 1)
     old = (count - age) % depth
     for i in range(3):
         measured[i] = ring[old, i]
-    if f[F_FROZEN] > 0.5:
-        if s[S_FROZEN_SET] < 0.5:
-            s[S_FROZEN_SET] = 1.0
+    if f[SETTINGS.frozen] > 0.5:
+        if s[STATE.frozen_set] < 0.5:
+            s[STATE.frozen_set] = 1.0
             for i in range(3):
-                s[S_FROZEN_ENGINE + i] = measured[i]
+                s[STATE.frozen_engine + i] = measured[i]
         for i in range(3):
-            measured[i] = s[S_FROZEN_ENGINE + i]
+            measured[i] = s[STATE.frozen_engine + i]
     else:
-        s[S_FROZEN_SET] = 0.0
+        s[STATE.frozen_set] = 0.0
     noise0, noise1, noise2, uniform = draws(f, count)
-    s[S_COUNT] = count + 1
-    measured[0] += f[F_SIGMA_ENGINE] * noise0
-    measured[1] += f[F_SIGMA_CLUTCH] * noise1
-    measured[2] += f[F_SIGMA_WHEEL] * noise2
-    if allow_drop and f[F_DROP_RATE] > 0.0 and uniform < f[F_DROP_RATE]:
-        s[S_DROPPED] += 1.0
+    s[STATE.count] = count + 1
+    measured[0] += f[SETTINGS.sigma_engine] * noise0
+    measured[1] += f[SETTINGS.sigma_clutch] * noise1
+    measured[2] += f[SETTINGS.sigma_wheel] * noise2
+    if allow_drop and f[SETTINGS.drop_rate] > 0.0 and uniform < f[SETTINGS.drop_rate]:
+        s[STATE.dropped] += 1.0
         return False
     return True
 
@@ -161,35 +156,30 @@ def sense_batch(true, f, s, ring, allow_drop, measured, kept):
                             measured[r])
 
 
-@dataclass(frozen=True)
-class FaultSettings:
-    noise_engine_speed: float = 0.0     # rad/s (sigma)
-    noise_clutch_speed: float = 0.0     # rad/s
-    noise_wheel_speed: float = 0.0      # rad/s
-    sensor_delay: float = 0.0           # s
-    drop_rate: float = 0.0              # probability a sample is lost
-    frozen: bool = False                # speeds stuck at their value when it was set
-    seed: int = 0                       # 0 .. 2**32 - 1
+# the cached kernels bake in the slots schema.kernel_layout gave the layouts above
+stamp_module_kernels(globals(), ("clutch_msgs_config.schema",))
 
-    @classmethod
-    def from_values(cls, values: Mapping[str, Any]) -> FaultSettings:
-        return cls(**{f: values[p] for p, f in FAULT_PARAMS.items() if p in values})
+
+@values_dataclass(SENSOR_FAULTS, prefix="faults.")
+class FaultSettings:
+    """One rig's sensor faults (the ``faults.*`` sensor parameters: sigmas in rad/s, the
+    delay in s, the drop probability, the frozen flag, the generator's seed)."""
 
     @cached_property
     def active(self) -> bool:  # asked every control period: computed once
         return any(getattr(self, f.name) for f in fields(self) if f.name != "seed")
 
     def row(self, period: float) -> np.ndarray:
-        """The settings row of the compiled code (``F_*``) for a control period in s."""
+        """The settings row of the compiled code (``SETTINGS`` slots) for a control period in s."""
         row = np.zeros(N_SENSOR_PARAMS)
-        row[F_SIGMA_ENGINE] = self.noise_engine_speed
-        row[F_SIGMA_CLUTCH] = self.noise_clutch_speed
-        row[F_SIGMA_WHEEL] = self.noise_wheel_speed
-        row[F_DELAY] = int(round(self.sensor_delay / period))
-        row[F_DROP_RATE] = self.drop_rate
-        row[F_FROZEN] = 1.0 if self.frozen else 0.0
-        row[F_KEY0] = int(self.seed) & 0xFFFFFFFF
-        row[F_KEY1] = (int(self.seed) >> 32) & 0xFFFFFFFF
+        row[SETTINGS.sigma_engine] = self.noise_engine_speed
+        row[SETTINGS.sigma_clutch] = self.noise_clutch_speed
+        row[SETTINGS.sigma_wheel] = self.noise_wheel_speed
+        row[SETTINGS.delay] = int(round(self.sensor_delay / period))
+        row[SETTINGS.drop_rate] = self.drop_rate
+        row[SETTINGS.frozen] = 1.0 if self.frozen else 0.0
+        row[SETTINGS.key0] = int(self.seed) & 0xFFFFFFFF
+        row[SETTINGS.key1] = (int(self.seed) >> 32) & 0xFFFFFFFF
         return row
 
 
@@ -230,7 +220,7 @@ class FaultInjector:
     @property
     def dropped(self) -> int:
         """Samples dropped so far (all rigs)."""
-        return int(self.state[:, S_DROPPED].sum())
+        return int(self.state[:, STATE.dropped].sum())
 
     def update(self, settings: FaultSettings | Sequence[FaultSettings]) -> None:
         """New settings, live, from the next sample on; the delay line and each generator's
@@ -241,12 +231,12 @@ class FaultInjector:
         self.active = any(s.active for s in per_rig)
         for r, s in enumerate(per_rig):
             self.params[r] = s.row(self.period)
-        depth = int(self.params[:, F_DELAY].max()) + 1
+        depth = int(self.params[:, SETTINGS.delay].max()) + 1
         old = self.ring.shape[1]
         if depth > old:  # keep the kept samples at their ring positions
             grown = np.zeros((self.size, depth, 3))
             for r in range(self.size):
-                count, kept = int(self.state[r, S_COUNT]), int(self.state[r, S_KEPT])
+                count, kept = int(self.state[r, STATE.count]), int(self.state[r, STATE.kept])
                 for k in range(count - kept, count):
                     grown[r, k % depth] = self.ring[r, k % old]
             self.ring = grown

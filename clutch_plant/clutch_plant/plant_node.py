@@ -9,7 +9,7 @@ Time modes (parameter ``time_mode``, read-only):
   are caught up (counted) so simulated time keeps pace with the wall clock. The node's
   process loop (``ros_params.run_nodes``) waits in the executor until ``next_deadline()``
   and then calls ``on_deadline()``: one wake-up, no timer thread between the deadline and
-  the step (an rclpy timer on the EventsExecutor woke ~150 us late on average).
+  the step.
 - ``lockstep``: the plant publishes ``/clock`` and state k, waits for the command answering
   k (its ``seq``), then steps; an unanswered state is sent again after ``lockstep_timeout``.
 
@@ -36,6 +36,7 @@ import math
 import time as wall
 from collections.abc import Callable
 from dataclasses import replace
+from operator import attrgetter
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
@@ -51,7 +52,7 @@ from clutch_msgs_config.realtime import LatencyStats, collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.serialized import PackedMultiArray, packed_clock, packed_float64
 from clutch_msgs_config.vehicle import VehicleParams
-from clutch_plant.driveline import Driveline, Sample
+from clutch_plant.driveline import SAMPLE_FIELDS, Driveline, Sample
 from clutch_plant.faults import FaultInjector, FaultSettings
 from clutch_plant.two_plate import TwoPlate, TwoPlateParams
 
@@ -60,6 +61,17 @@ ACK_WAIT = 2.0   # s a stopping plant waits for reliable readers to acknowledge 
 LOG_EVERY = 2.0        # s between repeated warnings of one kind
 MAX_CATCH_UP = 50      # periods stepped in one tick before the plant gives up catching up
 STOP_WAIT = 2.0        # s the plant waits at its stop time for the recorder's last report
+_SAMPLE_COLUMNS = attrgetter(*(f.label for f in SAMPLE_FIELDS))
+_NODE_COLUMNS = tuple((i, f.label) for i, f in enumerate(itf.STATE_FIELDS) if f.source == "node")
+
+
+def state_row(sample: Sample, **own: float) -> list[float]:
+    """The state message's doubles (``itf.STATE_LABELS`` order): the sample's fields and
+    the node's own columns (``seq``, ``commands_stale``) given by name."""
+    values = [float(v) for v in _SAMPLE_COLUMNS(sample)]
+    for index, label in _NODE_COLUMNS:
+        values.insert(index, float(own[label]))
+    return values
 
 
 class PlantNode(Node):
@@ -231,10 +243,8 @@ class PlantNode(Node):
     def _make_model(self) -> Driveline | TwoPlate:
         values = self.values
         if values["model"] == "basic_two_plate":
-            return TwoPlate(
-                TwoPlateParams(**{k.split(".", 1)[1]: v for k, v in values.items()
-                                  if k.startswith("two_plate.")}),
-                control_period=self.period, integration_step=values["integration_step"])
+            return TwoPlate(TwoPlateParams.from_values(values), control_period=self.period,
+                            integration_step=values["integration_step"])
         return Driveline.from_values(values)
 
     def _now(self) -> float:
@@ -482,12 +492,7 @@ class PlantNode(Node):
                 pub.publish(pack(getattr(s, name)))
             for name, pub in self.flag_pubs.items():
                 pub.publish(Bool(data=getattr(s, name)))
-        values = (
-            float(self.seq), s.time, s.engine_speed, s.clutch_speed, s.gearbox_speed,
-            s.wheel_speed, s.slip_speed, s.clutch_torque, s.wheel_torque, s.engine_torque,
-            s.clutch_capacity, float(s.clutch_stuck), float(s.engine_stalled),
-            float(self.stale), s.plate_temperature, s.slip_rate_at_lock,
-            s.friction_coefficient)
+        values = state_row(s, seq=self.seq, commands_stale=self.stale)
         self.state_pub.publish(self.state_packer.pack(values))
         if self.local_controller is not None:  # one process: straight to the controller too
             self.local_controller(self.state_packer.fill(values))

@@ -20,20 +20,20 @@ and over ROS 2 alike.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from clutch_msgs_config.params import TWO_PLATE
+from clutch_msgs_config.schema import values_dataclass
 
-@dataclass(frozen=True)
+
+@values_dataclass(TWO_PLATE, prefix="two_plate.")
 class TwoPlateParams:
-    driver_inertia: float = 1.0      # kg*m^2
-    driven_inertia: float = 1.0      # kg*m^2
-    viscous: float = 0.6             # N*m*s/rad
-    coulomb: float = 0.4             # N*m
-    stiffness: float = 2000.0        # N*m/rad (plotted torque only)
-    input_torque: float = 29.45      # N*m
-    slip_band: float = 0.01          # rad/s, smooth sign of the Coulomb term
+    """The model's plates and coupling (the ``two_plate.*`` parameters: inertias kg*m^2,
+    viscous N*m*s/rad, Coulomb N*m, the plotted stiffness N*m/rad), then what the rig gives
+    it: the input torque T_in (N*m) and the band of the Coulomb term's smooth sign (rad/s)."""
+
+    input_torque: float = 29.45
+    slip_band: float = 0.01
 
 
 class TwoPlate:

@@ -7,7 +7,7 @@ whole run is one compiled call (``run_rig``: ``driveline.advance_rig_into``,
 ``faults.sense_rig``, ``decoupling.control_rig``, the trace signals into preallocated arrays);
 a batch of rigs (a sweep) is one call too, its rigs spread over numba's threads
 (``run_batch_parallel``); a single run is a batch of one. The controller is called through
-its generic arrays (``C_*``, ``X_*``, ``U_*``), so every control law and anti-windup strategy
+its generic arrays (``C``, ``X``, ``U``), so every control law and anti-windup strategy
 of ``decoupling`` works here unchanged, and may differ per rig. With ``NUMBA_DISABLE_JIT=1``
 the same source runs interpreted (the readable reference the tests compare against).
 
@@ -24,7 +24,7 @@ re-sent or held-back state carries the same sample), so they are accepted and
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -32,16 +32,13 @@ from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 from numba import njit, parallel_chunksize, prange
 
 from clutch_controller.decoupling import (
+    CONTROLLER_SOURCES,
     N_CONTROL_OUT,
     N_CONTROL_PARAMS,
     N_CONTROL_STATE,
-    U_CLUTCH_TORQUE,
-    U_ENGINE_REF,
-    U_ENGINE_TORQUE,
-    U_LOCKED,
-    U_SLIP_REF,
     DecouplingController,
     Settings,
+    U,
     control_rig,
 )
 from clutch_controller.pid import Gains
@@ -51,22 +48,13 @@ from clutch_msgs_config.numba_cache import stamp_with_sources
 from clutch_msgs_config.params import PLANT, PROCESS, specs_by_name
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import (
-    CLUTCH,
-    ENGINE,
-    GEARBOX,
     N_SCRATCH,
     N_STATES,
-    OUT_CAPACITY,
-    OUT_CLUTCH_TORQUE,
-    OUT_ENGINE_TORQUE,
-    OUT_FRICTION,
-    OUT_WHEEL_TORQUE,
-    SLIP_RATE_AT_LOCK,
-    STALLED,
-    STUCK,
-    TEMPERATURE,
-    WHEEL,
+    OUT,
+    PLANT_SOURCES,
+    STATUS,
     Driveline,
+    X,
     advance_rig_into,
 )
 from clutch_plant.faults import FaultInjector, FaultSettings, sense_rig
@@ -140,43 +128,43 @@ def _uniform(values: Sequence[Mapping[str, Any]], key: str) -> Any:
 def _signal(code, xr, status_r, out_r, u_r, stepped, engine_cmd, clutch_cmd):
     """The value of trace signal ``code`` (its index in TRACE_SIGNALS) now."""
     if code == SIG_ENGINE_SPEED:
-        return xr[ENGINE]
+        return xr[X.engine_speed]
     if code == SIG_CLUTCH_SPEED:
-        return xr[CLUTCH]
+        return xr[X.clutch_speed]
     if code == SIG_GEARBOX_SPEED:
-        return xr[GEARBOX]
+        return xr[X.gearbox_speed]
     if code == SIG_WHEEL_SPEED:
-        return xr[WHEEL]
+        return xr[X.wheel_speed]
     if code == SIG_SLIP_SPEED:
-        return xr[ENGINE] - xr[CLUTCH]
+        return xr[X.engine_speed] - xr[X.clutch_speed]
     if code == SIG_CLUTCH_TORQUE:
-        return out_r[OUT_CLUTCH_TORQUE]
+        return out_r[OUT.clutch_torque]
     if code == SIG_WHEEL_TORQUE:
-        return out_r[OUT_WHEEL_TORQUE]
+        return out_r[OUT.wheel_torque]
     if code == SIG_ENGINE_TORQUE:
-        return out_r[OUT_ENGINE_TORQUE]
+        return out_r[OUT.engine_torque]
     if code == SIG_CLUTCH_CAPACITY:
-        return out_r[OUT_CAPACITY]
+        return out_r[OUT.clutch_capacity]
     if code == SIG_CLUTCH_STUCK:
-        return 1.0 if status_r[STUCK] > 0.5 else 0.0
+        return 1.0 if status_r[STATUS.clutch_stuck] > 0.5 else 0.0
     if code == SIG_ENGINE_STALLED:
-        return 1.0 if status_r[STALLED] > 0.5 else 0.0
+        return 1.0 if status_r[STATUS.engine_stalled] > 0.5 else 0.0
     if code == SIG_PLATE_TEMPERATURE:
-        return xr[TEMPERATURE]
+        return xr[X.plate_temperature]
     if code == SIG_SLIP_RATE_AT_LOCK:
-        return status_r[SLIP_RATE_AT_LOCK]
+        return status_r[STATUS.slip_rate_at_lock]
     if code == SIG_FRICTION_COEFFICIENT:
-        return out_r[OUT_FRICTION]
+        return out_r[OUT.friction_coefficient]
     if code == SIG_SLIP_SPEED_REF:
-        return u_r[U_SLIP_REF] if stepped else np.nan
+        return u_r[U.slip_speed_ref] if stepped else np.nan
     if code == SIG_ENGINE_SPEED_REF:
-        return u_r[U_ENGINE_REF] if stepped else np.nan
+        return u_r[U.engine_speed_ref] if stepped else np.nan
     if code == SIG_ENGINE_TORQUE_CMD:
         return engine_cmd
     if code == SIG_CLUTCH_TORQUE_CMD:
         return clutch_cmd
     if code == SIG_LOCKED:
-        return 1.0 if stepped and u_r[U_LOCKED] > 0.5 else 0.0
+        return 1.0 if stepped and u_r[U.locked] > 0.5 else 0.0
     return np.nan
 
 
@@ -205,18 +193,18 @@ def run_rig(r, x, status, out, plant_params, step, substeps, period, samples, cl
         time = k * period
         if closed:
             if faulty:
-                kept = sense_rig(xr[ENGINE], xr[CLUTCH], xr[WHEEL], f, s, ring, True,
-                                 measured)
+                kept = sense_rig(xr[X.engine_speed], xr[X.clutch_speed], xr[X.wheel_speed], f,
+                                 s, ring, True, measured)
             else:
                 kept = True
-                measured[0] = xr[ENGINE]
-                measured[1] = xr[CLUTCH]
-                measured[2] = xr[WHEEL]
+                measured[0] = xr[X.engine_speed]
+                measured[1] = xr[X.clutch_speed]
+                measured[2] = xr[X.wheel_speed]
             if kept:
                 control_rig(time, measured[0], measured[1], measured[2], c, xc, u)
                 stepped = True
-                engine_cmd = u[U_ENGINE_TORQUE]
-                clutch_cmd = u[U_CLUTCH_TORQUE]
+                engine_cmd = u[U.engine_torque]
+                clutch_cmd = u[U.clutch_torque]
         else:
             engine_cmd = open_engine[r]
             clutch_cmd = open_clutch[r]
@@ -255,9 +243,8 @@ def run_batch_parallel(x, status, out, plant_params, step, substeps, period, sam
 
 
 for _dispatcher in (run_rig, run_batch, run_batch_parallel):
-    stamp_with_sources(_dispatcher, ("clutch_plant.driveline", "clutch_plant.faults",
-                                      "clutch_controller.decoupling", "clutch_controller.pid",
-                                      "clutch_msgs_config.vehicle"))
+    stamp_with_sources(_dispatcher, (*PLANT_SOURCES, "clutch_plant.faults",
+                                      *CONTROLLER_SOURCES))
 
 
 def simulate_batch(
@@ -425,9 +412,8 @@ def two_plate_params(plant_values: Mapping[str, Any],
                      controller_values: Mapping[str, Any]) -> TwoPlateParams:
     """The two-plate model's numbers from the plant's parameters; T_in is the open-loop
     engine-torque command, as on the rig."""
-    return TwoPlateParams(**{k.split(".", 1)[1]: float(v) for k, v in plant_values.items()
-                             if k.startswith("two_plate.")},
-                          input_torque=float(controller_values["open_loop.engine_torque"]))
+    return replace(TwoPlateParams.from_values(plant_values),
+                   input_torque=float(controller_values["open_loop.engine_torque"]))
 
 
 def _simulate_two_plate(scenario: Scenario, plant_values, controller_values,
