@@ -19,18 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clutch_controller.decoupling import (
-    C_ENGINE_GAINS,
-    C_GAMMA,
-    C_REFLECTED_INERTIA,
-    C_SLIP_GAINS,
-    X_IGNORED,
-    X_REJECTED,
-    DecouplingController,
-    Settings,
-)
-from clutch_controller.pid import G_ANTIWINDUP, G_I, G_P, Gains
+from clutch_controller.decoupling import PHASES, C, DecouplingController, Settings, U, X
+from clutch_controller.layout import MODEL_FIELDS
+from clutch_controller.pid import GAINS, Gains
 from clutch_msgs_config.config import node_params, paper_files
+from clutch_msgs_config.params import CONTROLLER
 from clutch_msgs_config.vehicle import VehicleParams
 
 RATIO_1 = VehicleParams().ratio
@@ -50,7 +43,7 @@ def controller(overrides: dict | None = None, vehicle: VehicleParams | None = No
 
 def engagement_state(ctl: DecouplingController) -> np.ndarray:
     """The controller's state without its refused/ignored counters."""
-    return np.delete(ctl.state, [X_REJECTED, X_IGNORED], axis=1)
+    return np.delete(ctl.state, [X.rejected, X.ignored], axis=1)
 
 
 def stacked(items: list) -> object:
@@ -218,7 +211,7 @@ def test_live_settings_change_acts_at_the_next_sample():
     values = node_params("clutch_controller", PAPER, {**FEEDFORWARD_ONLY,
                                                       "slip_reference.gamma": 20.0})
     ctl.settings = Settings.from_values(values)
-    assert ctl.params[0, C_GAMMA] == 20.0
+    assert ctl.params[0, C.slip_reference_gamma] == 20.0
     nxt = ctl.step(0.1, 100.0, 90.0, 0.0).slip_speed_ref[0]
     assert nxt == pytest.approx(ref * math.exp(-20.0 * 1e-3), rel=1e-9)
 
@@ -237,6 +230,55 @@ def test_unknown_law_is_refused():
     assert "law must be one of" in Settings(law="robust").validate()
     with pytest.raises(ValueError, match="law"):
         controller().settings = Settings(law="robust")
+
+
+# ------------------------------------------------------------------ phases, layouts, schema
+def phases_of_a_launch(files, plant_overrides: dict | None = None, seconds: float = 2.5
+                       ) -> list[str]:
+    """The phases the controller went through, in order, closed with the plant."""
+    from clutch_plant.driveline import Driveline
+
+    values = node_params("clutch_controller", files, {})
+    ctl = DecouplingController(VehicleParams.from_values(values), Settings.from_values(values),
+                               Gains.from_values(values, "engine_pid"),
+                               Gains.from_values(values, "slip_pid"))
+    plant = Driveline.from_values([node_params("clutch_plant", None, plant_overrides or {})])
+    seen: list[str] = []
+    for _ in range(int(round(seconds * 1000))):
+        cmd = ctl.step(plant.time, plant.engine_speed, plant.clutch_speed, plant.wheel_speed)
+        if not seen or seen[-1] != PHASES[ctl.phase[0]]:
+            seen.append(PHASES[ctl.phase[0]])
+        plant.step(cmd.engine_torque, cmd.clutch_torque)
+    return seen
+
+
+def test_each_law_goes_through_its_phases_in_order():
+    assert phases_of_a_launch(PAPER) == ["slipping", "locked"]
+    assert phases_of_a_launch(None) == ["slipping", "terminal", "locked"]
+    # the car rolling faster than the engine turns: the observer law waits, clutch open
+    rolling = {"initial_engine_speed": 80.0, "initial_vehicle_speed": 2.0}
+    assert phases_of_a_launch(None, rolling, 4.0) == ["waiting", "slipping", "terminal",
+                                                      "locked"]
+    assert phases_of_a_launch(PAPER, rolling, 0.1) == ["slipping"]
+
+
+def test_the_law_settings_are_the_schemas_and_land_in_their_slots():
+    # one field per control-law parameter, its default the schema's; each in its C slot (a
+    # choice as its index among the parameter's choices)
+    schema = {s.name: s for s in CONTROLLER}
+    ctl = DecouplingController(VehicleParams(), Settings(), Gains(), Gains())
+    for name, spec in Settings.SPECS.items():
+        assert schema[spec.name] is spec
+        assert getattr(Settings(), name) == spec.default
+        slot = ctl.params[0, getattr(C, name)]
+        assert slot == (spec.choices.index(spec.default) if spec.choices else spec.default), name
+
+
+def test_docs_name_every_state_and_command_slot_and_phase():
+    text = (Path(__file__).resolve().parents[1] / "docs" / "controllers.md").read_text()
+    names = (*X._fields, *U._fields, *MODEL_FIELDS, "clutch_side_weight", "mode_period")
+    assert [n for n in names if f"`{n}`" not in text] == []
+    assert all(phase in text for phase in PHASES)
 
 
 # ------------------------------------------------------------------ batches
@@ -263,12 +305,12 @@ def batch_controller() -> DecouplingController:
 
 def test_gains_and_settings_land_in_their_columns():
     ctl = batch_controller()
-    assert ctl.params[1, C_ENGINE_GAINS + G_P] == 2.0
-    assert ctl.params[1, C_SLIP_GAINS + G_I] == 0.5
-    assert ctl.params[2, C_SLIP_GAINS + G_ANTIWINDUP] == 1  # back_calculation
-    assert ctl.params[3, C_ENGINE_GAINS + G_ANTIWINDUP] == 0  # none
-    assert ctl.params[3, C_GAMMA] == 8.0
-    assert ctl.params[1, C_REFLECTED_INERTIA] == VehicleParams(gear=2).reflected_inertia
+    assert ctl.params[1, C.engine_gains + GAINS.p] == 2.0
+    assert ctl.params[1, C.slip_gains + GAINS.i] == 0.5
+    assert ctl.params[2, C.slip_gains + GAINS.antiwindup_strategy] == 1  # back_calculation
+    assert ctl.params[3, C.engine_gains + GAINS.antiwindup_strategy] == 0  # none
+    assert ctl.params[3, C.slip_reference_gamma] == 8.0
+    assert ctl.params[1, C.reflected_inertia] == VehicleParams(gear=2).reflected_inertia
 
 
 def test_batch_equals_single_runs():
@@ -396,8 +438,10 @@ def test_per_rig_steps_compose_into_one_compiled_run():
     from clutch_sim.closed_loop import simulate_batch
     from numba import njit
 
-    from clutch_controller.decoupling import U_CLUTCH_TORQUE, U_ENGINE_TORQUE, control_rig
-    from clutch_plant.driveline import CLUTCH, ENGINE, WHEEL, Driveline, advance_rig
+    from clutch_controller.decoupling import U, control_rig
+    from clutch_plant.driveline import Driveline, X, advance_rig
+
+    CLUTCH, ENGINE, WHEEL = X.clutch_speed, X.engine_speed, X.wheel_speed
 
     @njit
     def run(periods, period, x, status, p, h, substeps, out, c, xc, u, engine_speed):
@@ -406,7 +450,7 @@ def test_per_rig_steps_compose_into_one_compiled_run():
                 engine_speed[r, k] = x[r, ENGINE]
                 control_rig(k * period, x[r, ENGINE], x[r, CLUTCH], x[r, WHEEL], c[r], xc[r],
                             u[r])
-                advance_rig(x[r], status[r], u[r, U_ENGINE_TORQUE], u[r, U_CLUTCH_TORQUE],
+                advance_rig(x[r], status[r], u[r, U.engine_torque], u[r, U.clutch_torque],
                             p[r], h, substeps, out[r])
 
     plant_overrides = ({}, {"vehicle.gear": 2})

@@ -20,30 +20,20 @@ from clutch_sim.closed_loop import simulate, simulate_batch
 from test_metrics import slipping_first_mode
 from test_ros_rig import PlantStandIn, get_param, set_param
 
-from clutch_controller.decoupling import (
-    C_LAW,
-    C_OBSERVER_DAMPING,
-    C_OBSERVER_TERMINAL_BANDWIDTH,
+from clutch_controller.decoupling import DecouplingController, Settings, first_mode_period
+from clutch_controller.layout import (
     LAW_DISTURBANCE_OBSERVER,
+    LOCKED,
     N_CONTROL_PARAMS,
     N_CONTROL_STATE,
     NO_KILL_CLUTCH_OPEN,
     NO_KILL_NONE,
-    U_CLUTCH_DISTURBANCE,
-    U_ENGINE_DISTURBANCE,
-    X_IGNORED,
-    X_LOCKED,
-    X_REJECTED,
-    X_TERMINAL,
-    X_TERMINAL_GAMMA,
-    X_TERMINAL_PLANNED_RATE,
-    X_TERMINAL_SLIP,
-    X_TERMINAL_SLIP_ERROR,
-    DecouplingController,
-    Settings,
-    _terminal_observer,
-    first_mode_period,
+    TERMINAL,
+    C,
+    U,
+    X,
 )
+from clutch_controller.observers import slip_observer_update
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import default_param_files, load_scenario, node_params, paper_files
@@ -195,8 +185,8 @@ def rigid_launch(ctl, engine_error: float, clutch_error: float, seconds: float):
     estimates = []
     for k in range(int(round(seconds / dt))):
         cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
-        estimates.append((ctl.commands[0, U_ENGINE_DISTURBANCE],
-                          ctl.commands[0, U_CLUTCH_DISTURBANCE]))
+        estimates.append((ctl.commands[0, U.engine_disturbance],
+                          ctl.commands[0, U.clutch_disturbance]))
         engine, side = rigid_step(cmd, engine, side, engine_error, clutch_error)
     return np.array(estimates)
 
@@ -211,8 +201,8 @@ def rigid_slip_launch(engine_error: float, clutch_error: float, seconds: float =
     for k in range(int(round(seconds / dt))):
         cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
         engine, side = rigid_step(cmd, engine, side, engine_error, clutch_error)
-        rows.append((engine - side, float(cmd.engine_torque[0]), ctl.state[0, X_TERMINAL],
-                     ctl.state[0, X_LOCKED]))
+        rows.append((engine - side, float(cmd.engine_torque[0]), ctl.phase[0] == TERMINAL,
+                     ctl.phase[0] == LOCKED))
     return (ctl, *np.array(rows).T)
 
 
@@ -228,7 +218,7 @@ def test_the_terminal_phase_reaches_zero_slip_at_one_rate_whatever_the_errors():
         crossing = int(np.argmax(slip <= 0.0))
         assert crossing > int(np.argmax(terminal > 0.5)) > 0
         rates.append((slip[crossing] - slip[crossing - 1]) / 1e-3)
-        expected.append(-ctl.state[0, X_TERMINAL_GAMMA] * ctl.settings.undershoot)
+        expected.append(-ctl.state[0, X.terminal_gamma] * ctl.settings.slip_reference_undershoot)
     assert max(rates) - min(rates) < 0.35, rates
     assert rates == pytest.approx(expected, rel=0.25), (rates, expected)
 
@@ -240,13 +230,13 @@ def test_the_slip_observer_tracks_a_closing_slip_sampled_late(dt):
     # interpolated between samples; with the newest sample at every sub-step s_hat lagged by
     # 0.05 rad/s at 60 ms)
     c = np.zeros(N_CONTROL_PARAMS)
-    c[C_OBSERVER_TERMINAL_BANDWIDTH], c[C_OBSERVER_DAMPING] = 12.0, 0.7
+    c[C.observer_terminal_bandwidth], c[C.observer_damping] = 12.0, 0.7
     x = np.zeros(N_CONTROL_STATE)
-    x[X_TERMINAL_SLIP], x[X_TERMINAL_PLANNED_RATE], x[X_TERMINAL_SLIP_ERROR] = 5.0, -1.0, -1.0
+    x[X.slip_estimate], x[X.planned_slip_rate], x[X.slip_rate_error] = 5.0, -1.0, -1.0
     for k in range(1, int(round(1.0 / dt)) + 1):
-        _terminal_observer(c, x, 5.0 - 2.0 * (k - 1) * dt, 5.0 - 2.0 * k * dt, dt)
-    assert x[X_TERMINAL_SLIP] == pytest.approx(5.0 - 2.0 * k * dt, abs=0.005)
-    assert x[X_TERMINAL_SLIP_ERROR] == pytest.approx(-1.0, abs=0.01)
+        slip_observer_update(c, x, 5.0 - 2.0 * (k - 1) * dt, 5.0 - 2.0 * k * dt, dt)
+    assert x[X.slip_estimate] == pytest.approx(5.0 - 2.0 * k * dt, abs=0.005)
+    assert x[X.slip_rate_error] == pytest.approx(-1.0, abs=0.01)
 
 
 def controller_lock_up(run) -> tuple[int, float]:
@@ -298,7 +288,7 @@ def test_the_slip_observer_restarts_from_the_measured_slip_after_a_law_switch():
     ctl = controller({"observer.engine_lag": 0.0, "observer.clutch_lag": 0.0})
     dt, engine, side, law = 1e-3, 100.0, 0.0, None
     for k in range(2000):
-        if law is None and ctl.state[0, X_TERMINAL] > 0.5 and engine - side < 4.0:
+        if law is None and ctl.phase[0] == TERMINAL and engine - side < 4.0:
             law, switched = "decoupling", k
             ctl.settings = dataclasses.replace(ctl.settings, law="decoupling")
         elif law == "decoupling" and k == switched + 50:
@@ -310,7 +300,7 @@ def test_the_slip_observer_restarts_from_the_measured_slip_after_a_law_switch():
         engine, side = rigid_step(cmd, engine, side)
     assert law == "disturbance_observer"
     # (left where it was, it is 0.26 rad/s off here)
-    assert ctl.state[0, X_TERMINAL_SLIP] == pytest.approx(engine - side, abs=0.05)
+    assert ctl.state[0, X.slip_estimate] == pytest.approx(engine - side, abs=0.05)
 
 
 def test_a_slip_observer_switched_on_mid_phase_does_not_lock_on_its_stale_slip():
@@ -320,7 +310,7 @@ def test_a_slip_observer_switched_on_mid_phase_does_not_lock_on_its_stale_slip()
                       "observer.terminal_bandwidth": 0.0, "lock_dwell": 0.0})
     dt, engine, side, switched = 1e-3, 100.0, 0.0, None
     for k in range(2000):
-        if switched is None and ctl.state[0, X_TERMINAL] > 0.5 and engine - side < 3.0:
+        if switched is None and ctl.phase[0] == TERMINAL and engine - side < 3.0:
             switched = k
             ctl.settings = dataclasses.replace(ctl.settings, observer_terminal_bandwidth=8.0)
         cmd = ctl.step(k * dt, engine, side, side / VEHICLE.ratio)
@@ -330,7 +320,7 @@ def test_a_slip_observer_switched_on_mid_phase_does_not_lock_on_its_stale_slip()
     assert switched is not None
     assert not ctl.locked[0]
     # it starts on the 20 ms low-passed disc slip, which trails a closing slip (0.25 here)
-    assert ctl.state[0, X_TERMINAL_SLIP] == pytest.approx(engine - side, abs=0.5)
+    assert ctl.state[0, X.slip_estimate] == pytest.approx(engine - side, abs=0.5)
 
 
 def test_observers_estimate_constant_torque_errors_of_the_rigid_model():
@@ -402,7 +392,7 @@ def test_a_non_finite_or_impossible_sample_is_refused_without_touching_the_obser
     state, last = ctl.state.copy(), ctl.last
     cmd = ctl.step(0.4, engine_speed, 30.0, 2.0)
     keep = np.ones(ctl.state.shape[1], bool)
-    keep[[X_REJECTED, X_IGNORED]] = False
+    keep[[X.rejected, X.ignored]] = False
     np.testing.assert_array_equal(ctl.state[:, keep], state[:, keep])
     assert cmd.clutch_torque[0] == last.clutch_torque[0] and ctl.rejected == 1
     assert np.isfinite(drive(ctl, 1, 401)[0].engine_torque[0])
@@ -415,7 +405,7 @@ def test_a_repeated_sample_time_is_ignored():
     ctl.step(0.199, 80.0, 10.0, 1.0)
     assert ctl.ignored == 1
     keep = np.ones(ctl.state.shape[1], bool)
-    keep[[X_REJECTED, X_IGNORED]] = False
+    keep[[X.rejected, X.ignored]] = False
     np.testing.assert_array_equal(ctl.state[:, keep], before[:, keep])
 
 
@@ -424,7 +414,7 @@ def test_switching_to_the_observer_law_mid_engagement_starts_its_observers():
     before = drive(ctl, 300)[-1]
     values = node_params("clutch_controller", PAPER, {"law": "disturbance_observer"})
     ctl.settings = Settings.from_values(values)
-    assert ctl.params[0, C_LAW] == LAW_DISTURBANCE_OBSERVER
+    assert ctl.params[0, C.law] == LAW_DISTURBANCE_OBSERVER
     rows = drive(ctl, 300, 300)
     assert all(np.isfinite(r.engine_torque[0]) and np.isfinite(r.clutch_torque[0])
                for r in rows)
@@ -434,7 +424,7 @@ def test_switching_to_the_observer_law_mid_engagement_starts_its_observers():
 
 
 def test_unknown_shape_or_law_is_refused():
-    assert "reference_shape must be one of" in Settings(reference_shape="cubic").validate()
+    assert "reference_shape must be one of" in Settings(slip_reference_shape="cubic").validate()
     with pytest.raises(ValueError, match="law"):
         controller().settings = Settings(law="robust")
 
@@ -559,7 +549,7 @@ def test_a_late_sample_does_not_upset_the_observers():
         if not 500 <= k < 559:  # 59 samples lost: the controller holds its command
             cmd = ctl.step(plant.time, plant.engine_speed, plant.clutch_speed,
                            plant.wheel_speed)
-            estimate = ctl.commands[0, U_ENGINE_DISTURBANCE]
+            estimate = ctl.commands[0, U.engine_disturbance]
             if k == 499:
                 before = estimate
         plant.step(cmd.engine_torque, cmd.clutch_torque)

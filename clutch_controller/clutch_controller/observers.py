@@ -1,0 +1,202 @@
+"""The observer law's estimators (numba kernels, no ROS imports; docs/controllers.md): the
+engine observer, the whole-driveline observer on the momentum speed, the low-passed disc slip
+and the terminal phase's slip observer."""
+
+from __future__ import annotations
+
+import math
+
+from clutch_controller.layout import (
+    KERNEL_BASE,
+    C,
+    U,
+    X,
+    step_part,
+)
+from clutch_controller.limits import lagged, load_torque
+from clutch_controller.pid import kernel
+from clutch_msgs_config.numba_cache import stamp_module_kernels
+
+OBSERVER_STEP = 1.5e-3     # s, longest observer update (w_o dt well inside its stable range)
+TERMINAL_LOOKAHEAD = 0.1   # s, low-pass on the disc slip's rate; how far ahead it is judged
+
+
+@kernel
+def observer_step(x, speed_slot, disturbance_slot, drift_slot, torque, inertia, bandwidth,
+                  damping, ramp, measured, dt):
+    """One step of the speed / disturbance observer of J dw/dt = u + d (rad/s, N*m): the
+    model predicts the speed over ``dt`` from the model torque u (``torque``) and the
+    estimate of d; the prediction error corrects them. Constant-d model: error dynamics
+    s^2 + 2 zeta w_o s + w_o^2; ramp model (d and its rate estimated, a ramp is tracked
+    without lag): (s + w_o)(s^2 + 2 zeta w_o s + w_o^2) (w_o = ``bandwidth``)."""
+    predicted = x[speed_slot] + dt * (torque + x[disturbance_slot]) / inertia
+    error = measured - predicted
+    w = bandwidth
+    if ramp:
+        gain = 1.0 + 2.0 * damping
+        x[speed_slot] = predicted + gain * w * dt * error
+        x[disturbance_slot] += dt * (x[drift_slot] + inertia * gain * w * w * error)
+        x[drift_slot] += inertia * w * w * w * dt * error
+    else:
+        x[speed_slot] = predicted + 2.0 * damping * w * dt * error
+        x[disturbance_slot] += inertia * w * w * dt * error
+
+
+@kernel
+def driveline_momentum_speed(c, engine_speed, clutch_speed, wheel_speed):
+    """(J_e w_e + J_1 w_cs)/(J_e + J_1) (rad/s), w_cs the clutch side's momentum speed: the
+    internal spring torques and the clutch torque cancel in it."""
+    je, j1 = c[C.engine_inertia], c[C.reflected_inertia]
+    weight = c[C.clutch_side_weight]
+    side_speed = weight * clutch_speed + (1.0 - weight) * c[C.ratio] * wheel_speed
+    return (je * engine_speed + j1 * side_speed) / (je + j1)
+
+
+@kernel
+def start_observers(x, u, engine_speed, clutch_speed, driveline_speed):
+    """The observers start on the measured speeds (rad/s) and the last commands (N*m)."""
+    x[X.observers_started] = 1.0
+    x[X.obs_engine_speed] = engine_speed
+    x[X.obs_driveline_speed] = driveline_speed
+    x[X.prev_engine_speed] = engine_speed
+    x[X.prev_clutch_speed] = clutch_speed
+    x[X.prev_driveline_speed] = driveline_speed
+    x[X.obs_engine_disturbance] = 0.0
+    x[X.obs_driveline_disturbance] = 0.0
+    x[X.obs_engine_drift] = 0.0
+    x[X.lock_slip] = engine_speed - clutch_speed
+    x[X.obs_engine_input] = u[U.engine_torque]
+    x[X.obs_clutch_input] = u[U.clutch_torque]
+
+
+@step_part
+def update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, locked):
+    """The engine and driveline observers after ``dt`` s, then the low-passed disc slip. The
+    actuators as the model has them: the commands held over the period through the assumed
+    lags, their mean torque driving the predictions; a late sample in steps of at most
+    OBSERVER_STEP against the speeds interpolated since the last one (the explicit update
+    stays stable). A ``locked`` engine is the rigid driveline."""
+    je, j1 = c[C.engine_inertia], c[C.reflected_inertia]
+    jt = je + j1
+    engine_before, clutch_before = x[X.obs_engine_input], x[X.obs_clutch_input]
+    x[X.obs_engine_input] = lagged(engine_before, u[U.engine_torque],
+                                   c[C.observer_engine_lag], dt)
+    x[X.obs_clutch_input] = lagged(clutch_before, u[U.clutch_torque],
+                                   c[C.observer_clutch_lag], dt)
+    engine_mean = 0.5 * (engine_before + x[X.obs_engine_input])
+    clutch_mean = 0.5 * (clutch_before + x[X.obs_clutch_input])
+    side_before = (jt * x[X.obs_driveline_speed] - je * x[X.obs_engine_speed]) / j1
+    load_before = load_torque(c, (x[X.obs_driveline_speed] if locked else side_before)
+                              / c[C.ratio])
+    drag_before = c[C.engine_damping] * x[X.obs_engine_speed]
+    zeta = c[C.observer_damping]
+    steps = max(int(math.ceil(dt / OBSERVER_STEP - 1e-9)), 1)
+    h = dt / steps
+    for k in range(1, steps + 1):
+        share = k / steps
+        engine_at = engine_speed if k == steps else x[X.prev_engine_speed] + share * (
+            engine_speed - x[X.prev_engine_speed])
+        driveline_at = driveline_speed if k == steps else x[X.prev_driveline_speed] + \
+            share * (driveline_speed - x[X.prev_driveline_speed])
+        observer_step(x, X.obs_driveline_speed, X.obs_driveline_disturbance,
+                      X.obs_driveline_disturbance, engine_mean - drag_before - load_before,
+                      jt, c[C.observer_driveline_bandwidth], zeta, False, driveline_at, h)
+        if locked:
+            x[X.obs_engine_speed] = x[X.obs_driveline_speed]
+        else:
+            observer_step(x, X.obs_engine_speed, X.obs_engine_disturbance, X.obs_engine_drift,
+                          engine_mean - drag_before - clutch_mean, je,
+                          c[C.observer_engine_bandwidth], zeta, c[C.observer_ramp] > 0.5,
+                          engine_at, h)
+    before = x[X.lock_slip]
+    x[X.lock_slip] += dt / (c[C.observer_slip_filter] + dt) * (
+        x[X.obs_engine_speed] - clutch_speed - x[X.lock_slip])
+    x[X.lock_slip_rate] += dt / (TERMINAL_LOOKAHEAD + dt) * (
+        (x[X.lock_slip] - before) / dt - x[X.lock_slip_rate])
+
+
+@step_part
+def estimates(c, x, u, dt, engine_speed, clutch_speed, wheel_speed, starting, locked):
+    """The observers after this sample (speeds in rad/s): the estimated engine speed, the
+    clutch side's momentum speed (rad/s), the engine's and the clutch side's torque errors
+    d_e and d_c = S - d_e (N*m), and the measured driveline momentum speed (rad/s)."""
+    driveline_speed = driveline_momentum_speed(c, engine_speed, clutch_speed, wheel_speed)
+    if starting:
+        start_observers(x, u, engine_speed, clutch_speed, driveline_speed)
+    elif dt > 0.0:
+        update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, locked)
+    if c[C.observer_engine_bandwidth] <= 0.0:  # observer off: the measurement, no estimate
+        x[X.obs_engine_speed] = engine_speed
+        x[X.obs_engine_disturbance] = 0.0
+        x[X.obs_engine_drift] = 0.0
+    if c[C.observer_driveline_bandwidth] <= 0.0:
+        x[X.obs_driveline_speed] = driveline_speed
+        x[X.obs_driveline_disturbance] = 0.0
+    je, j1 = c[C.engine_inertia], c[C.reflected_inertia]
+    engine_est = x[X.obs_engine_speed]
+    side_est = ((je + j1) * x[X.obs_driveline_speed] - je * engine_est) / j1
+    engine_error = x[X.obs_engine_disturbance]
+    clutch_error = x[X.obs_driveline_disturbance] - engine_error
+    return engine_est, side_est, engine_error, clutch_error, driveline_speed
+
+
+@kernel
+def slip_observer_on(c):
+    """The terminal phase runs its slip observer (else a PI on the blended slip)."""
+    return c[C.observer_terminal_bandwidth] > 0.0
+
+
+@kernel
+def slip_observer_start(x, slope, engine_error):
+    """Start the slip observer on the filtered disc slip, moving as it is measured to (the
+    plan: the reference's ``slope``, rad/s^2; the rest is the error), and the low-pass of the
+    engine's torque error (N*m) on its present value."""
+    x[X.terminal_engine_error] = engine_error
+    x[X.slip_estimate] = x[X.lock_slip]
+    x[X.planned_slip_rate] = slope
+    x[X.slip_rate_error] = x[X.lock_slip_rate] - slope
+    x[X.slip_observer_started] = 1.0
+
+
+@kernel
+def slip_observer_update(c, x, slip_before, measured_slip, dt):
+    """One update of the slip observer from the measured disc slip (rad/s; ``slip_before``
+    at the last sample): ds/dt = planned rate + e, e constant (everything the plan misses:
+    torque errors, the clutch side's acceleration, lags), error dynamics s^2 + 2 zeta w s +
+    w^2; a late sample in steps of at most OBSERVER_STEP against the slip interpolated since
+    the last one."""
+    w = c[C.observer_terminal_bandwidth]
+    gain = 2.0 * c[C.observer_damping] * w
+    steps = max(int(math.ceil(dt / OBSERVER_STEP - 1e-9)), 1)
+    h = dt / steps
+    for k in range(1, steps + 1):
+        rate = x[X.planned_slip_rate] + x[X.slip_rate_error]
+        predicted = x[X.slip_estimate] + h * rate
+        # a closing slip sticks at zero, it does not run through it: the prediction is held
+        # at zero (or where it is below it), and the error estimate is not learnt then (the
+        # plan's closing rate cannot be met by a stuck disc)
+        held = rate < 0.0 and predicted < min(x[X.slip_estimate], 0.0)
+        if held:
+            predicted = min(x[X.slip_estimate], 0.0)
+        error = slip_before + (k / steps) * (measured_slip - slip_before) - predicted
+        x[X.slip_estimate] = predicted + gain * h * error
+        if not held:
+            x[X.slip_rate_error] += w * w * h * error
+
+
+@kernel
+def observe_slip(c, x, dt, observed, slope, engine_speed, clutch_speed):
+    """The slip observer in the terminal phase (``observed``): started on its first sample
+    there (also mid-phase: a law switch, retuning), updated on the measured speeds (rad/s)
+    after; stopped outside it."""
+    if not observed:
+        x[X.slip_observer_started] = 0.0
+    elif x[X.slip_observer_started] < 0.5:
+        slip_observer_start(x, slope, x[X.obs_engine_disturbance])
+    elif dt > 0.0:
+        slip_observer_update(c, x, x[X.prev_engine_speed] - x[X.prev_clutch_speed],
+                             engine_speed - clutch_speed, dt)
+
+
+stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_controller.limits",
+                                 "clutch_msgs_config.vehicle"))
