@@ -87,7 +87,7 @@ class ControllerNode(Node):
                                                 itf.CONTROLLER_STATUS_TOPIC, published)
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
         self.state_sub = self.create_subscription(Float64MultiArray, itf.STATE_TOPIC,
-                                                  self._on_state, qos)
+                                                  self.on_state, qos)
         # use_sim_time: the ROS time is the plant's sample time taken from each state (the
         # plant publishes /clock k with the same time just before state k), not from rclpy's
         # /clock subscription: one DDS message fewer to take per period on the critical path
@@ -138,7 +138,8 @@ class ControllerNode(Node):
             self._index_label = label
         return self._index
 
-    def _on_state(self, msg: Float64MultiArray) -> None:
+    def on_state(self, msg: Float64MultiArray) -> None:
+        """A plant's labelled state sample, from DDS or from the one-process rig."""
         index = self._indices(msg)
         data = msg.data
         if index is None or len(data) <= max(index.values()):

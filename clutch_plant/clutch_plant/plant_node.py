@@ -154,7 +154,7 @@ class PlantNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
 
         self.command_sub = self.create_subscription(Float64MultiArray, itf.COMMAND_TOPIC,
-                                                    self._on_command, control_qos)
+                                                    self.on_command, control_qos)
         self.create_subscription(Float64, itf.ENGINE_TORQUE_CMD_TOPIC,
                                  lambda m: self._on_single(engine=m.data), control_qos)
         self.create_subscription(Float64, itf.CLUTCH_TORQUE_CMD_TOPIC,
@@ -237,7 +237,7 @@ class PlantNode(Node):
         if self.lockstep:
             self.create_timer(self.values["lockstep_timeout"] / 4, self._resend,
                               clock=self.steady)
-        self._publish()
+        self.publish_state()
 
     # ------------------------------------------------------------------ helpers
     def _make_model(self) -> Driveline | TwoPlate:
@@ -292,7 +292,8 @@ class PlantNode(Node):
             self.get_logger().info("fresh commands: leaving the safe state")
         return True
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
+    def on_command(self, msg: Float64MultiArray) -> None:
+        """A controller's labelled command, from DDS or from the one-process rig."""
         if not self.running:  # a controller's command before the start: it is there, and
             self.controller_seen = True  # its state reader has found this plant
             self._maybe_start()
@@ -386,7 +387,7 @@ class PlantNode(Node):
                             "clutch open")
         self.get_logger().info(f"reset: {response.message}")
         if self.running:
-            self._publish()
+            self.publish_state()
         return response
 
     # ------------------------------------------------------------------ stepping
@@ -396,7 +397,7 @@ class PlantNode(Node):
             self.applied_clutch = clutch
             self.driveline.step(engine, clutch)
             self.seq += 1
-            self._publish()
+            self.publish_state()
             stop = self.values["stop_time"]
             if stop > 0 and self.driveline.time >= stop - 1e-9:
                 if self.stopping is None:
@@ -454,7 +455,7 @@ class PlantNode(Node):
             return
         if self._now() - self.last_sent >= self.values["lockstep_timeout"]:
             self.counters["resent"] += 1
-            self._publish()
+            self.publish_state()
 
     def _measured(self) -> Sample | None:
         """The sample as the rig's sensors report it (None: this one is dropped); a re-sent
@@ -476,7 +477,8 @@ class PlantNode(Node):
         self._last_measured = (self.seq, s)
         return s
 
-    def _publish(self) -> None:
+    def publish_state(self) -> None:
+        """Publish the current sample (state, signals, clock) as the sensors measure it."""
         s = self._measured()
         if s is None:
             return

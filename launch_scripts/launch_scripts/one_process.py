@@ -45,12 +45,12 @@ class InProcessLink:
         self.queue: deque[tuple[Callable, object]] = deque()
         plant.destroy_subscription(plant.command_sub)
         controller.destroy_subscription(controller.state_sub)
-        plant.local_controller = self._poster(controller._on_state)
-        controller.local_plant = self._poster(plant._on_command)
+        plant.local_controller = self._poster(controller.on_state)
+        controller.local_plant = self._poster(plant.on_command)
         plant.controller_seen = True  # it is here: no greeting over DDS needed
         controller.handed_over = plant.recorded_to_end
         if plant.running and plant.lockstep:  # started before the link: state 0 again
-            plant._publish()
+            plant.publish_state()
 
     def _poster(self, deliver: Callable) -> Callable:
         def post(msg) -> None:

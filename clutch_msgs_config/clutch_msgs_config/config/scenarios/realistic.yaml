@@ -5,7 +5,7 @@ description: >-
   (Stribeck term and a slight negative slope) and with plate temperature, the lumped plate
   temperature, an engine torque lag and a lagged, rate-limited clutch actuator. The
   controller keeps its belief mu_k = 0.35 and its ideal-actuator model. Values and sources:
-  comments below and README "The model".
+  comments below and docs/model.md.
 duration: 4.0
 plant:
   clutch:
