@@ -58,10 +58,10 @@ def _env() -> dict[str, str]:
 
 def offline_rows(quick: bool) -> dict[str, float]:
     from bench_closed_loop import BATCH, DURATION, RUNS, best_of, previous_loop
-    from clutch_sim.closed_loop import simulate_batch
-    from clutch_sim.sweep import METRIC_SIGNALS, simulate_chunk
 
     from clutch_msgs_config.config import node_params
+    from clutch_sim.closed_loop import simulate_batch
+    from clutch_sim.sweep import METRIC_SIGNALS, simulate_chunk
 
     pv, cv = node_params("clutch_plant"), node_params("clutch_controller")
     simulate_batch([pv], [cv], DURATION)  # compile (or load) outside the timing

@@ -156,7 +156,6 @@ def recorder_ceiling(rates: list[float]) -> dict[str, float]:
 
 def rig_under_load(seconds: float = 10.0) -> None:
     from clutch_analysis.report import analyse
-
     from launch_scripts.rig import find_executable
 
     print(f"2. recorder at rig rate, real time, {seconds:.0f} s")

@@ -27,14 +27,14 @@ import tempfile
 import time
 
 import numpy as np
-from clutch_sim.closed_loop import TRACE_SIGNALS, _batched, simulate, simulate_batch
-from clutch_sim.sweep import METRIC_SIGNALS, run_chunks, simulate_chunk
 
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
 from clutch_msgs_config.config import node_params
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
+from clutch_sim.closed_loop import TRACE_SIGNALS, batched_values, simulate, simulate_batch
+from clutch_sim.sweep import METRIC_SIGNALS, run_chunks, simulate_chunk
 
 DURATION = 3.0
 RUNS = 1000
@@ -50,9 +50,9 @@ def previous_loop(plant_values, controller_values, duration, signals=TRACE_SIGNA
     plant = Driveline.from_values(plant_values)
     controller = DecouplingController(
         [VehicleParams.from_values(v) for v in controller_values],
-        _batched([Settings.from_values(v) for v in controller_values], Settings),
-        _batched([Gains.from_values(v, "engine_pid") for v in controller_values], Gains),
-        _batched([Gains.from_values(v, "slip_pid") for v in controller_values], Gains),
+        batched_values([Settings.from_values(v) for v in controller_values], Settings),
+        batched_values([Gains.from_values(v, "engine_pid") for v in controller_values], Gains),
+        batched_values([Gains.from_values(v, "slip_pid") for v in controller_values], Gains),
     )
     engine_cmd = np.zeros(n)
     clutch_cmd = np.zeros(n)

@@ -48,9 +48,9 @@ def _per_step(call, steps: int) -> float:
 
 def measure(compiled: bool) -> dict[str, float]:
     import numpy as np
-    from clutch_sim.closed_loop import simulate
 
     from clutch_controller.decoupling import control_batch
+    from clutch_sim.closed_loop import simulate
 
     out = {}
     for batch, steps in zip((1, 1000), STEPS[compiled], strict=True):

@@ -116,3 +116,20 @@ def test_recording_needs_no_plotting_or_distributed_computing():
     xml = (ROOT / "clutch_bag" / "package.xml").read_text()
     for key in ("matplotlib", "plotly", "dask", "tqdm"):
         assert key not in xml, f"clutch_bag/package.xml depends on {key}"
+
+
+def test_no_test_module_imports_another():
+    # shared helpers live in conftest.py or a helper module of tests/ (not named test_*.py)
+    tests = ROOT / "tests"
+    test_modules = {path.stem for path in tests.glob("test_*.py")}
+    for path in sorted(tests.glob("*.py")):
+        imported = set()
+        for module, names in _imports(path):
+            parts = module.split(".")
+            if parts[0] == "tests":  # from tests.test_x import ..., from tests import test_x
+                imported.update(parts[1:2] or names)
+            else:
+                imported.add(parts[0])
+        assert not imported & test_modules, \
+            f"tests/{path.name} imports {sorted(imported & test_modules)}: move what they " \
+            "share into conftest.py or a helper module"

@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 import yaml
 from bag_readers import every_reader
-from clutch_analysis.report import analyse
-from clutch_sim.closed_loop import simulate
 from conftest import Processes, fresh_domain
 
+from clutch_analysis.report import analyse
 from clutch_bag.bag import BagWriter, qos_dict, read_bag, typestore
 from clutch_bag.recorder import RECORDER_NODE
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import node_params
+from clutch_sim.closed_loop import simulate
 
 
 @pytest.fixture(scope="module")

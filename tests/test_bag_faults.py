@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 import yaml
 from bag_readers import data_field, every_reader
-from clutch_analysis.report import LabelledTable, analyse
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
+from clutch_analysis.report import LabelledTable, analyse
 from clutch_bag.bag import BagError, BagReader, BagWriter, qos_dict, read_bag, typestore
 from clutch_msgs_config import interface as itf
 

@@ -10,7 +10,6 @@ import sys
 
 import numpy as np
 import pytest
-from clutch_sim.closed_loop import TRACE_SIGNALS, simulate, simulate_batch
 
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
@@ -18,6 +17,7 @@ from clutch_msgs_config.config import load_scenario, node_params, scenario_names
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import Driveline
 from clutch_plant.faults import FaultInjector, FaultSettings, philox4x32
+from clutch_sim.closed_loop import TRACE_SIGNALS, simulate, simulate_batch
 
 
 def reference_run(plant_values, controller_values, duration, open_loop=None):
@@ -266,7 +266,7 @@ NOISY = {"faults.noise.engine_speed": 0.2, "faults.noise.clutch_speed": 0.2,
 
 @pytest.mark.ros
 def test_lockstep_run_with_sensor_noise_over_ros_equals_offline(procs, tmp_path):
-    from test_ros_rig import run_rig
+    from ros_helpers import run_rig
 
     _, report = run_rig(procs, tmp_path, *(f"--set=clutch_plant:{k}={v}"
                                             for k, v in NOISY.items()))

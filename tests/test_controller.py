@@ -1,9 +1,9 @@
 """Compiled decoupling controller: rules per rig, batch == single runs, compiled == interpreted.
 
-The offline physics is in test_sweep / test_faults; these tests feed the controller speeds
+The offline physics is in test_sweep / test_rig_faults; these tests feed the controller speeds
 directly (no plant) where a rule is checked, and run closed loops where the whole path is.
 The rules are the paper's law's (the ``paper`` preset); the disturbance-observer law, the
-default, has its own tests in test_robust.py and shares the compiled == interpreted check.
+default, has its own tests in test_observer_law.py and shares the compiled == interpreted check.
 """
 
 from __future__ import annotations
@@ -435,11 +435,11 @@ def test_compiled_equals_interpreted():
 def test_per_rig_steps_compose_into_one_compiled_run():
     """``control_rig`` and the plant's ``advance_rig`` called from one compiled loop (what a
     whole-run offline simulator does) give the trace of the Python closed loop."""
-    from clutch_sim.closed_loop import simulate_batch
     from numba import njit
 
     from clutch_controller.decoupling import U, control_rig
     from clutch_plant.driveline import Driveline, X, advance_rig
+    from clutch_sim.closed_loop import simulate_batch
 
     CLUTCH, ENGINE, WHEEL = X.clutch_speed, X.engine_speed, X.wheel_speed
 

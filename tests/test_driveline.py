@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from clutch_sim.closed_loop import simulate, simulate_batch
 
 from clutch_msgs_config.config import load_scenario, paper_files
 from clutch_msgs_config.vehicle import PlantParams, VehicleParams
 from clutch_plant.driveline import Driveline, advance_rig
+from clutch_sim.closed_loop import simulate, simulate_batch
 
 
 def locked_rig(capacity: float, engine_torque: float, **vehicle) -> Driveline:

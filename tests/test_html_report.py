@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from clutch_sim.closed_loop import simulate
 
 from clutch_analysis import html_report, report
 from clutch_bag.bag import BagWriter, qos_dict, typestore
 from clutch_msgs_config import interface as itf
 from clutch_sim import sweep
+from clutch_sim.closed_loop import simulate
 
 PLOTLY_JS = 4.5e6  # bytes of plotly.js every page inlines (4.8 MB in plotly 7.1)
 

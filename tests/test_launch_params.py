@@ -1,4 +1,5 @@
-"""rig.launch.py's parameters: the launch arguments win over every parameter file.
+"""rig.launch.py's parameters: the launch arguments win over every parameter file, and
+resolve (one process, Foxglove) or are refused in words through ``plan_from_launch_arguments``.
 
 CI has no `ros2 launch`; the launch file hands its arguments (the strings launch gives) to
 ``plan_from_launch_arguments`` and passes the file ``write_launch_parameters`` writes to both
@@ -9,7 +10,7 @@ own parser decides what is in force.
 from __future__ import annotations
 
 import pytest
-from test_ros_rig import get_param
+from ros_helpers import get_param
 
 from clutch_msgs_config.config import ConfigError
 from launch_scripts.rig import plan_from_launch_arguments, write_launch_parameters
@@ -73,3 +74,30 @@ def test_bad_launch_arguments_are_refused_before_anything_starts(tmp_path, argum
         _launch_file(tmp_path, **arguments)
     assert words in str(refused.value)
     assert not list(tmp_path.glob("clutch_rig_params_*")), "no parameter file is written"
+
+
+def test_launch_arguments_one_process_and_foxglove_resolve_through_plan_rig():
+    plan = plan_from_launch_arguments(scenario="", mode="lockstep", duration="1", record="true",
+                                      one_process="true", foxglove="true",
+                                      foxglove_port="9100")
+    assert plan.one_process and plan.foxglove and plan.foxglove_port == 9100
+    assert plan.plant["wait_for_recorder"] is True
+    default = plan_from_launch_arguments(scenario="", mode="realtime", duration="",
+                                         record="false")
+    assert not default.one_process and not default.foxglove and default.foxglove_port == 8765
+    assert default.plant["wait_for_recorder"] is False
+    # real time: both nodes ask for SCHED_FIFO, locked memory and a frozen collector
+    for values in (default.plant, default.controller):
+        assert values["process.sched_priority"] == 80 and values["process.lock_memory"]
+
+
+@pytest.mark.parametrize("arguments, words", [
+    ({"one_process": "yes"}, "one_process:=yes"),
+    ({"foxglove": "1"}, "foxglove:=1"),
+    ({"foxglove_port": "http"}, "foxglove_port:=http"),
+    ({"foxglove_port": "70000"}, "70000"),
+])
+def test_bad_launch_arguments_are_refused_in_words(arguments, words):
+    with pytest.raises(ConfigError, match=words):
+        plan_from_launch_arguments(scenario="", mode="lockstep", duration="", record="true",
+                                   **arguments)

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from references import slipping_first_mode
+
 from clutch_analysis.metrics import (
     JUDDER_FLOOR,
     PERCEPTION_ACCELERATION,
@@ -21,11 +23,10 @@ from clutch_analysis.metrics import (
     launch_metrics,
     vehicle_acceleration,
 )
-from clutch_sim.closed_loop import simulate
-
 from clutch_msgs_config.config import paper_files
 from clutch_msgs_config.vehicle import VehicleParams
 from clutch_plant.driveline import N_OUT, STATUS, Driveline, P, X, advance_rig
+from clutch_sim.closed_loop import simulate
 
 ENGINE, CLUTCH, DAMPER, GEARBOX, SHAFT, WHEEL = (
     X.engine_speed, X.clutch_speed, X.damper_twist, X.gearbox_speed, X.shaft_twist, X.wheel_speed)
@@ -423,23 +424,6 @@ def test_standard_launch_torque_step_at_lock_up_is_far_below_the_rigid_model(sta
 
 
 # --- judder on the plant itself
-
-
-def slipping_first_mode(vehicle: VehicleParams) -> float:
-    """Damped first mode (Hz) of disc, gearbox and vehicle on their springs, clutch slipping."""
-    i2 = vehicle.ratio ** 2
-    mass = np.diag([vehicle.clutch_inertia, vehicle.gearbox_inertia, vehicle.vehicle_inertia / i2])
-
-    def chain(a: float, b: float) -> np.ndarray:
-        return np.array([[a, -a, 0.0], [-a, a + b, -b], [0.0, -b, b]])
-
-    stiffness = chain(vehicle.damper_stiffness, vehicle.driveshaft_stiffness / i2)
-    damping = chain(vehicle.damper_damping, vehicle.driveshaft_damping / i2)
-    system = np.block([[np.zeros((3, 3)), np.eye(3)],
-                       [-np.linalg.solve(mass, stiffness), -np.linalg.solve(mass, damping)]])
-    frequencies = np.abs(np.linalg.eigvals(system).imag) / (2 * np.pi)
-    return float(np.min(frequencies[frequencies > 1e-3]))
-
 
 def test_open_loop_judder_is_the_slipping_drivelines_first_mode():
     # a lightly damped driveshaft (c2 = 5) judders while a fixed clutch torque slips

@@ -8,6 +8,11 @@ import json
 
 import numpy as np
 import pytest
+
+from clutch_msgs_config.config import load_scenario, node_params, paper_files, preset_file
+from clutch_msgs_config.params import PLANT, PROCESS
+from clutch_plant.faults import FaultInjector, FaultSettings
+from clutch_sim import simulate as clutch_sim
 from clutch_sim.closed_loop import (
     NODE_ONLY,
     repeated_launches,
@@ -15,11 +20,6 @@ from clutch_sim.closed_loop import (
     simulate_batch,
 )
 from clutch_sim.sweep import parse_axis, sweep
-
-from clutch_msgs_config.config import load_scenario, node_params, paper_files, preset_file
-from clutch_msgs_config.params import PLANT, PROCESS
-from clutch_plant.faults import FaultInjector, FaultSettings
-from clutch_sim import simulate as clutch_sim
 
 COMPARED = ("engine_speed", "clutch_speed", "wheel_speed", "engine_torque", "clutch_capacity",
             "plate_temperature", "friction_coefficient")

@@ -1,11 +1,12 @@
-"""Plant node over DDS: the realistic plant's state fields and topics, live actuator faults."""
+"""Plant node over DDS: the realistic plant's state fields and topics, live actuator faults,
+and lockstep flow control against the recorder."""
 
 from __future__ import annotations
 
 import math
 
 import pytest
-from test_ros_rig import StateListener, set_param
+from ros_helpers import StateListener, set_param
 
 from clutch_msgs_config import interface as itf
 
@@ -83,3 +84,66 @@ def test_live_actuator_faults_act_in_the_plant_kernel(procs, probe):
     assert produced_settles_at(1.5 * 3.0 + 2.0)
     refused = set_param(probe, "clutch_plant", "faults.engine_torque_error", 5.0)
     assert not refused.successful and refused.reason
+
+
+class RecorderStandIn:
+    """The test plays controller and recorder: answers every state, reports progress."""
+
+    def __init__(self, probe) -> None:
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+        self.probe = probe
+        self.states: list[float] = []
+        self.command = probe.node.create_publisher(Float64MultiArray, itf.COMMAND_TOPIC,
+                                                   itf.ros_qos(itf.CONTROL_QOS))
+        self.progress = probe.node.create_publisher(Float64MultiArray,
+                                                    itf.RECORDER_PROGRESS_TOPIC,
+                                                    itf.ros_qos(itf.PROGRESS_QOS))
+        self.msg = Float64MultiArray()
+        self.msg.layout.dim = [MultiArrayDimension(
+            label=",".join(itf.RECORDER_PROGRESS_LABELS), size=4, stride=4)]
+        probe.node.create_subscription(Float64MultiArray, itf.STATE_TOPIC, self._on,
+                                       itf.ros_qos(itf.CONTROL_QOS))
+
+    def _on(self, msg) -> None:
+        from std_msgs.msg import Float64MultiArray
+
+        seq = msg.data[0]
+        self.states.append(seq)
+        self.command.publish(Float64MultiArray(data=[seq, 0.0, 0.0]))
+
+    def greet(self) -> None:
+        """What a controller sends before its first state (seq -1: a safe command)."""
+        from std_msgs.msg import Float64MultiArray
+
+        if not self.states:
+            self.command.publish(Float64MultiArray(data=[-1.0, 0.0, 0.0]))
+
+    def report(self, seq: float) -> None:
+        # this "recorder" records the state topic only, and has matched it
+        mask = float(itf.topic_mask([itf.STATE_TOPIC]))
+        self.msg.data = [float(seq), mask, mask, -1.0]  # no signal topics recorded
+        self.progress.publish(self.msg)
+
+
+@pytest.mark.ros
+def test_lockstep_plant_waits_for_the_recorder_and_never_leads_it_by_more_than_allowed(
+        procs, probe):
+    stand_in = RecorderStandIn(probe)
+    procs.start("plant", "clutch_plant", "plant_node", "--ros-args", "-p",
+                "time_mode:=lockstep", "-p", "wait_for_subscribers:=1", "-p",
+                "wait_for_recorder:=true", "-p", "record_lead_max:=20")
+    assert probe.spin_until(lambda: stand_in.command.get_subscription_count() > 0, 20.0)
+    probe.node.create_timer(0.01, stand_in.greet)
+    probe.spin_for(1.0)
+    assert stand_in.states == [], "the plant must not start before the recorder reports"
+    stand_in.report(-1)
+    assert probe.spin_until(lambda: stand_in.states, 10.0), procs.log("plant")
+    probe.spin_for(1.0)  # answered at once, but the recorder has written nothing yet
+    assert max(stand_in.states) == 19  # state 19 leads "-1" by 20
+    assert stand_in.states == sorted(set(stand_in.states)), "no re-send while waiting"
+    stand_in.report(10)
+    assert probe.spin_until(lambda: max(stand_in.states) >= 30, 10.0)
+    probe.spin_for(0.5)
+    assert max(stand_in.states) == 30
+    assert stand_in.states == [float(k) for k in range(31)]

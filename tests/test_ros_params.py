@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 import yaml
-from test_ros_rig import get_param, set_param
+from ros_helpers import get_param, set_param
 
 from clutch_msgs_config.config import node_params
 
@@ -65,7 +65,7 @@ def test_an_unknown_name_is_refused_with_a_reason(procs, probe):
 
 
 def test_an_unknown_name_on_the_command_line_is_refused_at_start(procs):
-    # the same words as an unknown key in a parameter file (test_faults) or a set request
+    # the same words as an unknown key in a parameter file (test_rig_faults) or a set request
     result = subprocess.run(
         [*procs.command("clutch_controller", "controller_node"), "--ros-args",
          "-p", "no_such:=1.0"], env=procs.env, capture_output=True, text=True, timeout=60)

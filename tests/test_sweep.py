@@ -10,10 +10,10 @@ import sys
 
 import numpy as np
 import pytest
-from clutch_sim.closed_loop import simulate, simulate_batch
-from clutch_sim.sweep import SweepError, main, parse_axis, sweep
 
 from clutch_msgs_config.config import load_scenario, node_params
+from clutch_sim.closed_loop import simulate, simulate_batch
+from clutch_sim.sweep import SweepError, main, parse_axis, sweep
 
 
 def test_lock_up_time_grows_from_gear_1_to_5():

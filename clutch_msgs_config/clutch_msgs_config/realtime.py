@@ -91,7 +91,9 @@ def _lock_memory() -> str:
     return "locked (mlockall current + future)"
 
 
-def _request_cpu_latency(microseconds: int, device: str = CPU_DMA_LATENCY) -> str:
+def request_cpu_latency(microseconds: int, device: str = CPU_DMA_LATENCY) -> str:
+    """Ask the kernel (PM QoS, ``device``) to keep CPU wake-up latency under ``microseconds``
+    while this process runs; what is in force, in words."""
     try:
         request = open(device, "wb", buffering=0)  # noqa: SIM115 (held open on purpose)
         request.write(microseconds.to_bytes(4, "little", signed=True))
@@ -115,7 +117,7 @@ def apply_process_settings(values: Mapping[str, Any],
     status["memory"] = (_lock_memory() if values.get("process.lock_memory", False)
                         else "not locked")
     latency = int(values.get("process.cpu_dma_latency", -1))
-    status["cpu_latency"] = (_request_cpu_latency(latency) if latency >= 0
+    status["cpu_latency"] = (request_cpu_latency(latency) if latency >= 0
                              else "as the system sets it")
     mode = values.get("process.gc", "default")
     if mode in ("freeze", "disable"):

@@ -28,9 +28,9 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
-from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 from numba import njit, parallel_chunksize, prange
 
+from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import (
     CONTROLLER_SOURCES,
     N_CONTROL_OUT,
@@ -105,7 +105,7 @@ def node_only_notes(plant_values: Mapping[str, Any]) -> list[str]:
             if name in plant_values and plant_values[name] != specs[name].default]
 
 
-def _batched(objects: Sequence[Any], cls: type) -> Any:
+def batched_values(objects: Sequence[Any], cls: type) -> Any:
     """One dataclass whose fields are (N,) arrays where the batch differs, else scalars."""
     kwargs = {}
     for f in fields(cls):
@@ -284,9 +284,9 @@ def simulate_batch(
             raise ValueError("closed loop needs one controller parameter set per plant")
         controller = DecouplingController(
             [VehicleParams.from_values(v) for v in controller_values],
-            _batched([Settings.from_values(v) for v in controller_values], Settings),
-            _batched([Gains.from_values(v, "engine_pid") for v in controller_values], Gains),
-            _batched([Gains.from_values(v, "slip_pid") for v in controller_values], Gains),
+            batched_values([Settings.from_values(v) for v in controller_values], Settings),
+            batched_values([Gains.from_values(v, "engine_pid") for v in controller_values], Gains),
+            batched_values([Gains.from_values(v, "slip_pid") for v in controller_values], Gains),
         )
         control_params, control_state, commands = (controller.params, controller.state,
                                                    controller.commands)

@@ -11,10 +11,9 @@ import argparse
 import json
 from pathlib import Path
 
+from clutch_analysis import progress
 from clutch_analysis.report_plots import plot
 from clutch_analysis.run_report import RunReport
-
-from clutch_analysis import progress
 from clutch_msgs_config.config import paper_files
 from clutch_sim.closed_loop import simulate
 from clutch_sim.sweep import parse_axis, sweep, write_outputs

@@ -36,9 +36,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 
 from clutch_analysis import progress
+from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import clutch_side_model
 from clutch_msgs_config.config import (
     ConfigError,

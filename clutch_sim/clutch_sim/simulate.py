@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 from clutch_analysis.metrics import format_metrics
-
 from clutch_msgs_config.config import ConfigError, default_param_files, parse_sets, scenario_names
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_sim.closed_loop import node_only_notes, repeated_launches, simulate

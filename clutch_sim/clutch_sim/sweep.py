@@ -32,9 +32,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from clutch_analysis.metrics import launch_metrics
 
 from clutch_analysis import progress
+from clutch_analysis.metrics import launch_metrics
 from clutch_msgs_config.config import ConfigError, Scenario, default_param_files, load_scenario
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE

@@ -3,7 +3,7 @@
 # the exponential slip reference. Load it on top of controller.yaml:
 #   clutch-sim --params-file <this file>          (clutch-rig, clutch-robustness likewise)
 # With it the standard launch is the paper's headline: t_lock 1.525 s, engine min 99.95 rad/s
-# (tests/test_robust.py checks both).
+# (tests/test_observer_law.py checks both).
 clutch_controller:
   ros__parameters:
     law: decoupling

@@ -9,16 +9,16 @@ import time
 from pathlib import Path
 
 import pytest
-from clutch_analysis.metrics import launch_metrics
-from clutch_analysis.report import analyse
-from clutch_sim.closed_loop import simulate_batch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_ros_rig import StateListener, get_param, set_param
+from ros_helpers import StateListener, get_param, set_param
 
+from clutch_analysis.metrics import launch_metrics
+from clutch_analysis.report import analyse
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import node_params, paper_files
 from clutch_msgs_config.params import SCHEMAS, check_consistency, check_value
+from clutch_sim.closed_loop import simulate_batch
 
 # the levels the README states: a rig's sensors and actuators on a good day, as plant-node
 # parameters (sensor faults in the injector, actuator faults in the plant kernel)
@@ -56,7 +56,7 @@ def test_past_its_level_an_offset_stops_the_papers_engagement_but_stays_safe(fau
     # with the paper's controller: an engine stronger (or a clutch weaker) than commanded
     # leaves a standing slip that the paper's integral gains (0.012, 0.0085) take far longer
     # than the run to remove; a weaker engine makes the no-kill guard hold the clutch back.
-    # Either way: no stall. (The default controller locks in these cases: test_robust.py.)
+    # Either way: no stall. (The default controller locks in these cases: test_observer_law.py.)
     m = run_offline(faults, duration=4.0, files=paper_files())
     assert not m.locked and not m.stalled
 
@@ -64,7 +64,7 @@ def test_past_its_level_an_offset_stops_the_papers_engagement_but_stays_safe(fau
 def test_stall_guard_saves_an_engine_weaker_than_the_model():
     # the paper's controller believes 150 N m, the plant's engine gives 40: without the
     # guard it dies (the default controller's engine observer sees the missing torque
-    # before the guard has to act: test_robust.py)
+    # before the guard has to act: test_observer_law.py)
     weak = {"vehicle.engine_torque_max": 40.0}
     without = run_offline(plant=weak, controller={"stall_guard_horizon": 0.0},
                           files=paper_files())

@@ -1,15 +1,18 @@
-"""Open-loop commands from a third process (as `ros2 topic pub`), the reset service and the
-number of log lines a start produces: the plant (and controller) as real processes."""
+"""The plant node's open-loop commands from a third process (as `ros2 topic pub`), hostile
+commands, the reset service and the number of log lines a start produces: the plant (and
+controller) as real processes."""
 
 from __future__ import annotations
 
+import math
 import re
 import time
 
 import pytest
-from test_ros_rig import StateListener
+from ros_helpers import StateListener
 
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.vehicle import VehicleParams
 
 pytestmark = pytest.mark.ros
 
@@ -72,6 +75,67 @@ def test_an_engine_command_keeps_the_last_clutch_command(procs, probe):
     rows = listener.rows[-300:]  # the last 0.3 s: every engine command since came alone
     assert _share(rows, lambda r: r["clutch_capacity"] == 40.0 and r["engine_torque"] == 55.0
                   and r["commands_stale"] < 0.5) > 0.9, rows[-1]
+
+
+def test_hostile_commands_never_reach_the_integrator(procs, probe):
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    proc = procs.start("plant", "clutch_plant", "plant_node")
+    listener = StateListener(probe)
+    command = probe.node.create_publisher(Float64MultiArray, itf.COMMAND_TOPIC, 10)
+    engine = probe.node.create_publisher(Float64, itf.ENGINE_TORQUE_CMD_TOPIC, 10)
+    clutch = probe.node.create_publisher(Float64, itf.CLUTCH_TORQUE_CMD_TOPIC, 10)
+    assert probe.spin_until(lambda: len(listener.rows) > 50, 15.0), procs.log("plant")
+    hostile = [math.nan, math.inf, -math.inf, 1e12, -1e12, -50.0, 1e300]
+    start = len(listener.rows)
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() - t0 < 2.0:  # ~2 kHz of garbage, faster than the control rate
+        bad = hostile[k % len(hostile)]
+        command.publish(Float64MultiArray(data=[float(k), bad, hostile[(k + 3) % 7]]))
+        engine.publish(Float64(data=bad))
+        clutch.publish(Float64(data=hostile[(k + 1) % 7]))
+        k += 1
+        probe.executor.spin_once(timeout_sec=0.0005)
+    elapsed = time.monotonic() - t0
+    probe.spin_for(1.2)  # a diagnostics period
+    rows = listener.rows[start:]
+    assert proc.poll() is None
+    v = VehicleParams()
+    for row in rows:
+        # slip_rate_at_lock is NaN until the clutch has stuck (interface contract)
+        assert all(math.isfinite(x) for name, x in row.items()
+                   if name != "slip_rate_at_lock")
+        assert v.engine_torque_min <= row["engine_torque"] <= v.engine_torque_max
+        assert 0.0 <= row["clutch_capacity"] <= v.clutch_torque_max
+    # it kept publishing at its rate (the VM may stall now and then: 80 % is the bar)
+    assert len(rows) >= 0.8 * 1000 * elapsed
+    values = {kv.key: kv.value for d in listener.diagnostics for s in d.status
+              if s.name.startswith("clutch_plant") for kv in s.values}
+    assert int(values["rejected"]) > 100 and int(values["clamped"]) > 100
+    # (a stall of this process past command_timeout adds a "commands stale" line: one per
+    # episode, another matter)
+    warnings = [line for line in procs.log("plant").splitlines()
+                if "WARN" in line and "commands stale" not in line]
+    assert len(warnings) <= 12, "warnings must be throttled, not one per command"
+
+
+def test_open_loop_clutch_torque_too_large_stalls_over_ros(procs, probe):
+    from std_msgs.msg import Float64
+
+    procs.start("plant", "clutch_plant", "plant_node")
+    listener = StateListener(probe)
+    engine = probe.node.create_publisher(Float64, itf.ENGINE_TORQUE_CMD_TOPIC, 10)
+    clutch = probe.node.create_publisher(Float64, itf.CLUTCH_TORQUE_CMD_TOPIC, 10)
+    assert probe.spin_until(lambda: len(listener.rows) > 20, 15.0), procs.log("plant")
+
+    def stalled() -> bool:
+        engine.publish(Float64(data=60.0))
+        clutch.publish(Float64(data=150.0))
+        return bool(listener.rows) and listener.rows[-1]["engine_stalled"] > 0.5
+
+    assert probe.spin_until(stalled, 10.0), "the plant should report the stall"
+    assert listener.rows[-1]["engine_speed"] < VehicleParams().engine_stall_speed
 
 
 def _plant_counter(listener: StateListener, key: str) -> int | None:
