@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,19 +112,25 @@ def _same_value(a: Any, b: Any) -> bool:
 
 
 def parameter_changes(messages: Iterable[BagMessage],
-                      at_start: Mapping[str, Mapping[str, Any]] | None = None
-                      ) -> list[dict[str, Any]]:
+                      at_start: Mapping[str, Mapping[str, Any]] | None = None,
+                      left_out: Counter[str] | None = None) -> list[dict[str, Any]]:
     """Parameter changes recorded on /parameter_events: time, node, name, value.
 
     A changed parameter is a change. A declared one (``new_parameters``: a node starting,
     or starting again) is a change only when its value differs from the value known for it
     (``at_start``, the recorder's reading of each node, then the events before it): the
-    declarations of a node that started after the recorder are not changes of the run."""
+    declarations of a node that started after the recorder are not changes of the run.
+    An event whose bytes do not decode is left out (counted in ``left_out``)."""
     known = {node.strip("/"): dict(values) for node, values in (at_start or {}).items()}
     changes = []
     for message in messages:
-        event = typestore().deserialize_cdr(message.data, message.msgtype)
-        node = known.setdefault(event.node.strip("/"), {})
+        try:
+            event = typestore().deserialize_cdr(message.data, message.msgtype)
+            node = known.setdefault(str(event.node).strip("/"), {})
+        except Exception:  # any decoder failure: bytes of no event
+            if left_out is not None:
+                left_out[f"does not decode as {message.msgtype}"] += 1
+            continue
         for declared, params in ((True, event.new_parameters),
                                  (False, event.changed_parameters)):
             for param in params:
@@ -154,12 +161,15 @@ class RunReport:
     warnings: list[str] = field(default_factory=list)
     recorder: dict[str, Any] = field(default_factory=dict)         # the recorder's counts
     safe_reactions: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    # messages of the rig's topics no rig node publishes: topic -> reason -> count
+    left_out: dict[str, dict[str, int]] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {"bag": str(self.bag), "truncated": self.truncated, "problems": self.problems,
                 "warnings": self.warnings, "message_counts": self.counts,
                 "lost_samples": {k: v.as_dict() for k, v in self.lost.items()},
                 "recorder": self.recorder, "safe_reactions": self.safe_reactions,
+                "left_out": self.left_out,
                 "metrics": self.metrics.as_dict(),
                 "gains": self.gains, "parameter_changes": self.changes}
 
@@ -191,7 +201,8 @@ def analyse(path: str | Path) -> RunReport:
     reader = BagReader(path, topics=REPORT_TOPICS)
     expected = reader.expected_counts()
     tables = {topic: LabelledTable(topic, keep=KEEP.get(topic),
-                                   capacity=expected.get(topic, 0))
+                                   capacity=expected.get(topic, 0),
+                                   seq_min=0.0 if topic == itf.STATE_TOPIC else -1.0)
               for topic in (itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC)}
     events: list[BagMessage] = []
     total = sum(expected.get(topic, 0) for topic in REPORT_TOPICS)
@@ -210,9 +221,22 @@ def analyse(path: str | Path) -> RunReport:
                 table.add(message)
             else:
                 events.append(message)
+        for table in tables.values():
+            table.flush()
+    except BagError:
+        raise
+    except Exception as exc:  # a rig topic's messages that do not decode as their type
+        raise _undecodable(reader, exc) from None
+    for table in tables.values():  # a topic none of whose messages decodes
+        try:
+            table.check_decoded()
+        except ReportError as exc:
+            raise ReportError(f"{reader.path}: {exc}") from None
+    events_left_out: Counter[str] = Counter()
+    try:
         trace, lost = trace_from_tables(tables[itf.STATE_TOPIC], tables[itf.COMMAND_TOPIC],
                                         tables[itf.CONTROLLER_STATUS_TOPIC])
-        changes = parameter_changes(events, parameters_of(reader.metadata))
+        changes = parameter_changes(events, parameters_of(reader.metadata), events_left_out)
         reactions = safe_reactions(tables[itf.STATE_TOPIC].result()[0], trace,
                                    tables[itf.COMMAND_TOPIC])
     except ReportError:
@@ -222,9 +246,8 @@ def analyse(path: str | Path) -> RunReport:
                           f"{', '.join(sorted(reader.topics)) or 'none'})") from None
     except BagError:
         raise
-    except Exception as exc:  # a rig topic's messages that do not decode as their type
-        raise ReportError(f"{reader.path}: cannot decode the rig's messages "
-                          f"({type(exc).__name__}: {exc})") from None
+    except Exception as exc:
+        raise _undecodable(reader, exc) from None
     params = parameters_of(reader.metadata)
     plant = next((v for k, v in params.items() if k.endswith(itf.PLANT_NODE)), {})
     warnings = _clock_warnings(reader, trace) + safe_reaction_lines(
@@ -245,17 +268,25 @@ def analyse(path: str | Path) -> RunReport:
     problems = list(reader.problems)
     problems += [f"{topic} carries {kind}, not {REPORT_TYPES[topic]}: left out"
                  for topic, kind in sorted(foreign.items())]
-    skipped = sum(t.skipped for t in tables.values())
-    if skipped:
-        problems.append(f"{skipped} labelled messages with another layout than the first "
-                        "were left out")
+    left_out = {topic: dict(table.left_out) for topic, table in tables.items()
+                if table.left_out}
+    if events_left_out:
+        left_out[itf.PARAMETER_EVENTS_TOPIC] = dict(events_left_out)
+    problems += [f"{topic}: {n:,} message{'s' if n != 1 else ''} left out: {reason}"
+                 for topic, reasons in left_out.items() for reason, n in reasons.items()]
     recorder = {k: _number(v) for k, v in reader.metadata.get(RECORDER_METADATA, {}).items()}
     return RunReport(bag=Path(path), truncated=reader.truncated, problems=problems,
                      counts=dict(reader.counts), metrics=metrics, gains=gains,
                      changes=[c for c in changes
                               if c["node"].endswith(itf.CONTROLLER_NODE)], trace=trace,
                      lost=lost, warnings=warnings, recorder=recorder,
-                     safe_reactions=reactions)
+                     safe_reactions=reactions, left_out=left_out)
+
+
+def _undecodable(reader: BagReader, exc: Exception) -> ReportError:
+    """The error of a bag whose rig messages do not decode as their type."""
+    return ReportError(f"{reader.path}: cannot decode the rig's messages "
+                       f"({type(exc).__name__}: {exc})")
 
 
 def no_kill_note(trace: dict[str, np.ndarray], metrics: LaunchMetrics) -> str | None:

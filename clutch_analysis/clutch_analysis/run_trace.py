@@ -2,15 +2,23 @@
 samples lost in transit.
 
 Labelled Float64MultiArray messages are decoded in batches straight from their CDR bytes into
-column arrays (``LabelledTable``): the first message is decoded by rosbags, which gives the
-labels and the bytes before the doubles; every later message whose bytes before the doubles
-equal those is read as doubles in place, any other goes through rosbags. The run is never
+column arrays (``LabelledTable``): the layout most messages of the first batch share (their
+bytes before the doubles) is decoded once by rosbags, which gives the labels; every message
+with those bytes is read as doubles in place, any other goes through rosbags. The run is never
 held as messages. ``trace_from_tables`` joins the controller's answers to the plant's states
 by ``seq`` and counts the gaps of ``seq`` (``SampleGaps``).
+
+Every topic of the rig may have other publishers (the recorder records them all), so a table
+leaves out, and counts by reason (``LabelledTable.left_out``), the messages no rig node
+publishes: another layout than the run's, bytes that do not decode, a ``seq`` that is no whole
+number from its first value (0 for states, -1 for answers: a safe command) to 2^53 or more
+periods than the plant's time holds at its highest rate, a ``time`` that is not finite or
+outside 0..1e9 s. What they would say of the run is not believed.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -19,11 +27,45 @@ import numpy as np
 
 from clutch_bag.bag import BagMessage, typestore
 from clutch_msgs_config import interface as itf
-from clutch_msgs_config.serialized import MultiArrayCodec
+from clutch_msgs_config.params import PLANT, specs_by_name
+from clutch_msgs_config.serialized import MultiArrayCodec, multiarray_data_offset
+
+MAX_TIME = 1e9             # s: a plant time beyond is no run's (the controller refuses it too)
+MAX_SEQ = 2.0 ** 53        # the largest seq a double holds exactly
+# a plant publishes one state per period: its seq cannot exceed its time over the shortest
+# period the contract allows (its highest control_rate), plus the first sample
+MAX_RATE = float(specs_by_name(PLANT)["control_rate"].max)   # Hz
+UNDECODABLE = f"does not decode as {itf.FLOAT64_MULTI_ARRAY}"
+OTHER_LAYOUT = "another layout (labels, length) than the run's"
 
 
 class ReportError(Exception):
     """A bag that holds no run of the rig."""
+
+
+def impossible_rows(rows: np.ndarray, labels: tuple[str, ...], seq_min: float
+                    ) -> list[tuple[str, np.ndarray]]:
+    """(reason, which rows) for the rows of a labelled table (columns in ``labels`` order)
+    whose ``seq`` or ``time`` no rig node publishes; each row counts under its first reason.
+    ``seq_min`` is the lowest seq the topic's publisher sends."""
+    out = []
+    bad = np.zeros(len(rows), bool)
+    with np.errstate(invalid="ignore", over="ignore"):
+        if "seq" in labels:
+            seq = rows[:, labels.index("seq")]
+            wrong = ~((seq >= seq_min) & (seq <= MAX_SEQ) & (seq == np.floor(seq)))
+            out.append((f"impossible seq (not a whole number from {seq_min:g} to 2^53)", wrong))
+            bad |= wrong
+        if "time" in labels:
+            sample_time = rows[:, labels.index("time")]
+            wrong = ~((sample_time >= 0.0) & (sample_time <= MAX_TIME)) & ~bad
+            out.append((f"impossible time (not finite, or outside 0..{MAX_TIME:g} s)", wrong))
+            bad |= wrong
+            if "seq" in labels:
+                wrong = (rows[:, labels.index("seq")] > 1.0 + sample_time * MAX_RATE) & ~bad
+                out.append((f"impossible seq (more periods than its time holds at "
+                            f"{MAX_RATE:g} Hz)", wrong))
+    return [(reason, wrong) for reason, wrong in out if wrong.any()]
 
 
 class LabelledTable:
@@ -31,18 +73,22 @@ class LabelledTable:
 
     ``keep`` limits the labels stored (all by default); ``capacity`` (rows, e.g. the bag's
     message count for the topic) sizes the column store once, so a long run is held once,
-    in whole-run arrays, never in pieces that would have to be joined."""
+    in whole-run arrays, never in pieces that would have to be joined. ``seq_min`` is the
+    lowest seq the topic's own publisher sends (rows below are left out)."""
 
     BATCH = 8192
 
     def __init__(self, topic: str, *, keep: Iterable[str] | None = None,
-                 capacity: int = 0) -> None:
+                 capacity: int = 0, seq_min: float = -1.0) -> None:
         self.topic = topic
         self.keep = tuple(keep) if keep is not None else None
+        self.seq_min = seq_min
         self.labels: tuple[str, ...] = ()       # every label of the messages
         self.stored: tuple[str, ...] = ()       # the labels kept, in column order
         self.pending: list[BagMessage] = []
-        self.skipped = 0                        # messages whose layout differs from the first
+        self.left_out: Counter[str] = Counter()  # messages left out, by reason
+        self.decoded = 0                        # messages that decoded (kept or not)
+        self.decode_error = ""                  # the first decoding error's text
         self.size = 0
         self._capacity = capacity
         self._columns = np.zeros((0, 0), order="F")
@@ -50,23 +96,68 @@ class LabelledTable:
         self._pick: list[int] = []
         self._codec: MultiArrayCodec | None = None   # reads the messages in place
 
+    @property
+    def skipped(self) -> int:
+        """Messages left out (any reason)."""
+        return sum(self.left_out.values())
+
     def add(self, message: BagMessage) -> None:
         self.pending.append(message)
         if len(self.pending) >= self.BATCH:
             self.flush()
 
-    def _learn(self, message: BagMessage) -> None:
+    def _decode(self, message: BagMessage) -> tuple[Any, tuple[str, ...]] | None:
+        """(the message decoded by rosbags, its labels); None (counted) when its bytes do not
+        decode."""
+        try:
+            msg = typestore().deserialize_cdr(message.data, message.msgtype)
+            labels = itf.labels_of(msg.layout.dim[0].label) if msg.layout.dim else ()
+        except Exception as exc:  # any decoder failure: bytes of no message
+            self.left_out[UNDECODABLE] += 1
+            self.decode_error = self.decode_error or f"{type(exc).__name__}: {exc}"
+            return None
+        self.decoded += 1
+        return msg, labels
+
+    def _learn(self, message: BagMessage) -> bool:
         """Labels and the CDR layout (bytes before the doubles) from one rosbags decode."""
-        msg = typestore().deserialize_cdr(message.data, message.msgtype)
-        labels = itf.labels_of(msg.layout.dim[0].label) if msg.layout.dim else ()
+        try:
+            msg = typestore().deserialize_cdr(message.data, message.msgtype)
+            labels = itf.labels_of(msg.layout.dim[0].label) if msg.layout.dim else ()
+        except Exception:  # bytes of no message: not the run's layout
+            return False
         if not labels or len(msg.data) != len(labels):
-            return
+            return False
         self.labels = labels
         self.stored = tuple(x for x in labels if self.keep is None or x in self.keep)
         self._pick = [labels.index(x) for x in self.stored]
         self._codec = MultiArrayCodec.of_sample(message.data, len(labels))
+        return True
+
+    def _learn_layout(self, messages: list[BagMessage]) -> None:
+        """The run's layout: the one most of ``messages`` share (the bytes before their
+        doubles), so that a stray publisher's message first does not define it; messages
+        whose layout cannot be read in place are tried one by one after those."""
+        groups: dict[bytes | None, list[BagMessage]] = {}
+        for message in messages:
+            at = multiarray_data_offset(message.data)
+            key = bytes(message.data[:at]) if at is not None else None
+            groups.setdefault(key, []).append(message)
+        ordered = sorted(((key, group) for key, group in groups.items() if key is not None),
+                         key=lambda item: -len(item[1]))   # stable: first seen first on ties
+        candidates = [group[0] for _, group in ordered] + groups.get(None, [])
+        for message in candidates:
+            if self._learn(message):
+                return
 
     def _append(self, rows: np.ndarray, times: np.ndarray) -> None:
+        """Store ``rows`` (every label, in ``labels`` order) but those left out."""
+        good = np.ones(len(rows), bool)
+        for reason, wrong in impossible_rows(rows, self.labels, self.seq_min):
+            self.left_out[reason] += int(wrong.sum())
+            good &= ~wrong
+        if not good.all():
+            rows, times = rows[good], times[good]
         need = self.size + len(rows)
         if need > self._columns.shape[0]:
             capacity = max(need, self._capacity, 2 * self._columns.shape[0], self.BATCH)
@@ -86,31 +177,56 @@ class LabelledTable:
         if not messages:
             return
         if not self.labels:
-            self._learn(messages[0])
-            if not self.labels:
-                self.skipped += len(messages)
-                return
+            self._learn_layout(messages)
         slow = messages
         if self._codec is not None:
             same = [m for m in messages if len(m.data) == self._codec.length]
             slow = [m for m in messages if len(m.data) != self._codec.length]
             if same:
                 fast, ok = self._codec.rows([m.data for m in same])
+                self.decoded += int(ok.sum())
                 times = np.fromiter((m.log_time_ns for m in same), np.int64, len(same))
                 self._append(fast, times[ok])
                 if not ok.all():
                     slow += [m for m, good in zip(same, ok, strict=True) if not good]
         rows, times = [], []
         for message in slow:
-            msg = typestore().deserialize_cdr(message.data, message.msgtype)
-            labels = itf.labels_of(msg.layout.dim[0].label) if msg.layout.dim else ()
-            if labels != self.labels or len(msg.data) != len(labels):
-                self.skipped += 1
+            decoded = self._decode(message)
+            if decoded is None:
+                continue
+            msg, labels = decoded
+            if not self.labels or labels != self.labels or len(msg.data) != len(labels):
+                self.left_out[OTHER_LAYOUT] += 1
                 continue
             rows.append(np.asarray(msg.data, float))
             times.append(message.log_time_ns)
         if rows:
             self._append(np.vstack(rows), np.asarray(times, np.int64))
+
+    def check_decoded(self) -> None:
+        """ReportError when the topic has messages and none of them decodes (the bag's type
+        for the topic is wrong, or its data is not what it says): nothing to leave out from."""
+        self.flush()
+        if self.left_out[UNDECODABLE] and not self.decoded:
+            raise ReportError(f"cannot decode the rig's messages ({self.topic}: "
+                              f"{self.left_out[UNDECODABLE]:,} messages, none decodes as "
+                              f"{itf.FLOAT64_MULTI_ARRAY}; {self.decode_error})")
+
+    def drop_seq_above(self, highest: float, reason: str) -> None:
+        """Leave out the rows stored whose seq is above ``highest`` (counted under
+        ``reason``)."""
+        self.flush()
+        if "seq" not in self.stored or not self.size:
+            return
+        seq = self._columns[:self.size, self.stored.index("seq")]
+        keep = ~(seq > highest)
+        if keep.all():
+            return
+        self.left_out[reason] += int((~keep).sum())
+        n = int(keep.sum())
+        self._columns[:n] = self._columns[:self.size][keep]
+        self._times[:n] = self._times[:self.size][keep]
+        self.size = n
 
     def result(self, key: str | None = "seq") -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(log times, {label: column}) ordered by ``key`` with repeats of a key dropped (a
@@ -175,6 +291,12 @@ def trace_from_tables(state: LabelledTable, command: LabelledTable,
     seq = trace.get("seq")
     if seq is not None:
         lost["state"] = seq_gaps(seq, trace.get("time"))
+    if "time" in trace:  # an answer names a state: no seq beyond the plant's periods
+        highest = 1.0 + float(np.max(trace["time"])) * MAX_RATE
+        for table in (status, command):
+            table.drop_seq_above(highest, f"impossible seq (answers no state: more periods "
+                                          f"than the plant's last time holds at "
+                                          f"{MAX_RATE:g} Hz)")
     for table, names, rename in (
             (status, ("slip_speed_ref", "engine_speed_ref", "locked", "no_kill_limit"), {}),
             (command, ("engine_torque", "clutch_torque"),

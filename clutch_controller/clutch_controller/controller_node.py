@@ -15,7 +15,13 @@ Every gain, limit and reference is a parameter; changes through the parameter se
   open and the engine torque to what holds its reference speed without load; the loops are
   not stepped meanwhile (no wind-up) and the engagement restarts from the measured slip when
   feedback returns (also when the plant restarts, or reports its own safe state);
-- a sample with non-finite speeds is refused (counted) and the last command is repeated.
+- a sample with non-finite speeds is refused (counted) and the last command is repeated;
+- a sample more than ``MAX_SAMPLE_GAP`` (1 s) of plant time after the last one starts a new
+  engagement from the measured slip whatever ``feedback_timeout`` is (the work per sample
+  stays bounded), as a sample back in time does (a plant restart).
+Each kind of log line is written at most once per ``LOG_EVERY`` (2 s); the lines left out
+are counted on /diagnostics (``log_lines_suppressed``) and the next line of the kind says how
+many there were.
 With ``open_loop.enabled`` the node answers every sample with fixed torques instead (the
 paper's open-loop Karnopp runs), keeping the lockstep handshake.
 """
@@ -32,7 +38,12 @@ from rclpy.node import Node
 from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray
 
-from clutch_controller.decoupling import MAX_SPEED, DecouplingController, Settings
+from clutch_controller.decoupling import (
+    MAX_SAMPLE_GAP,
+    MAX_SPEED,
+    DecouplingController,
+    Settings,
+)
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.realtime import collect_if_disabled
@@ -40,7 +51,7 @@ from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_dia
 from clutch_msgs_config.serialized import PackedMultiArray
 from clutch_msgs_config.vehicle import VehicleParams
 
-LOG_EVERY = 2.0
+LOG_EVERY = 2.0  # s between two log lines of one kind (the lines between are counted)
 SAFE_COMMAND_PERIOD = 0.01  # s between safe commands while feedback is stale
 MAX_SAMPLE_TIME = 1e9       # s: a sample time beyond is a glitch (ROS time ends in 2262)
 
@@ -59,13 +70,14 @@ class ControllerNode(Node):
             Gains.from_values(values, "slip_pid"))
         self.counters = {"samples": 0, "refused_samples": 0, "resent": 0, "stale_events": 0,
                          "restarts": 0, "frozen_events": 0, "engine_below_min": 0,
-                         "non_finite_commands": 0}
+                         "non_finite_commands": 0, "log_lines_suppressed": 0}
         self._below_seq: float | None = None
         self._below_reason = 0  # last NO_KILL_REASONS code seen (0: never below)
         self._last_speeds: tuple[float, float, float] | None = None
         self._speeds_changed = 0.0  # sample time (s) the speeds last changed
         self._frozen_reported = False
-        self._last_log: dict[str, float] = {}
+        self._last_log: dict[str, float] = {}   # kind -> monotonic time of its last line
+        self._unlogged: dict[str, int] = {}     # kind -> lines left out since its last line
         self._index: dict[str, int] | None = None
         self._index_label = ""
         self.last_seq: float | None = None
@@ -108,11 +120,25 @@ class ControllerNode(Node):
             f"controller up: J_1 = {self.vehicle.reflected_inertia:.3f} kg m^2 (gear "
             f"{self.vehicle.gear}), slip gamma = {values['slip_reference.gamma']} 1/s")
 
-    def _warn(self, kind: str, text: str) -> None:
+    def _log(self, kind: str, text: str, *, warn: bool = True) -> None:
+        """``text`` as a WARNING (INFO: not ``warn``) line, at most one per ``LOG_EVERY`` of
+        each ``kind``: a flood of bad input cannot flood the log. The lines left out are
+        counted (``log_lines_suppressed``); the next line of the kind says how many."""
         now = wall.monotonic()
-        if now - self._last_log.get(kind, -math.inf) >= LOG_EVERY:
-            self._last_log[kind] = now
-            self.get_logger().warning(f"{text} ({self.counters.get(kind, 0)} so far)")
+        if now - self._last_log.get(kind, -math.inf) < LOG_EVERY:
+            self._unlogged[kind] = self._unlogged.get(kind, 0) + 1
+            self.counters["log_lines_suppressed"] += 1
+            return
+        self._last_log[kind] = now
+        unlogged = self._unlogged.pop(kind, 0)
+        count = self.counters.get(kind)
+        notes = ([f"{count} so far"] if count is not None else []) + (
+            [f"{unlogged} such lines not logged since the last"] if unlogged else [])
+        line = f"{text} ({'; '.join(notes)})" if notes else text
+        if warn:  # one call site per severity: rclpy refuses to change it at one
+            self.get_logger().warning(line)
+        else:
+            self.get_logger().info(line)
 
     # ------------------------------------------------------------------ parameters
     def _on_params(self, changed: dict) -> None:
@@ -144,7 +170,7 @@ class ControllerNode(Node):
         data = msg.data
         if index is None or len(data) <= max(index.values()):
             self.counters["refused_samples"] += 1
-            self._warn("refused_samples", "refused a state message without the rig's labels")
+            self._log("refused_samples", "refused a state message without the rig's labels")
             return
         seq, time = data[index["seq"]], data[index["time"]]
         speeds = (data[index["engine_speed"]], data[index["clutch_speed"]],
@@ -152,9 +178,9 @@ class ControllerNode(Node):
         if not (all(math.isfinite(v) for v in (seq, time, *speeds))
                 and abs(time) <= MAX_SAMPLE_TIME and all(abs(v) <= MAX_SPEED for v in speeds)):
             self.counters["refused_samples"] += 1
-            self._warn("refused_samples", "refused a state sample with non-finite or "
-                       f"impossible values (a speed beyond {MAX_SPEED:g} rad/s, a time beyond "
-                       f"{MAX_SAMPLE_TIME:g} s)")
+            self._log("refused_samples", "refused a state sample with non-finite or "
+                      f"impossible values (a speed beyond {MAX_SPEED:g} rad/s, a time beyond "
+                      f"{MAX_SAMPLE_TIME:g} s)")
             if self.controller.last is not None:
                 self._publish(self.last_seq if self.last_seq is not None else -1.0)
             return
@@ -173,9 +199,12 @@ class ControllerNode(Node):
         plant_safe = "commands_stale" in index and data[index["commands_stale"]] > 0.5
         restarted = self.last_time is not None and (time < self.last_time or seq < self.last_seq)
         # the plant ran on without us (realtime) if its time moved by more than the timeout;
-        # a lockstep plant waits, so a wall-clock gap alone is no reason to restart
-        gap = (self.last_time is not None and self.gate.values["feedback_timeout"] > 0
-               and time - self.last_time > self.gate.values["feedback_timeout"])
+        # a lockstep plant waits, so a wall-clock gap alone is no reason to restart. Beyond
+        # MAX_SAMPLE_GAP nothing the loops know holds (timeout 0 too): a jump, not a gap
+        step = time - self.last_time if self.last_time is not None else 0.0
+        timeout = self.gate.values["feedback_timeout"]
+        jumped = step > MAX_SAMPLE_GAP
+        gap = jumped or 0.0 < timeout < step
         # a new engagement starts at every sample while the plant holds its safe state, but
         # it is one event: counted and logged when the safe state begins
         event = restarted or self.restart_pending or gap or (plant_safe and not self.plant_safe)
@@ -183,10 +212,12 @@ class ControllerNode(Node):
         if event or plant_safe:
             if event and self.last_time is not None:
                 self.counters["restarts"] += 1
-                reason = ("plant restarted" if restarted else "feedback back after a gap"
-                          if gap else "plant in its safe state" if plant_safe
-                          else "re-enabled")
-                self.get_logger().info(f"new engagement from the measured slip ({reason})")
+                reason = ("plant restarted" if restarted
+                          else f"the plant's time jumped by {step:.6g} s" if jumped
+                          else "feedback back after a gap" if gap
+                          else "plant in its safe state" if plant_safe else "re-enabled")
+                self._log("restarts", f"new engagement from the measured slip ({reason})",
+                          warn=False)
             self.controller.reset()
             self.restart_pending = False
         if self.feedback_stale:
@@ -216,7 +247,7 @@ class ControllerNode(Node):
             if self._frozen_reported:
                 self._frozen_reported = False
                 self.restart_pending = True
-                self.get_logger().info("feedback moves again")
+                self._log("feedback_moves", "feedback moves again", warn=False)
             return False
         if self._frozen_reported:
             return True
@@ -227,8 +258,8 @@ class ControllerNode(Node):
             return False
         self._frozen_reported = True
         self.counters["frozen_events"] += 1
-        self.get_logger().warning(f"speeds unchanged for {timeout} s with the clutch slipping "
-                                  "under torque: frozen sensor? treating the feedback as stale")
+        self._log("frozen_events", f"speeds unchanged for {timeout} s with the clutch "
+                  "slipping under torque: frozen sensor? treating the feedback as stale")
         return True
 
     def _publish(self, seq: float) -> None:
@@ -240,8 +271,8 @@ class ControllerNode(Node):
             # the law's state is spoilt (it should not be: the samples are checked): a new
             # engagement from the next sample, the safe command now
             self.counters["non_finite_commands"] += 1
-            self._warn("non_finite_commands", "the law computed a non-finite command: "
-                       "clutch open, a new engagement from the next sample")
+            self._log("non_finite_commands", "the law computed a non-finite command: "
+                      "clutch open, a new engagement from the next sample")
             self.controller.reset()
             self.restart_pending = True
             self._publish_safe(seq)  # the sample's seq: a lockstep plant steps on it
@@ -258,8 +289,8 @@ class ControllerNode(Node):
             self._below_seq = seq
             self.counters["engine_below_min"] += 1
             self._below_reason = no_kill
-            self._warn("engine_below_min", "engine below engine_speed_min: "
-                       + itf.NO_KILL_REASONS[no_kill])
+            self._log("engine_below_min", "engine below engine_speed_min: "
+                      + itf.NO_KILL_REASONS[no_kill])
 
     # ------------------------------------------------------------------ safety
     def _watchdog(self) -> None:
@@ -278,8 +309,8 @@ class ControllerNode(Node):
         if not self.feedback_stale:
             self.feedback_stale = True
             self.counters["stale_events"] += 1
-            self.get_logger().warning("feedback stale (late or frozen): commanding the "
-                                      "clutch open")
+            self._log("stale_events", "feedback stale (late or frozen): commanding the "
+                      "clutch open")
         self._publish_safe()
 
     def _publish_safe(self, seq: float = -1.0) -> None:

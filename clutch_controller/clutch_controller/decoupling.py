@@ -50,13 +50,17 @@ from clutch_msgs_config.vehicle import (
     stacked,
 )
 
-__all__ = ["CONTROLLER_SOURCES", "CONTROL_LAWS", "MAX_SPEED", "N_CONTROL_OUT", "N_CONTROL_PARAMS",
+__all__ = ["CONTROLLER_SOURCES", "CONTROL_LAWS", "MAX_SAMPLE_GAP", "MAX_SPEED", "N_CONTROL_OUT",
+           "N_CONTROL_PARAMS",
            "N_CONTROL_STATE", "N_MEASURED", "PHASES", "REFERENCE_SHAPES", "C", "Command",
            "DecouplingController", "M", "Settings", "U", "X", "clutch_side_model",
            "control_batch", "control_reset", "control_reset_batch", "control_rig",
            "first_mode_period", "setting_columns"]
 
 MAX_SPEED = 2000.0  # rad/s (19,000 rpm): a speed sample beyond is refused as a glitch
+# s: a later sample further than this from the last one starts a new engagement (ten periods
+# at the slowest control rate; the observers would take a step per OBSERVER_STEP of it)
+MAX_SAMPLE_GAP = 1.0
 # every module whose code or values the compiled step bakes in (its numba cache stamp)
 CONTROLLER_SOURCES = (*KERNEL_BASE, "clutch_controller.limits", "clutch_controller.observers",
                       "clutch_controller.phases", "clutch_controller.paper_law",
@@ -81,11 +85,16 @@ def control_reset(x, u):
 def control_rig(time, engine_speed, clutch_speed, wheel_speed, c, x, u):
     """One control step of one rig: speeds (rad/s) measured at ``time`` (s); parameters
     ``c``, state ``x`` (updated) and command ``u`` (written) are its rows (``layout``).
-    Returns True when the sample was used, False when refused or ignored (``u`` unchanged)."""
+    Returns True when the sample was used, False when refused or ignored (``u`` unchanged).
+    The work is bounded whatever the sample says: a sample more than MAX_SAMPLE_GAP after
+    the last one starts a new engagement (counted in ``X.jumps``)."""
     if not (np.isfinite(time) and abs(engine_speed) <= MAX_SPEED
             and abs(clutch_speed) <= MAX_SPEED and abs(wheel_speed) <= MAX_SPEED):
         x[X.rejected] += 1.0  # NaN, inf, or a glitch no rig has (its observers would blow up)
         return False
+    if x[X.phase] != NEW and time - x[X.prev_time] > MAX_SAMPLE_GAP:
+        x[X.jumps] += 1.0  # nothing the loops know holds across it: start again from here
+        control_reset(x, u)
     if x[X.phase] == NEW:  # a new engagement starts from the measured slip
         begin_engagement(x, time, engine_speed, clutch_speed)
         dt = 0.0
@@ -300,6 +309,12 @@ class DecouplingController:
     def ignored(self) -> int:
         """Samples ignored because their time did not advance (all rigs)."""
         return int(self.state[:, X.ignored].sum())
+
+    @property
+    def jumps(self) -> int:
+        """Engagements restarted by a sample more than MAX_SAMPLE_GAP after the last one
+        (all rigs)."""
+        return int(self.state[:, X.jumps].sum())
 
     @property
     def pid_rejected(self) -> int:

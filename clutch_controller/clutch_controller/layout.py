@@ -53,6 +53,7 @@ C = kernel_layout("ControlParams", (
 X = kernel_layout("ControlState", (
     "rejected",                 # count of samples refused (non-finite or impossible)
     "ignored",                  # count of samples ignored (time did not advance)
+    "jumps",                    # count of engagements restarted by a jump in time
     Block("engine_pid", N_PID_STATE),  # pid state block of the engine-speed loop
     Block("slip_pid", N_PID_STATE),    # pid state block of the slip loop
     # the engagement, from here to the end (a reset zeroes it)
