@@ -326,3 +326,19 @@ def test_a_damaged_bag_through_the_console_scripts_gets_one_line(tmp_path):
         out = console(package, executable, bag, *args)
         assert out.returncode != 0 and "Traceback" not in out.stderr, out.stderr
         assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_an_alias_bomb_in_metadata_yaml_is_refused_not_expanded(tmp_path):
+    # rosbag2 writes no YAML aliases; nine nested ones stand for 10^9 values
+    bag = write_rig_bag(tmp_path / "bag", samples=600)
+    before = analyse(bag).metrics.as_dict()
+    lines = ["rosbag2_bagfile_information:", "  version: 8", "  custom_data:",
+             '    a0: &a0 ["x", "x", "x", "x", "x", "x", "x", "x", "x", "x"]']
+    lines += [f"    a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 10)]
+    (bag / "metadata.yaml").write_text("\n".join(lines) + "\n")
+    start = time.monotonic()
+    out = console("clutch_analysis", "clutch-report", bag, "--no-plots", "-o", tmp_path / "out")
+    assert time.monotonic() - start < TOOL_TIMEOUT / 2
+    assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
+    assert "metadata.yaml is not a rosbag2 metadata file" in out.stdout + out.stderr
+    assert same_metrics(_report_json(tmp_path / "out")["metrics"], before)

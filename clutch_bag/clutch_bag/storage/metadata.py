@@ -45,6 +45,30 @@ def qos_dict(*, depth: int = 10, reliability: str = "reliable",
     }
 
 
+MAX_METADATA_BYTES = 64 << 20  # metadata.yaml of a bag with thousands of files is a few MB
+
+
+class MetadataLoader(yaml.SafeLoader):
+    """YAML as rosbag2 writes it: plain values, no anchors or aliases (yaml-cpp's emitter in
+    rosbag2_storage writes none). An alias is refused, so a few hundred bytes cannot expand
+    into millions of values for every reader that walks them."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, f"an alias (*{event.anchor}); "
+                                              "rosbag2 writes none", event.start_mark)
+        return super().compose_node(parent, index)
+
+
+def load_metadata_yaml(text: str) -> Any:
+    """One YAML document of rosbag2 metadata (MetadataLoader's rules; at most
+    MAX_METADATA_BYTES characters)."""
+    if len(text) > MAX_METADATA_BYTES:
+        raise yaml.YAMLError(f"larger than {MAX_METADATA_BYTES} bytes")
+    return yaml.load(text, Loader=MetadataLoader)  # a SafeLoader: no objects built
+
+
 def dump_yaml(value: Any) -> str:
     """YAML text in rosbag2's key order (as given, not sorted)."""
     return yaml.safe_dump(value, sort_keys=False)
@@ -55,7 +79,7 @@ def parse_qos(value: Any) -> list:
     (YAML text); [] when they do not read as a list."""
     if isinstance(value, str):
         try:
-            value = yaml.safe_load(value)
+            value = load_metadata_yaml(value)
         except yaml.YAMLError:
             return []
     return value if isinstance(value, list) else []
@@ -163,7 +187,7 @@ class BagInfo:
     def parse(cls, text: str) -> BagInfo:
         """The metadata in the text of a ``metadata.yaml`` (MetadataError: not rosbag2's)."""
         try:
-            info = yaml.safe_load(text)[INFO_KEY]
+            info = load_metadata_yaml(text)[INFO_KEY]
             paths = info.get("relative_file_paths", [])
         except (yaml.YAMLError, TypeError, KeyError, AttributeError):
             raise MetadataError("not a rosbag2 metadata file") from None
