@@ -5,7 +5,9 @@
 - ``ParameterGate`` answers the node's ``set_parameters`` services: types, ranges, choices,
   read-only and cross rules (min < max) are checked with reasons in words; an integer for a
   double is taken as that double; the accepted parameters of one request are applied as one
-  change (``ros2 param load`` sends a whole file in one request).
+  change (``ros2 param load`` sends a whole file in one request). Whatever a request holds
+  (a type code that is no ParameterType, a name twice), it gets an answer and the node keeps
+  running: rclpy's own service would raise in the spin loop and end the node.
 - ``run_node`` checks the start values first with the project's own rules (``--params-file``
   YAML, ``-p`` names), so a bad start ends with one line naming the file or argument and key,
   exit code 2, never a traceback.
@@ -16,6 +18,7 @@ from __future__ import annotations
 import array
 import signal
 import sys
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -56,6 +59,8 @@ def _descriptor(spec: ParamSpec):
         descriptor.additional_constraints = f"each value in [{spec.min}, {spec.max}]"
     return descriptor
 
+
+_TYPE_CODES = tuple(t.value for t in Parameter.Type)  # what a ParameterValue.type may say
 
 RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
 """Parameters every rclpy node declares itself (not in the project schema)."""
@@ -133,7 +138,9 @@ class ParameterGate:
     - the accepted parameters of one ``set_parameters`` request (``ros2 param load`` sends a
       whole file in one) are applied together: cross rules such as min < max are checked on
       the values after the whole request, one parameter event, one "parameters in force"
-      log line, one ``on_change`` call with the values that changed.
+      log line, one ``on_change`` call with the values that changed;
+    - a value whose type code is no ParameterType, and every occurrence of a name that one
+      request gives more than once, is refused with a reason (``answer``).
     """
 
     def __init__(self, node, specs: Iterable[ParamSpec], values: dict[str, Any],
@@ -245,15 +252,44 @@ class ParameterGate:
             return "refuse", reason
         return "apply", ""
 
-    def set_request(self, parameters, *, atomic: bool = False) -> list:
-        """Results (``SetParametersResult``, one per parameter) of one set request."""
+    def answer(self, messages: Sequence[Any], *, atomic: bool = False) -> list:
+        """Results (``SetParametersResult``, one per parameter) of one request of
+        rcl_interfaces/Parameter messages, as a hostile process may send them: a value whose
+        type is no ParameterType, or a name given more than once (which one would count?),
+        is refused with a reason, the other parameters are checked as usual."""
+        counts = Counter(m.name for m in messages)
+        parameters: list[Parameter | None] = []
+        refusals: dict[int, str] = {}
+        for index, message in enumerate(messages):
+            try:
+                parameters.append(Parameter.from_parameter_msg(message))
+            except ValueError:  # rclpy: "99 is not a valid Parameter.Type"
+                parameters.append(None)
+                refusals[index] = (f"{message.name}: type {message.value.type} is not a "
+                                   f"parameter type (rcl_interfaces/ParameterType "
+                                   f"{min(_TYPE_CODES)}-{max(_TYPE_CODES)})")
+                continue
+            if counts[message.name] > 1:
+                refusals[index] = (f"{message.name} is named twice in one request "
+                                   f"({counts[message.name]} times): which value would "
+                                   "count? None of them is applied")
+        return self.set_request(parameters, atomic=atomic, refusals=refusals)
+
+    def set_request(self, parameters: Sequence[Parameter | None], *, atomic: bool = False,
+                    refusals: dict[int, str] | None = None) -> list:
+        """Results (``SetParametersResult``, one per parameter) of one set request;
+        ``refusals`` ({index: reason}) are refused before any check (their parameter may be
+        None)."""
         from rcl_interfaces.msg import SetParametersResult
 
-        parameters = self._coerce_all(parameters)
+        refusals = refusals or {}
+        parameters = [p if i in refusals else self._coerce_all([p])[0]
+                      for i, p in enumerate(parameters)]
         results: list = [None] * len(parameters)
         accepted = []
         for index, param in enumerate(parameters):
-            verdict, reason = self._check(param)
+            verdict, reason = (("refuse", refusals[index]) if index in refusals
+                               else self._check(param))
             if verdict == "refuse":
                 self.refused += 1
                 results[index] = SetParametersResult(successful=False, reason=reason)
@@ -289,17 +325,29 @@ class GateParameterService(ParameterService):
         super().__init__(node)
 
     def _set_parameters_callback(self, request, response):
-        response.results = self._gate.set_request(
-            [Parameter.from_parameter_msg(p) for p in request.parameters])
+        response.results = self._answer(request.parameters, atomic=False)
         return response
 
     def _set_parameters_atomically_callback(self, request, response):
-        results = self._gate.set_request(
-            [Parameter.from_parameter_msg(p) for p in request.parameters], atomic=True)
+        results = self._answer(request.parameters, atomic=True)
         failed = next((r for r in results if not r.successful), None)
         if failed is not None or results:
             response.result = failed or results[0]
         return response
+
+    def _answer(self, messages, *, atomic: bool) -> list:
+        """The gate's results; an exception there must not leave the spin loop (it would end
+        the node): it is logged and every parameter of the request is answered with it."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        try:
+            return self._gate.answer(messages, atomic=atomic)
+        except Exception as exc:
+            self._gate.node.get_logger().error(
+                f"a set_parameters request failed in the node: {exc!r}")
+            reason = (f"the node failed on this request ({type(exc).__name__}: {exc}); "
+                      "get_parameters shows the values in force")
+            return [SetParametersResult(successful=False, reason=reason)] * len(messages)
 
 
 def parameter_gate(node, schema: str,

@@ -71,14 +71,35 @@ class ParameterError(ValueError):
 
 
 # --------------------------------------------------------------------------- value rules
+INT64 = range(-2 ** 63, 2 ** 63)  # what a ROS integer parameter holds
+
+
+def _beyond_int64(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value not in INT64
+
+
+def int64_reason(name: str, value: Any) -> str | None:
+    """Why ``value`` (a number or a list) cannot be a ROS parameter value because an integer in
+    it is beyond 64 bits (rcl would read it as a double, a set request cannot carry it), or
+    None."""
+    for item in value if isinstance(value, list) else (value,):
+        if _beyond_int64(item):
+            bits = item.bit_length()
+            words = (str(item) if bits <= 128 else  # Python writes up to 4300 digits
+                     f"an integer of {len(str(abs(item)))} digits" if bits < 14000 else
+                     f"an integer of {bits} bits")
+            return f"{name}: {words} is beyond a 64-bit integer"
+    return None
+
+
 def coerce(spec: ParamSpec, value: Any) -> Any:
     """An integer where a double (or a double array) is declared, as that double (people
     type ``ros2 param set /node gain 2`` or ``--set slip_pid.p=2``); a tuple or an
     ``array.array`` as a list; any other value unchanged."""
     if spec.kind is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
+        return float(value) if value in INT64 else value  # beyond: refused by check_value
     if spec.kind is list and isinstance(value, list | tuple | array.array):
-        if all(_is_number(v) for v in value):
+        if all(_is_number(v) and not _beyond_int64(v) for v in value):
             return [float(v) for v in value]
         return list(value)
     return value
@@ -101,7 +122,11 @@ def kind_fits(spec: ParamSpec, value: Any) -> bool:
 
 def check_value(spec: ParamSpec, value: Any) -> str | None:
     """Return why ``value`` is not acceptable for ``spec`` (type, choices, finiteness,
-    range), or None when it is; an integer for a double is taken as that double."""
+    range), or None when it is; an integer for a double is taken as that double, one beyond
+    64 bits is refused (no ROS parameter holds it)."""
+    reason = int64_reason(spec.name, value)
+    if reason:
+        return reason
     value = coerce(spec, value)
     if not kind_fits(spec, value):
         return _kind_reason(spec, value)

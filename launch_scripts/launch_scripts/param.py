@@ -7,21 +7,30 @@ take an integer for a double; what is not YAML, e.g. ``[1,``, is a string); ``ge
 ``describe`` and ``dump`` call the other parameter services; ``load NODE FILE`` sends the
 file's parameters for that node (and ``/**``) in one ``set_parameters`` request, as
 ``ros2 param load`` does, and ``dump`` writes the same nested layout as ``ros2 param dump``.
+``load`` reads the file as the nodes read their parameter files (``clutch_msgs_config.config``:
+UTF-8, bounded size, depth and aliases, a plain ``1e-05`` is a double, an integer beyond
+64 bits refused with its key) and ``dump`` writes what that reader gives back unchanged, so
+a dump always loads back with the same values (rclpy's own loader re-reads each value from
+its text and takes ``1e-05`` for a string).
 Exit code 1 when the node refuses (with its reason), the parameter does not exist or the
-value cannot be sent; 2 when the node is not there or the file cannot be read.
+value cannot be sent; 2 when the node is not there or the file cannot be used.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
 
 import yaml
 
+from clutch_msgs_config.config import ConfigError, dump_yaml, parameters_for_node
 from clutch_msgs_config.console import quiet_on_closed_stdout
+from clutch_msgs_config.schema import INT64
 
 SERVICE_TIMEOUT = 5.0  # s
-INT64 = range(-2 ** 63, 2 ** 63)
 
 
 def parameter_value(value):
@@ -46,6 +55,35 @@ def parameter_value(value):
     return msg
 
 
+def absolute_name(node_name: str) -> str:
+    return node_name if node_name.startswith("/") else f"/{node_name}"
+
+
+def parameters_from_file(path: str | Path, node_name: str, *, use_wildcard: bool = True
+                         ) -> list:
+    """The rcl_interfaces/Parameter messages ``load`` sends ``node_name`` from a parameter
+    file (ConfigError when the file cannot be used)."""
+    from rcl_interfaces.msg import Parameter
+
+    values = parameters_for_node(path, absolute_name(node_name),
+                                 any_node_sections=use_wildcard)
+    return [Parameter(name=name, value=parameter_value(value))
+            for name, value in values.items()]
+
+
+def dump_text(node_name: str, values: Iterable[tuple[str, Any]]) -> str:
+    """``(name, value)`` pairs of a node as the parameter file ``dump`` prints: nested by the
+    dots of the names, as ``ros2 param dump`` writes it."""
+    tree: dict = {}
+    for name, value in values:
+        *branches, leaf = name.split(".")
+        node = tree
+        for branch in branches:
+            node = node.setdefault(branch, {})
+        node[leaf] = list(value) if hasattr(value, "tolist") else value
+    return dump_yaml({absolute_name(node_name): {"ros__parameters": tree}})
+
+
 class ParamClient:
     """Calls one node's parameter services from a short-lived rclpy node."""
 
@@ -53,7 +91,7 @@ class ParamClient:
         import rclpy
 
         self.rclpy = rclpy
-        self.target = node_name if node_name.startswith("/") else f"/{node_name}"
+        self.target = absolute_name(node_name)
         self.node = rclpy.create_node("clutch_param_client")
 
     def call(self, srv_type, name: str, request):
@@ -83,12 +121,8 @@ class ParamClient:
         request = SetParameters.Request(parameters=parameters)
         return list(self.call(SetParameters, "set_parameters", request).results)
 
-    def load(self, path: str, *, use_wildcard: bool = True) -> list[tuple[str, bool, str]]:
-        """The file's parameters for this node in one request: (name, successful, reason)."""
-        from rclpy.parameter import parameter_dict_from_yaml_file
-
-        parameters = list(parameter_dict_from_yaml_file(
-            path, use_wildcard, target_nodes=[self.target]).values())
+    def load(self, parameters: list) -> list[tuple[str, bool, str]]:
+        """``parameters_from_file``'s messages in one request: (name, successful, reason)."""
         results = self.set_many(parameters)
         return [(p.name, r.successful, r.reason)
                 for p, r in zip(parameters, results, strict=True)]
@@ -137,29 +171,40 @@ def main(args: list[str] | None = None) -> int:
                         help="do not load the parameters of the '/**' section")
     options = parser.parse_args(args)
 
+    parameters = []
+    if options.verb == "load":  # the file first: a bad one needs no node
+        try:
+            parameters = parameters_from_file(options.file, options.node,
+                                              use_wildcard=not options.no_use_wildcard)
+        except ConfigError as exc:
+            print(f"clutch-param: cannot load {exc}", file=sys.stderr)
+            return 2
+    value = None
+    if options.verb == "set":
+        from rclpy.parameter import get_parameter_value
+
+        try:
+            value = get_parameter_value(options.value)
+        except (yaml.YAMLError, RecursionError, ValueError) as exc:
+            print(f"Setting parameter failed: the value cannot be read "
+                  f"({type(exc).__name__})", file=sys.stderr)
+            return 1
+        if any(v not in INT64 for v in (value.integer_value, *value.integer_array_value)):
+            print(f"Setting parameter failed: {options.value} is beyond a 64-bit integer",
+                  file=sys.stderr)
+            return 1
+
     import rclpy
 
     rclpy.init()
     client = ParamClient(options.node)
     try:
         if options.verb == "set":
-            from rclpy.parameter import get_parameter_value
-
-            value = get_parameter_value(options.value)
-            if any(v not in INT64 for v in (value.integer_value, *value.integer_array_value)):
-                print(f"Setting parameter failed: {options.value} is beyond a 64-bit integer",
-                      file=sys.stderr)
-                return 1
             ok, reason = client.set_value(options.name, value)
             print("Set parameter successful" if ok else f"Setting parameter failed: {reason}")
             return 0 if ok else 1
         if options.verb == "load":
-            try:
-                outcome = client.load(options.file, use_wildcard=not options.no_use_wildcard)
-            except (OSError, RuntimeError, yaml.YAMLError, AttributeError, TypeError,
-                    ValueError) as exc:  # unreadable, not YAML, or not a parameter file
-                print(f"clutch-param: cannot load {options.file}: {exc}", file=sys.stderr)
-                return 2
+            outcome = client.load(parameters)
             for name, ok, reason in outcome:
                 text = f"Set parameter {name} {'successful' if ok else 'failed'}"
                 print(text + (f": {reason}" if reason else ""),
@@ -182,14 +227,7 @@ def main(args: list[str] | None = None) -> int:
                   f"  Constraints: {d.additional_constraints or 'none'}")
         else:
             names = client.list()
-            tree: dict = {}
-            for name, value in zip(names, client.get(names), strict=True):
-                *branches, leaf = name.split(".")
-                node = tree
-                for branch in branches:
-                    node = node.setdefault(branch, {})
-                node[leaf] = list(value) if hasattr(value, "tolist") else value
-            print(yaml.safe_dump({client.target: {"ros__parameters": tree}}))
+            print(dump_text(client.target, zip(names, client.get(names), strict=True)))
         return 0
     except LookupError as exc:
         print(f"clutch-param: {exc}", file=sys.stderr)
