@@ -147,3 +147,27 @@ def test_lockstep_plant_waits_for_the_recorder_and_never_leads_it_by_more_than_a
     probe.spin_for(0.5)
     assert max(stand_in.states) == 30
     assert stand_in.states == [float(k) for k in range(31)]
+
+
+@pytest.mark.ros
+def test_a_recorder_progress_report_with_impossible_values_is_refused_and_the_wait_goes_on(
+        procs, probe):
+    stand_in = RecorderStandIn(probe)
+    procs.start("plant", "clutch_plant", "plant_node", "--ros-args", "-p",
+                "time_mode:=lockstep", "-p", "wait_for_subscribers:=1", "-p",
+                "wait_for_recorder:=true", "-p", "record_lead_max:=20")
+    assert probe.spin_until(lambda: stand_in.command.get_subscription_count() > 0, 20.0)
+    probe.node.create_timer(0.01, stand_in.greet)
+    mask = float(itf.topic_mask([itf.STATE_TOPIC]))
+    for data in ([-1.0, math.nan, mask, -1.0], [-1.0, mask, math.inf, -1.0],
+                 [math.inf, mask, mask, -1.0], [-1.0, -mask, mask, -1.0]):
+        stand_in.msg.data = data
+        stand_in.progress.publish(stand_in.msg)
+        probe.spin_for(0.3)
+    assert procs.started["plant"].poll() is None, procs.log("plant")
+    assert stand_in.states == [], "an impossible report must not start the plant"
+    assert "refused a recorder progress report" in procs.log("plant")
+    stand_in.report(-1)  # a real recorder's report: the run goes on as ever
+    assert probe.spin_until(lambda: stand_in.states, 10.0), procs.log("plant")
+    probe.spin_for(1.0)
+    assert max(stand_in.states) == 19

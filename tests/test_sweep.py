@@ -126,6 +126,8 @@ def test_dask_cluster_scheduler_gives_the_same_metrics():
     ("vehicle.mass=1000:1500:0", "empty range"),
     ("vehicle.mass=", "expected NAME"),
     ("vehicle.mass=fast", "not a float"),
+    ("vehicle.gear=1e309", "not an int"),            # int(float('inf')): OverflowError
+    ("vehicle.mass=1000:1500:100000000000", "at most"),   # 10^11 values asked of numpy
 ])
 def test_bad_axis_is_refused(spec, words):
     with pytest.raises(SweepError, match=words):

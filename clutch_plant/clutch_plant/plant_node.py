@@ -200,9 +200,15 @@ class PlantNode(Node):
     def _on_recorder_progress(self, msg: Float64MultiArray) -> None:
         if len(msg.data) < len(itf.RECORDER_PROGRESS_LABELS):
             return
-        self.recorder_seq = msg.data[0]
+        seq, matched, subscribed = msg.data[0], msg.data[1], msg.data[2]
+        if not (math.isfinite(seq) and all(math.isfinite(v) and 0.0 <= v < 2.0**53
+                                           for v in (matched, subscribed))):
+            self.counters["rejected"] += 1  # not a recorder's report: waits go on as before
+            self._warn("rejected", f"refused a recorder progress report {list(msg.data)!r}")
+            return
+        self.recorder_seq = seq
         self.recorder_signals = msg.data[3]
-        self.recorder_masks = (int(msg.data[1]), int(msg.data[2]))
+        self.recorder_masks = (int(matched), int(subscribed))
         if self.stopping is not None:
             self._finish()
         elif not self.running:

@@ -60,6 +60,9 @@ class Axis:
     values: tuple[Any, ...]
 
 
+MAX_AXIS_VALUES = 1_000_000  # values of one --param axis (each is at least one launch)
+
+
 def _convert(name: str, text: str) -> Any:
     kinds = {s.name: s.kind for specs in SCHEMAS.values() for s in specs}
     kind = kinds.get(name)
@@ -73,8 +76,9 @@ def _convert(name: str, text: str) -> Any:
         if kind is float:
             return float(text)
         return text.strip()
-    except ValueError:
-        raise SweepError(f"{name}: {text!r} is not a {kind.__name__}") from None
+    except (ValueError, OverflowError):
+        raise SweepError(f"{name}: {text!r} is not {'an' if kind is int else 'a'} "
+                         f"{kind.__name__}") from None
 
 
 def parse_axis(spec: str) -> Axis:
@@ -103,6 +107,8 @@ def parse_axis(spec: str) -> Axis:
             raise SweepError(f"{name}: count {count!r} is not a whole number") from None
         if n < 1:
             raise SweepError(f"{name}: empty range ({n} values)")
+        if n > MAX_AXIS_VALUES:
+            raise SweepError(f"{name}: {n} values; an axis takes at most {MAX_AXIS_VALUES}")
         values = tuple(np.linspace(float(start), float(stop), n).tolist())
         if isinstance(start, int):
             values = tuple(sorted({int(round(v)) for v in values}))
