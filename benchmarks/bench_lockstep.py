@@ -1,4 +1,4 @@
-"""Where a lockstep period's time goes, piece by piece, measured (issue 10).
+"""Where a lockstep period's time goes, piece by piece, measured.
 
     python benchmarks/bench_lockstep.py [--quick] [--domain 79]
 
