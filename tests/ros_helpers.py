@@ -21,18 +21,23 @@ def run_rig(procs, tmp_path, *extra: str, timeout: float = 120.0):
     return result, analyse(bag)
 
 
-def _state(seq: int, engine: float, clutch: float, wheel: float):
+def labelled_array(labels, values):
+    """A Float64MultiArray labelled with ``labels`` (one dimension) holding ``values``."""
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=",".join(itf.STATE_LABELS),
-                                          size=len(itf.STATE_LABELS),
-                                          stride=len(itf.STATE_LABELS))]
-    values = dict.fromkeys(itf.STATE_LABELS, 0.0)
-    values.update(seq=float(seq), time=seq * 1e-3, engine_speed=engine, clutch_speed=clutch,
-                  wheel_speed=wheel, slip_speed=engine - clutch)
-    msg.data = array("d", (values[k] for k in itf.STATE_LABELS))
+    msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(values),
+                                          stride=len(values))]
+    msg.data = array("d", values)
     return msg
+
+
+def state_message(seq: int, time: float, engine: float, clutch: float, wheel: float):
+    """A plant state sample (rad/s, s): the given speeds, the rest 0."""
+    values = dict.fromkeys(itf.STATE_LABELS, 0.0)
+    values.update(seq=float(seq), time=time, engine_speed=engine, clutch_speed=clutch,
+                  wheel_speed=wheel, slip_speed=engine - clutch)
+    return labelled_array(itf.STATE_LABELS, [values[k] for k in itf.STATE_LABELS])
 
 
 class PlantStandIn:
@@ -53,7 +58,7 @@ class PlantStandIn:
     def exchange(self, seq: int, speeds=(100.0, 40.0, 40.0 / 13.65)) -> tuple[float, float]:
         deadline = time.monotonic() + 10.0
         while seq not in self.answers and time.monotonic() < deadline:
-            self.pub.publish(_state(seq, *speeds))
+            self.pub.publish(state_message(seq, seq * 1e-3, *speeds))
             self.probe.spin_until(lambda: seq in self.answers, 0.2)
         assert seq in self.answers, f"no answer to state {seq}"
         return self.answers[seq]

@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import math
 import time
-from array import array
 
 import pytest
-from ros_helpers import PlantStandIn, get_param, set_param
+from ros_helpers import PlantStandIn, get_param, labelled_array, set_param
 
 from clutch_controller.decoupling import DecouplingController, Settings
 from clutch_controller.pid import Gains
@@ -69,16 +68,6 @@ def test_bad_parameter_values_are_refused_and_old_ones_stay(procs, probe, name, 
     assert ok.successful, ok.reason
 
 
-def _labelled(labels: list[str], values: list[float]):
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(values),
-                                          stride=len(values))]
-    msg.data = array("d", values)
-    return msg
-
-
 def test_bad_state_messages_are_refused_and_the_controller_goes_on(procs, probe):
     # found by a review: duplicate labels and a huge sample time (use_sim_time) killed the
     # node; one 1e10 rad/s sample made every later command NaN; an empty label part shifted
@@ -93,10 +82,10 @@ def test_bad_state_messages_are_refused_and_the_controller_goes_on(procs, probe)
         model.step(seq * 1e-3, *speeds)
     names = ["seq", "time", "engine_speed", "clutch_speed", "wheel_speed"]
     bad = [
-        _labelled([*names, "seq"], [50.0, 0.05, *speeds]),            # seq twice, 5 values
-        _labelled(names, [50.0, 1e10, *speeds]),                       # year 2286
-        _labelled(names, [50.0, 0.05, 1e10, speeds[1], speeds[2]]),    # a glitch
-        _labelled(names, [50.0, 0.05, speeds[0], -1e300, speeds[2]]),
+        labelled_array([*names, "seq"], [50.0, 0.05, *speeds]),            # seq twice, 5 values
+        labelled_array(names, [50.0, 1e10, *speeds]),                       # year 2286
+        labelled_array(names, [50.0, 0.05, 1e10, speeds[1], speeds[2]]),    # a glitch
+        labelled_array(names, [50.0, 0.05, speeds[0], -1e300, speeds[2]]),
     ]
     for msg in bad:
         for _ in range(3):
@@ -107,7 +96,7 @@ def test_bad_state_messages_are_refused_and_the_controller_goes_on(procs, probe)
     # an empty part in the label keeps its column: the names after it stay on theirs
     seq, deadline = 50, time.monotonic() + 10.0
     while seq not in plant.answers and time.monotonic() < deadline:
-        plant.pub.publish(_labelled(["seq", "", *names[1:]],
+        plant.pub.publish(labelled_array(["seq", "", *names[1:]],
                                     [float(seq), 999.0, seq * 1e-3, *speeds]))
         probe.spin_until(lambda: seq in plant.answers, 0.2)
     assert seq in plant.answers, procs.log("controller")

@@ -11,11 +11,11 @@ tells its own messages from the rig's by their publisher's GID."""
 from __future__ import annotations
 
 import math
-from array import array
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from ros_helpers import labelled_array
 
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import node_params
@@ -29,16 +29,6 @@ HOSTILE = [math.nan, math.inf, -math.inf, 1e300, -1e300, 9.99e8, -9.99e8, 1e9, 1
 NOT_YET = itf.STATE_INDEX["slip_rate_at_lock"]   # NaN until the clutch has stuck
 VALUES = st.one_of(st.sampled_from(HOSTILE), st.floats(allow_nan=True, allow_infinity=True),
                    st.floats(-300.0, 300.0))
-
-
-def _array(labels: list[str], values: list[float]):
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(values),
-                                          stride=len(values))]
-    msg.data = array("d", values)
-    return msg
 
 
 def _labels(draw, labels: tuple[str, ...]) -> list[str]:
@@ -85,7 +75,7 @@ def hostile_state(draw):
         values = values[:draw(st.integers(0, max(len(values) - 1, 0)))]
     elif length == "long":
         values += [draw(VALUES) for _ in range(draw(st.integers(1, 5)))]
-    return itf.STATE_TOPIC, _array(labels, values)
+    return itf.STATE_TOPIC, labelled_array(labels, values)
 
 
 @st.composite
@@ -100,7 +90,7 @@ def hostile_command(draw):
         return itf.CLUTCH_TORQUE_CMD_TOPIC, Float64(data=draw(VALUES))
     labels = _labels(draw, itf.COMMAND_LABELS)
     size = draw(st.integers(0, 6))
-    return itf.COMMAND_TOPIC, _array(labels, [draw(VALUES) for _ in range(size)])
+    return itf.COMMAND_TOPIC, labelled_array(labels, [draw(VALUES) for _ in range(size)])
 
 
 class Rig:

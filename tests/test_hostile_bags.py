@@ -17,14 +17,13 @@ import math
 import shutil
 import subprocess
 import time
-from array import array
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import serialize_message
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from ros_helpers import labelled_array
 
 from clutch_analysis import report as clutch_report
 from clutch_analysis.report import analyse
@@ -41,11 +40,7 @@ FUZZ_SAMPLES = 300    # periods of the fuzz's runs (0.3 s: small bags, many exam
 
 def labelled(labels: tuple[str, ...] | list[str], values: list[float]) -> bytes:
     """A serialized Float64MultiArray labelled with ``labels`` holding ``values``."""
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(values),
-                                          stride=len(values))]
-    msg.data = array("d", values)
-    return serialize_message(msg)
+    return serialize_message(labelled_array(labels, values))
 
 
 def rig_row(topic: str, k: int) -> list[float]:

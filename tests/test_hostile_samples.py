@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import re
 import time
-from array import array
 
 import numpy as np
 import pytest
+from ros_helpers import state_message
 
 from clutch_controller.decoupling import MAX_SAMPLE_GAP, DecouplingController, Settings, X
 from clutch_controller.pid import Gains
@@ -62,20 +62,6 @@ def test_a_gap_up_to_max_sample_gap_is_integrated_as_before():
 
 
 # ------------------------------------------------------------------ over DDS
-def _state(seq: int, t: float, speeds: tuple[float, float, float] = SPEEDS):
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-
-    values = dict.fromkeys(itf.STATE_LABELS, 0.0)
-    values.update(seq=float(seq), time=t, engine_speed=speeds[0], clutch_speed=speeds[1],
-                  wheel_speed=speeds[2], slip_speed=speeds[0] - speeds[1])
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=",".join(itf.STATE_LABELS),
-                                          size=len(itf.STATE_LABELS),
-                                          stride=len(itf.STATE_LABELS))]
-    msg.data = array("d", (values[k] for k in itf.STATE_LABELS))
-    return msg
-
-
 class Plant:
     """The test plays the plant: states out, the controller's answers (by seq) in, and the
     controller's /diagnostics values."""
@@ -105,7 +91,7 @@ class Plant:
         """Send state ``seq`` at plant time ``t`` until it is answered (``within`` s)."""
         deadline = time.monotonic() + within
         while seq not in self.answers and time.monotonic() < deadline:
-            self.pub.publish(_state(seq, t, speeds))
+            self.pub.publish(state_message(seq, t, *speeds))
             self.probe.spin_until(lambda: seq in self.answers, 0.1)
         assert seq in self.answers, f"no answer to state {seq} within {within} s"
         return self.answers[seq]
@@ -144,8 +130,8 @@ def test_states_out_of_order_log_one_line_per_interval_and_count_the_rest(procs,
         plant.exchange(seq, seq * 1e-3)
     seq, sent, end = 100, 0, time.monotonic() + 1.5
     while time.monotonic() < end:   # ~300 states/s, every other one older than the last
-        plant.pub.publish(_state(seq, seq * 1e-3))
-        plant.pub.publish(_state(seq - 50, (seq - 50) * 1e-3))
+        plant.pub.publish(state_message(seq, seq * 1e-3, *SPEEDS))
+        plant.pub.publish(state_message(seq - 50, (seq - 50) * 1e-3, *SPEEDS))
         seq, sent = seq + 1, sent + 1
         probe.executor.spin_once(timeout_sec=0.0)
         time.sleep(0.006)

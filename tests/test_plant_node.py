@@ -126,15 +126,22 @@ class RecorderStandIn:
         self.progress.publish(self.msg)
 
 
-@pytest.mark.ros
-def test_lockstep_plant_waits_for_the_recorder_and_never_leads_it_by_more_than_allowed(
-        procs, probe):
+def _lockstep_plant_waiting_for_recorder(procs, probe) -> RecorderStandIn:
+    """A lockstep plant that waits for a recorder and leads it by at most 20 samples, greeted
+    by the stand-in controller."""
     stand_in = RecorderStandIn(probe)
     procs.start("plant", "clutch_plant", "plant_node", "--ros-args", "-p",
                 "time_mode:=lockstep", "-p", "wait_for_subscribers:=1", "-p",
                 "wait_for_recorder:=true", "-p", "record_lead_max:=20")
     assert probe.spin_until(lambda: stand_in.command.get_subscription_count() > 0, 20.0)
     probe.node.create_timer(0.01, stand_in.greet)
+    return stand_in
+
+
+@pytest.mark.ros
+def test_lockstep_plant_waits_for_the_recorder_and_never_leads_it_by_more_than_allowed(
+        procs, probe):
+    stand_in = _lockstep_plant_waiting_for_recorder(procs, probe)
     probe.spin_for(1.0)
     assert stand_in.states == [], "the plant must not start before the recorder reports"
     stand_in.report(-1)
@@ -152,12 +159,7 @@ def test_lockstep_plant_waits_for_the_recorder_and_never_leads_it_by_more_than_a
 @pytest.mark.ros
 def test_a_recorder_progress_report_with_impossible_values_is_refused_and_the_wait_goes_on(
         procs, probe):
-    stand_in = RecorderStandIn(probe)
-    procs.start("plant", "clutch_plant", "plant_node", "--ros-args", "-p",
-                "time_mode:=lockstep", "-p", "wait_for_subscribers:=1", "-p",
-                "wait_for_recorder:=true", "-p", "record_lead_max:=20")
-    assert probe.spin_until(lambda: stand_in.command.get_subscription_count() > 0, 20.0)
-    probe.node.create_timer(0.01, stand_in.greet)
+    stand_in = _lockstep_plant_waiting_for_recorder(procs, probe)
     mask = float(itf.topic_mask([itf.STATE_TOPIC]))
     for data in ([-1.0, math.nan, mask, -1.0], [-1.0, mask, math.inf, -1.0],
                  [math.inf, mask, mask, -1.0], [-1.0, -mask, mask, -1.0]):
