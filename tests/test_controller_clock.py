@@ -40,7 +40,10 @@ def test_sim_time_controller_stamps_with_the_states_sample_time(procs, probe):
                                 itf.ros_qos(itf.PUBLISH_QOS))
     assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 30), \
         procs.log("controller")
-    assert node.count_subscribers(itf.CLOCK_TOPIC) == 0  # nobody takes /clock
+    # rclpy's TimeSource subscribes to /clock while the node is built and the node drops
+    # that subscription at once: the graph may show it for a moment, never for long
+    assert probe.spin_until(lambda: node.count_subscribers(itf.CLOCK_TOPIC) == 0, 10), \
+        node.count_subscribers(itf.CLOCK_TOPIC)
     start, sent = 5000.0, [0]
 
     def send() -> None:
