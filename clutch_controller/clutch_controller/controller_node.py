@@ -38,6 +38,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray
 
+from clutch_controller.belief import believed_vehicle
 from clutch_controller.decoupling import (
     MAX_SAMPLE_GAP,
     MAX_SPEED,
@@ -66,7 +67,7 @@ class ControllerNode(Node):
         values = dict(self.gate.values)
         self.vehicle = VehicleParams.from_values(values)
         self.controller = DecouplingController(
-            self.vehicle, Settings.from_values(values), Gains.from_values(values, "engine_pid"),
+            believed_vehicle(self.vehicle, values), Settings.from_values(values), Gains.from_values(values, "engine_pid"),
             Gains.from_values(values, "slip_pid"))
         self.counters = {"samples": 0, "refused_samples": 0, "resent": 0, "stale_events": 0,
                          "restarts": 0, "frozen_events": 0, "engine_below_min": 0,

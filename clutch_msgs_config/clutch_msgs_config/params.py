@@ -239,6 +239,20 @@ def _pid_specs(prefix: str, p: float, i: float, d: float, u_max: float,
     )
 
 
+# The controller's belief about the vehicle, wrong on purpose (a named model mismatch): the
+# controller's model is the vehicle (its own vehicle.* parameters, or the plant's published
+# vehicle when they differ) with these errors applied (clutch_controller.belief).
+MODEL_ERROR: tuple[ParamSpec, ...] = (
+    _spec("model_error.gear", 0, "the gear the controller believes engaged (0: the vehicle's "
+          "own vehicle.gear)", "1", min=0, max=10, read_only=True),
+    *(_spec(f"model_error.{n}", 0.0, f"relative error of the believed {what}: the "
+            f"controller's model has (1 + this) * vehicle.{n}", "1", min=-0.9, max=2.0,
+            read_only=True)
+      for n, what in (("mass", "vehicle mass"), ("engine_inertia", "engine inertia J_e"),
+                      ("clutch_inertia", "clutch disc inertia J_c"),
+                      ("gearbox_inertia", "gearbox input inertia J_g"))),
+)
+
 # Defaults: the disturbance-observer law of docs/robustness.md. The paper's controller
 # (section V: engine 0.875/0.012/0.017, slip 1.52/0.0085/0.018, gamma 5) is the preset
 # config/paper.yaml.
@@ -336,6 +350,7 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("frozen_feedback_timeout", 0.5, "bit-identical speeds for this long, while the "
           "plant reports torque on a slipping clutch, count as stale feedback (a frozen "
           "sensor; 0: off)", "s", min=0.0, max=10.0),
+    *MODEL_ERROR,
     _spec("enabled", True, "false: command the clutch open and the engine to hold"),
     _spec("open_loop.enabled", False, "answer every sample with the fixed torques below "
           "instead of the decoupling controller (paper VI.2 open-loop runs)"),
@@ -419,6 +434,13 @@ def _gear_reason(ratios: list[float], gear: int) -> str | None:
     return None
 
 
+def _believed_gear_reason(ratios: list[float], gear: int) -> str | None:
+    if gear > len(ratios):
+        return (f"model_error.gear {gear} does not exist (gear_ratios has {len(ratios)} "
+                "gears)")
+    return None
+
+
 def _stribeck_reason(speed: float) -> str | None:
     if 0.0 < speed < 1.0:
         return (f"clutch.stribeck_speed {speed} rad/s must be 0 (off) or at least 1 rad/s "
@@ -433,6 +455,7 @@ CROSS_RULES: tuple[tuple[tuple[str, ...], Callable[..., str | None]], ...] = (
       for loop in ("engine_pid", "slip_pid") for kind in ("i", "u")),
     _ordered("vehicle.engine_torque_min", "vehicle.engine_torque_max"),
     (("vehicle.gear_ratios", "vehicle.gear"), _gear_reason),
+    (("vehicle.gear_ratios", "model_error.gear"), _believed_gear_reason),
     (("clutch.stribeck_speed",), _stribeck_reason),
     (("control_rate", "integration_step"),
      lambda rate, step: integration_step_reason(1.0 / rate, step)),

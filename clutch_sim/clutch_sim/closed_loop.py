@@ -31,6 +31,7 @@ import numpy as np
 from numba import njit, parallel_chunksize, prange
 
 from clutch_analysis.metrics import LaunchMetrics, launch_metrics
+from clutch_controller.belief import believed_vehicle
 from clutch_controller.decoupling import (
     CONTROLLER_SOURCES,
     N_CONTROL_OUT,
@@ -283,7 +284,7 @@ def simulate_batch(
         if controller_values is None or len(controller_values) != n:
             raise ValueError("closed loop needs one controller parameter set per plant")
         controller = DecouplingController(
-            [VehicleParams.from_values(v) for v in controller_values],
+            [believed_vehicle(VehicleParams.from_values(v), v) for v in controller_values],
             batched_values([Settings.from_values(v) for v in controller_values], Settings),
             batched_values([Gains.from_values(v, "engine_pid") for v in controller_values], Gains),
             batched_values([Gains.from_values(v, "slip_pid") for v in controller_values], Gains),

@@ -55,6 +55,12 @@ clutch_controller:
     drive_away_acceleration: 20.0  # rad/s^2
     feedback_timeout: 0.1  # s
     frozen_feedback_timeout: 0.5  # s
+    model_error:
+      gear: 0
+      mass: 0.0
+      engine_inertia: 0.0
+      clutch_inertia: 0.0
+      gearbox_inertia: 0.0
     enabled: true
     open_loop:
       enabled: false
