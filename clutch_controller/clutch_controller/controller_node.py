@@ -67,8 +67,8 @@ class ControllerNode(Node):
         values = dict(self.gate.values)
         self.vehicle = VehicleParams.from_values(values)
         self.controller = DecouplingController(
-            believed_vehicle(self.vehicle, values), Settings.from_values(values), Gains.from_values(values, "engine_pid"),
-            Gains.from_values(values, "slip_pid"))
+            believed_vehicle(self.vehicle, values), Settings.from_values(values),
+            Gains.from_values(values, "engine_pid"), Gains.from_values(values, "slip_pid"))
         self.counters = {"samples": 0, "refused_samples": 0, "resent": 0, "stale_events": 0,
                          "restarts": 0, "frozen_events": 0, "engine_below_min": 0,
                          "non_finite_commands": 0, "log_lines_suppressed": 0}
