@@ -66,7 +66,10 @@ def test_the_scenario_wins_over_a_gains_file(procs, probe, tmp_path):
     ({"duration": "-1"}, "duration -1.0"),
     ({"params_file": "/no/such.yaml"}, "params_file:=/no/such.yaml: no such file"),
     ({"sets": "clutch_controller:slip_pid.p=-3"}, "slip_pid.p"),
-    ({"sets": "slip_pid.p=2"}, "expected clutch_plant|clutch_controller:NAME=VALUE"),
+    ({"sets": "slip_pid.p"}, "expected [clutch_plant|clutch_controller:]NAME=VALUE"),
+    ({"sets": "clutch_plant:slip_pid.p=2"}, "clutch_plant has no parameter 'slip_pid.p'"),
+    ({"sets": "clutch_plant:vehicle.gear=2 clutch_controller:vehicle.gear=3"},
+     "two values of vehicle.gear"),
     ({"scenario": "no_such"}, "unknown scenario 'no_such'"),
 ])
 def test_bad_launch_arguments_are_refused_before_anything_starts(tmp_path, arguments, words):

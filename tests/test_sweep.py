@@ -11,8 +11,9 @@ import sys
 import numpy as np
 import pytest
 
-from clutch_msgs_config.config import load_scenario, node_params
+from clutch_msgs_config.config import load_scenario, node_params, preset_file
 from clutch_sim.closed_loop import simulate, simulate_batch
+from clutch_sim.simulate import main as clutch_sim
 from clutch_sim.sweep import SweepError, main, parse_axis, sweep
 
 
@@ -149,6 +150,24 @@ def test_cli_writes_csv_and_plots(tmp_path, capsys):
     assert (tmp_path / "t_lock.png").stat().st_size > 5000
     assert main(["--param", "nope=1"]) == 2
     assert "unknown parameter" in capsys.readouterr().err
+
+
+def test_params_file_is_swept_as_clutch_sim_runs_it(tmp_path, capsys):
+    # --params-file goes over the shipped files (here the paper's controller), the axes over it
+    paper = str(preset_file("paper"))
+    assert main(["--params-file", paper, "--param", "slip_reference.gamma=3", "--duration",
+                 "2.5", "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    row = (tmp_path / "sweep.csv").read_text().splitlines()
+    header, values = row[0].split(","), row[1].split(",")
+    assert clutch_sim(["--params-file", paper, "--set", "slip_reference.gamma=3", "--duration",
+                       "2.5", "--json"]) == 0
+    want = json.loads(capsys.readouterr().out)
+    got = dict(zip(header, values, strict=True))
+    assert got["t_lock"] == str(want["t_lock"])
+    assert got["dissipated_energy"] == str(want["dissipated_energy"])
+    default = simulate(controller_overrides={"slip_reference.gamma": 3.0}, duration=2.5)
+    assert default.metrics.dissipated_energy != want["dissipated_energy"], "the file acts"
 
 
 def test_node_params_unaffected_by_sweeps():

@@ -313,19 +313,42 @@ def _names_match(pattern: list[str], names: list[str]) -> bool:
     return len(names) in reached
 
 
+def _file_vehicle(path: Path, sections: Mapping[str, Mapping[str, Any]]
+                  ) -> dict[str, tuple[Any, str]]:
+    """The ``vehicle.*`` values the node sections of one file (``clutch_plant``,
+    ``/**/clutch_controller``, ...; not ``/**``) give, as {name: (value, where)}: one vehicle
+    for both rig nodes, over the file's sections for any node. Two values for the two nodes
+    are a ConfigError (``share_vehicle``)."""
+    by_node: dict[str, dict[str, Any]] = {n: {} for n in RIG_NODES}
+    where: dict[tuple[str, str], str] = {}
+    for section, params in sections.items():
+        if _for_any_node(section):
+            continue
+        for owner in (n for n in RIG_NODES if _applies_to(section, n)):
+            for key, value in params.items():
+                if is_vehicle(key):
+                    by_node[owner][key] = value
+                    where[owner, key] = f"{path}: {section}.{key}"
+    shared = share_vehicle(by_node, lambda n, k: f"{where[n, k]} = {by_node[n][k]!r}")
+    return {key: (value, next(where[n, key] for n in RIG_NODES if (n, key) in where))
+            for key, value in shared[PLANT_NODE].items()}
+
+
 def node_params(node: str, files: Iterable[str | Path] | None = None,
                 overrides: Mapping[str, Any] | None = None) -> dict[str, ParamValue]:
     """Validated parameter values of ``node`` from ``files`` (later ones win) and overrides.
 
     Keys a file sets for every node (``/**``) that ``node`` does not have are skipped; keys
-    set for ``node`` itself must exist in its schema.
+    set for ``node`` itself must exist in its schema. A ``vehicle.*`` value in a section of
+    either rig node is the vehicle of both, over the file's sections for any node.
     """
     schema = SCHEMAS[node]
     names = {spec.name for spec in schema}
     merged: dict[str, Any] = {}
     origin: dict[str, str] = {}
     for path in files if files is not None else default_param_files():
-        for section, params in read_params_file(path).items():
+        sections = read_params_file(path)
+        for section, params in sections.items():
             if not _applies_to(section, node):
                 continue
             for key, value in params.items():
@@ -335,8 +358,12 @@ def node_params(node: str, files: Iterable[str | Path] | None = None,
                     if _for_any_node(section):
                         continue
                     raise ConfigError(f"{path}: {section}: unknown parameter {key!r}")
-                merged[key] = value
-                origin[key] = f"{path}: {section}.{key}"
+                if _for_any_node(section) or not is_vehicle(key):
+                    merged[key] = value
+                    origin[key] = f"{path}: {section}.{key}"
+        for key, (value, where) in _file_vehicle(path, sections).items():
+            merged[key] = value  # the vehicle a node section names, for every rig node
+            origin[key] = where
     for key, value in (overrides or {}).items():
         merged[key] = value
         origin[key] = f"override {key}"
@@ -367,13 +394,30 @@ class Scenario:
 
     def params(self, node: str, files: Iterable[str | Path] | None = None,
                extra: Mapping[str, Any] | None = None) -> dict[str, ParamValue]:
-        own = self.plant if node == PLANT_NODE else self.controller
-        shared = {k: v for k, v in self.plant.items() if k.startswith("vehicle.")}
-        merged = {**shared, **own, **(extra or {})}
+        """``node``'s validated values: ``files`` (None: the shipped ones), the preset, the
+        scenario (its ``vehicle.*`` shared by both nodes), then ``extra``, which is this node's
+        alone: give both nodes' settings to ``resolve`` to have their ``vehicle.*`` shared."""
+        scenario = share_vehicle({PLANT_NODE: self.plant, CONTROLLER_NODE: self.controller},
+                                 lambda n, k: f"scenario {self.name}: {n}.{k} = "
+                                 f"{(self.plant if n == PLANT_NODE else self.controller)[k]!r}")
+        merged = {**scenario[node], **(extra or {})}
         if self.preset:
             files = [*(files if files is not None else default_param_files()),
                      preset_file(self.preset)]
         return node_params(node, files, merged)
+
+    def resolve(self, files: Iterable[str | Path] | None = None,
+                sets: Mapping[str, Mapping[str, Any]] | None = None
+                ) -> dict[str, dict[str, ParamValue]]:
+        """Both rig nodes' validated values for a run: the shipped files < ``files`` (in
+        order) < the scenario < ``sets`` ({node: {name: value}}, the run's own settings), each
+        ``vehicle.*`` one value for both nodes at every level (docs/offline.md, "One name, one
+        meaning"). ConfigError when a setting has no place or the nodes disagree."""
+        files = list(files) if files is not None else None
+        shared = collect_settings(Setting(node, name, value, f"{node}:{name}={value!r}")
+                                  for node, values in (sets or {}).items()
+                                  for name, value in values.items())
+        return {node: self.params(node, files, shared[node]) for node in RIG_NODES}
 
 
 SCENARIO_KEYS = {"name", "description", "duration", "vehicle", "plant", "controller",
@@ -400,8 +444,15 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ConfigError(f"{path}: unknown key {unknown[0]!r} (allowed: "
                           f"{', '.join(sorted(SCENARIO_KEYS))})")
     vehicle = {f"vehicle.{k}": v for k, v in flatten(data.get("vehicle") or {}).items()}
-    plant = {**vehicle, **flatten(data.get("plant") or {})}
-    controller = {**vehicle, **flatten(data.get("controller") or {})}
+    sections = {PLANT_NODE: flatten(data.get("plant") or {}),
+                CONTROLLER_NODE: flatten(data.get("controller") or {})}
+    # a vehicle value in the plant's or the controller's section is the vehicle of both,
+    # over the top-level vehicle mapping
+    key_of = {PLANT_NODE: "plant", CONTROLLER_NODE: "controller"}
+    shared = share_vehicle(sections, lambda n, k: f"{path}: {key_of[n]}.{k} = "
+                           f"{sections[n][k]!r}")
+    plant = {**vehicle, **shared[PLANT_NODE]}
+    controller = {**vehicle, **shared[CONTROLLER_NODE]}
     open_loop = data.get("open_loop")
     if open_loop is not None:
         if not isinstance(open_loop, Mapping) or set(open_loop) - {"engine_torque",
@@ -436,17 +487,114 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     return scenario
 
 
-def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """``NODE:NAME=VALUE`` items (``--set``) as {node: {name: value}}; values read as YAML."""
-    sets: dict[str, dict[str, Any]] = {PLANT_NODE: {}, CONTROLLER_NODE: {}}
-    for item in items:
-        node, sep, rest = item.partition(":")
-        name, eq, raw = rest.partition("=")
-        if not sep or not eq or node not in sets:
-            raise ConfigError(f"--set {item!r}: expected {PLANT_NODE}|{CONTROLLER_NODE}:"
-                              "NAME=VALUE")
+RIG_NODES = (PLANT_NODE, CONTROLLER_NODE)
+MODEL_ERROR_HINT = (f"for a controller that believes another vehicle, set {CONTROLLER_NODE}:"
+                    "model_error.gear or model_error.{mass,engine_inertia,clutch_inertia,"
+                    "gearbox_inertia}")
+
+
+def is_vehicle(name: str) -> bool:
+    """Whether ``name`` is vehicle data (``vehicle.*``): one value that both nodes share."""
+    return name.startswith("vehicle.")
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One parameter setting as a user writes it: ``node`` (None: not named), ``name``,
+    ``value`` and ``label`` (how an error names it, e.g. ``--set clutch_plant:x=1``)."""
+
+    node: str | None
+    name: str
+    value: Any
+    label: str
+
+
+def place_setting(node: str | None, name: str) -> tuple[str, ...]:
+    """The rig nodes a setting ``[node:]name`` is written to, before ``vehicle.*`` is shared:
+    a ``vehicle.*`` name the node written (both if none); another name that node alone (it
+    must have it) or, without a node, every node whose schema has it. ConfigError: an unknown
+    node or name, or a node without the name (the message names the node that has it)."""
+    owners = tuple(n for n in RIG_NODES if any(s.name == name for s in SCHEMAS[n]))
+    if node is not None and node not in RIG_NODES:
+        raise ConfigError(f"unknown node {node!r}: expected {PLANT_NODE} or {CONTROLLER_NODE}")
+    if not owners:
+        raise ConfigError(f"unknown parameter {name!r} (neither {PLANT_NODE} nor "
+                          f"{CONTROLLER_NODE} has it)")
+    if node is not None and node not in owners:
+        raise ConfigError(f"{node} has no parameter {name!r} (it is {' and '.join(owners)}'s)")
+    if node is not None:
+        return (node,)
+    return owners
+
+
+def share_vehicle(by_node: Mapping[str, Mapping[str, Any]],
+                  label: Any = None) -> dict[str, dict[str, Any]]:
+    """``by_node`` ({node: {name: value}}, one precedence level) with each ``vehicle.*`` value
+    given to both rig nodes. Two different values for the two nodes are a ConfigError naming
+    both (``label(node, name)`` says where each comes from) and pointing to ``model_error.*``,
+    the named way to give the controller another belief."""
+    out = {node: dict(by_node.get(node) or {}) for node in RIG_NODES}
+    plant, controller = out[PLANT_NODE], out[CONTROLLER_NODE]
+    for key in [k for k in {**plant, **controller} if is_vehicle(k)]:
+        if key in plant and key in controller and not _same(plant[key], controller[key]):
+            name = label or (lambda n, k: f"{n}:{k}={out[n][k]!r}")
+            raise ConfigError(f"{name(PLANT_NODE, key)} and {name(CONTROLLER_NODE, key)} give "
+                              f"the vehicle two values of {key}; vehicle.* is one vehicle for "
+                              f"both nodes (set it once); {MODEL_ERROR_HINT}")
+        value = plant[key] if key in plant else controller[key]
+        plant[key] = controller[key] = value
+    return out
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two settings are one value (1800 and 1800.0 are; True and 1 are not)."""
+    return a == b and isinstance(a, bool) == isinstance(b, bool)
+
+
+def collect_settings(settings: Iterable[Setting]) -> dict[str, dict[str, Any]]:
+    """The settings of one precedence level (in order, a later one of a node's name winning)
+    as {node: {name: value}} for both rig nodes: each placed by ``place_setting``, then
+    ``vehicle.*`` shared (``share_vehicle``). ConfigError names the setting at fault."""
+    by_node: dict[str, dict[str, Any]] = {n: {} for n in RIG_NODES}
+    labels: dict[tuple[str, str], str] = {}
+    for setting in settings:
         try:
-            sets[node][name] = load_yaml(raw)
+            nodes = place_setting(setting.node, setting.name)
+        except ConfigError as exc:
+            raise ConfigError(f"{setting.label}: {exc}") from None
+        for node in nodes:
+            by_node[node][setting.name] = setting.value
+            labels[node, setting.name] = setting.label
+    return share_vehicle(by_node, lambda n, k: labels[n, k])
+
+
+def split_setting(text: str) -> tuple[str | None, str, str]:
+    """``[NODE:]NAME=VALUE`` as (node or None, name, value text); ConfigError if malformed."""
+    left, eq, raw = text.partition("=")
+    node, colon, name = left.partition(":")
+    if not colon:
+        node, name = None, left
+    name = name.strip()
+    if not eq or not name:
+        raise ConfigError(f"expected [{PLANT_NODE}|{CONTROLLER_NODE}:]NAME=VALUE")
+    return (node.strip() if node is not None else None), name, raw
+
+
+def parse_sets(items: Sequence[str], option: str = "--set") -> dict[str, dict[str, Any]]:
+    """``[NODE:]NAME=VALUE`` items (``--set``, ``set:=``) as {node: {name: value}} for both
+    rig nodes, values read as YAML, with the one meaning every tool gives them
+    (docs/offline.md, "One name, one meaning"): ``vehicle.*`` is the vehicle, the same value
+    in both nodes however it is written; another name goes to the node written, or without
+    one to every node that has it. ConfigError (one line) when an item has no place."""
+    settings = []
+    for item in items:
+        try:
+            node, name, raw = split_setting(item)
+        except ConfigError as exc:
+            raise ConfigError(f"{option} {item!r}: {exc}") from None
+        try:
+            value = load_yaml(raw)
         except yaml.YAMLError as exc:
-            raise ConfigError(f"--set {item!r}{_yaml_problem(exc)}") from None
-    return sets
+            raise ConfigError(f"{option} {item!r}{_yaml_problem(exc)}") from None
+        settings.append(Setting(node, name, value, f"{option} {item}"))
+    return collect_settings(settings)

@@ -341,14 +341,14 @@ def simulate(
     controller_overrides: Mapping[str, Any] | None = None,
     duration: float | None = None,
 ) -> Run:
-    """Simulate one scenario offline and judge it."""
+    """Simulate one scenario offline and judge it. The overrides are the run's own settings
+    per node, with the meaning ``Scenario.resolve`` gives them (``vehicle.*`` of either node
+    is the vehicle of both; two values are a ConfigError)."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
-    plant_values = scenario.params(PLANT_NODE, files, plant_overrides)
-    controller_values = scenario.params(CONTROLLER_NODE, files, {
-        **{k: v for k, v in (plant_overrides or {}).items() if k.startswith("vehicle.")},
-        **(controller_overrides or {}),
-    })
+    values = scenario.resolve(files, {PLANT_NODE: plant_overrides or {},
+                                      CONTROLLER_NODE: controller_overrides or {}})
+    plant_values, controller_values = values[PLANT_NODE], values[CONTROLLER_NODE]
     if plant_values["model"] == "basic_two_plate":
         return _simulate_two_plate(scenario, plant_values, controller_values, duration)
     open_loop = scenario.open_loop

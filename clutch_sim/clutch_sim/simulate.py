@@ -28,9 +28,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scenario", default="standard_launch",
                         help=f"name ({', '.join(scenario_names())}) or YAML path")
     parser.add_argument("--duration", type=float, help="seconds of simulated time")
-    parser.add_argument("--params-file", action="append", default=[])
-    parser.add_argument("--set", action="append", default=[], metavar="NODE:NAME=VALUE",
-                        help="e.g. clutch_controller:slip_pid.p=2.0 or clutch_plant:vehicle.gear=2")
+    parser.add_argument("--params-file", action="append", default=[],
+                        help="extra ROS 2 parameter file(s), applied over the shipped ones")
+    parser.add_argument("--set", action="append", default=[], metavar="[NODE:]NAME=VALUE",
+                        help="e.g. clutch_controller:slip_pid.p=2.0 or vehicle.gear=2; "
+                        "vehicle.* is one value for both nodes however written "
+                        "(docs/offline.md, \"One name, one meaning\")")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     parser.add_argument("--csv", help="write the trace to this CSV file")
     parser.add_argument("--repeat", type=int, default=1, metavar="N",

@@ -6,10 +6,13 @@
     clutch-sweep ... --dask-scheduler tcp://scheduler:8786         # a Dask cluster
 
 A value list is ``a,b,c``; a range ``start:stop:count`` (inclusive, evenly spaced). Several
-``--param`` make a grid (every combination) or, with ``--zip``, run side by side. A name may
-carry its node (``clutch_controller:slip_pid.p``); without one it is looked up in both
-schemas (``vehicle.*`` goes to both nodes, as on the rig). Every value is checked against the
-parameter's range before anything runs.
+``--param`` make a grid (every combination) or, with ``--zip``, run side by side. A name
+means what it means in ``clutch-sim --set`` (``config.parse_sets``; docs/offline.md, "One
+name, one meaning"): ``vehicle.*`` is the vehicle of both nodes however it is written, another
+name goes to the node it carries (``clutch_controller:slip_pid.p``) or, without one, to every
+node that has it. ``--params-file`` (repeatable) adds parameter files over the shipped ones;
+the axes win over them. Every value is checked against the parameter's range before anything
+runs.
 
 Runs go in batches through the compiled simulator (``simulate_batch``: each batch one compiled
 call, its runs spread over numba's threads); the next batch simulates while the last one is
@@ -35,7 +38,15 @@ import numpy as np
 
 from clutch_analysis import progress
 from clutch_analysis.metrics import launch_metrics
-from clutch_msgs_config.config import ConfigError, Scenario, default_param_files, load_scenario
+from clutch_msgs_config.config import (
+    ConfigError,
+    Scenario,
+    Setting,
+    collect_settings,
+    default_param_files,
+    load_scenario,
+    place_setting,
+)
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.params import SCHEMAS
@@ -55,9 +66,19 @@ class SweepError(ValueError):
 
 @dataclass(frozen=True)
 class Axis:
-    node: str | None   # None: both nodes (vehicle.*)
+    node: str | None   # the node the axis was written with (None: not named)
     name: str
     values: tuple[Any, ...]
+
+    @property
+    def nodes(self) -> tuple[str, ...]:
+        """The nodes whose runs the axis changes (``vehicle.*``: both)."""
+        return (PLANT_NODE, CONTROLLER_NODE) if self.name.startswith("vehicle.") else \
+            place_setting(self.node, self.name)
+
+    @property
+    def label(self) -> str:
+        return f"--param {self.node}:{self.name}" if self.node else f"--param {self.name}"
 
 
 MAX_AXIS_VALUES = 1_000_000  # values of one --param axis (each is at least one launch)
@@ -87,17 +108,12 @@ def parse_axis(spec: str) -> Axis:
     if not eq or not right.strip():
         raise SweepError(f"--param {spec!r}: expected NAME=LIST or NAME=START:STOP:COUNT")
     node, colon, name = left.partition(":")
-    if not colon:
-        node, name = None, left
-    name = name.strip()
-    owners = [n for n, specs in SCHEMAS.items() if any(s.name == name for s in specs)]
-    if not owners:
-        raise SweepError(f"unknown parameter {name!r}")
-    if node is not None and node not in owners:
-        raise SweepError(f"{node} has no parameter {name!r} (it belongs to "
-                         f"{', '.join(owners)})")
-    if node is None and not name.startswith("vehicle."):
-        node = owners[0]
+    node = node.strip() if colon else None
+    name = (name if colon else left).strip()
+    try:
+        place_setting(node, name)  # the placement clutch-sim --set gives it
+    except ConfigError as exc:
+        raise SweepError(f"--param {spec!r}: {exc}") from None
     parts = right.split(":")
     if len(parts) == 3 and "," not in right:
         start, stop, count = (_convert(name, parts[0]), _convert(name, parts[1]), parts[2])
@@ -132,19 +148,16 @@ def expand(axes: Sequence[Axis], *, zipped: bool = False) -> list[dict[Axis, Any
 
 
 def _run_values(scenario: Scenario, files, point: Mapping[Axis, Any]):
-    plant_over: dict[str, Any] = {}
-    ctl_over: dict[str, Any] = {}
-    for axis, value in point.items():
-        if axis.node in (None, PLANT_NODE):
-            plant_over[axis.name] = value
-        if axis.node in (None, CONTROLLER_NODE):
-            ctl_over[axis.name] = value
+    """Both nodes' values of one point: the axes are the run's own settings, as
+    ``clutch-sim --set`` items are (``config.collect_settings``, ``Scenario.resolve``)."""
     label = ", ".join(f"{a.name}={v}" for a, v in point.items())
     try:
-        return (scenario.params(PLANT_NODE, files, plant_over),
-                scenario.params(CONTROLLER_NODE, files, ctl_over))
+        sets = collect_settings(Setting(a.node, a.name, v, f"{a.label}={v}")
+                                for a, v in point.items())
+        values = scenario.resolve(files, sets)
     except ConfigError as exc:
         raise SweepError(f"{label}: {exc}") from None
+    return values[PLANT_NODE], values[CONTROLLER_NODE]
 
 
 def simulate_chunk(plant_values: list[dict], controller_values: list[dict], duration: float,
@@ -303,7 +316,13 @@ def format_table(axes: Sequence[Axis], points, metrics) -> str:
 def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="clutch-sweep", description=__doc__.split("\n")[0])
     parser.add_argument("--param", action="append", required=True,
-                        metavar="[NODE:]NAME=VALUES")
+                        metavar="[NODE:]NAME=VALUES",
+                        help="an axis; a name means what it means in clutch-sim --set: vehicle.* "
+                        "is one value for both nodes however written (docs/offline.md, \"One "
+                        "name, one meaning\")")
+    parser.add_argument("--params-file", action="append", default=[],
+                        help="extra ROS 2 parameter file(s), applied over the shipped ones; "
+                        "the axes win over them")
     parser.add_argument("--scenario", default="standard_launch")
     parser.add_argument("--duration", type=float)
     parser.add_argument("--zip", action="store_true", help="pair the value lists, no grid")
@@ -316,12 +335,13 @@ def main(args: list[str] | None = None) -> int:
     try:
         axes = [parse_axis(p) for p in options.param]
         for axis in axes:
-            if axis.node in (None, PLANT_NODE) and axis.name in NODE_ONLY:
+            if PLANT_NODE in axis.nodes and axis.name in NODE_ONLY:
                 print(f"clutch-sweep: note: {PLANT_NODE}:{axis.name} does not change an "
                       f"offline run: {NODE_ONLY[axis.name]}", file=sys.stderr)
         start = wall.perf_counter()
         points, metrics = sweep(axes, scenario=options.scenario, duration=options.duration,
                                 zipped=options.zip, batch=max(1, options.batch),
+                                files=[*default_param_files(), *map(Path, options.params_file)],
                                 dask=options.dask, dask_scheduler=options.dask_scheduler)
         elapsed = wall.perf_counter() - start
     except (SweepError, ConfigError) as exc:

@@ -8,7 +8,8 @@
 ``ros2 launch launch_scripts rig.launch.py --show-args`` describes every argument.
 The parameters are resolved by the project's own code (``launch_scripts.rig.plan_rig``, the
 same as ``clutch-rig``): the shipped parameter files, then ``params_file`` (in order), then
-the scenario, then ``mode``, ``duration`` and ``set``, which win over every file. The result
+the scenario, then ``mode``, ``duration`` and ``set``, which win over every file; a name
+means what it means in every tool (docs/offline.md, "One name, one meaning"). The result
 is ONE node-specific parameter file given to both nodes, so no section of a file can outrank
 a launch argument. When the plant reaches ``duration`` it exits, and the launch stops the
 controller and the recorder (the bag is finalized) and ends. In lockstep the plant publishes
@@ -56,9 +57,10 @@ ARGUMENTS = (
      "extra ROS 2 parameter file(s) over the shipped ones, e.g. your gains; several: "
      "comma-separated, later ones win; the scenario and the arguments still win over them"),
     ("set", "", None,
-     "single parameters that win over everything, as clutch-rig --set: NODE:NAME=VALUE "
-     "items separated by spaces, e.g. \"clutch_controller:slip_pid.p=2.0 "
-     "clutch_plant:vehicle.gear=2\""),
+     "single parameters that win over everything, as clutch-rig --set: [NODE:]NAME=VALUE "
+     "items separated by spaces, e.g. \"clutch_controller:slip_pid.p=2.0 vehicle.gear=2\"; "
+     "vehicle.* is one value for both nodes however written (docs/offline.md, \"One name, "
+     "one meaning\")"),
     ("one_process", "false", ["true", "false"],
      "true: the plant and the controller in one process on one executor (faster lockstep; "
      "launch_scripts one_process_rig); the recorder stays a process of its own"),

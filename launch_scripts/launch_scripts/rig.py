@@ -140,7 +140,9 @@ def plan_rig(scenario: str | Path = "standard_launch", *, mode: str = "lockstep"
     """Resolve and check a run's parameters before anything starts (ConfigError: why not).
 
     ``duration`` is simulated seconds (None: the scenario's, 0: no end); ``sets`` are
-    ``NODE:NAME=VALUE`` items; the launch arguments win over every file. With ``record``
+    ``[NODE:]NAME=VALUE`` items read by ``config.parse_sets`` (``vehicle.*`` one value for both
+    nodes: docs/offline.md, "One name, one meaning"); the launch arguments win over every
+    file. With ``record``
     the plant waits for the recorder (every topic matched) and, in lockstep, stays at most
     ``record_lead_max`` samples ahead of what the recorder has written.
     """
@@ -158,15 +160,15 @@ def plan_rig(scenario: str | Path = "standard_launch", *, mode: str = "lockstep"
         duration = loaded.duration
     if not 0 <= duration <= 1e6:
         raise ConfigError(f"duration {duration}: expected seconds in [0, 1e6] (0: no end)")
-    plant = loaded.params(PLANT_NODE, files, {
-        **process, **by_node[PLANT_NODE], "time_mode": mode, "stop_time": duration,
-        # the state's readers: the controller (over DDS unless in the plant's process) and
-        # the recorder
-        "wait_for_subscribers": int(not one_process) + int(record),
-        "wait_for_recorder": record})
-    vehicle_sets = {k: v for k, v in by_node[PLANT_NODE].items() if k.startswith("vehicle.")}
-    controller = loaded.params(CONTROLLER_NODE, files,
-                               {**process, **vehicle_sets, **by_node[CONTROLLER_NODE]})
+    resolved = loaded.resolve(files, {
+        PLANT_NODE: {
+            **process, **by_node[PLANT_NODE], "time_mode": mode, "stop_time": duration,
+            # the state's readers: the controller (over DDS unless in the plant's process)
+            # and the recorder
+            "wait_for_subscribers": int(not one_process) + int(record),
+            "wait_for_recorder": record},
+        CONTROLLER_NODE: {**process, **by_node[CONTROLLER_NODE]}})
+    plant, controller = resolved[PLANT_NODE], resolved[CONTROLLER_NODE]
     if loaded.open_loop is not None:  # the controller node answers with fixed torques
         controller.update({"open_loop.enabled": True,
                            "open_loop.engine_torque": loaded.open_loop["engine_torque"],
@@ -190,7 +192,7 @@ def plan_from_launch_arguments(*, scenario: str, mode: str, duration: str, recor
     """``plan_rig`` from the strings ``ros2 launch`` gives (``rig.launch.py``'s arguments):
     ``duration`` '' (the scenario's) or seconds, ``record``, ``one_process`` and ``foxglove``
     true|false, ``foxglove_port`` a port number, ``params_file`` one path or several
-    separated by commas, ``sets`` (the ``set`` argument) NODE:NAME=VALUE items separated by
+    separated by commas, ``sets`` (the ``set`` argument) [NODE:]NAME=VALUE items separated by
     spaces."""
     text = duration.strip()
     try:
@@ -274,8 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, help="seconds of simulated time")
     parser.add_argument("--params-file", action="append", default=[],
                         help="extra ROS 2 parameter file(s), applied over the defaults")
-    parser.add_argument("--set", action="append", default=[], metavar="NODE:NAME=VALUE",
-                        help="one parameter, e.g. clutch_controller:slip_pid.p=2.0")
+    parser.add_argument("--set", action="append", default=[], metavar="[NODE:]NAME=VALUE",
+                        help="one parameter, e.g. clutch_controller:slip_pid.p=2.0; vehicle.* "
+                        "is one value for both nodes however written (docs/offline.md, "
+                        "\"One name, one meaning\")")
     parser.add_argument("--runs-dir", default="runs", help="where run folders go")
     parser.add_argument("--no-record", action="store_true", help="do not keep a bag")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for this rig")
