@@ -4,6 +4,8 @@
     clutch-robustness --runs 500 --seed 7 --out runs/robustness
     clutch-robustness --corners                    # also the 32 corners of the box
     clutch-robustness --controller mine=my_gains.yaml --controller paper
+    clutch-robustness --set clutch_plant:vehicle.mass=1800 --params-file tuned.yaml
+    clutch-robustness --mismatch --corners         # the model-mismatch axis (clutch_sim.mismatch)
 
 Each launch is the standard launch (standing start in first gear) on a plant with errors
 drawn uniformly and independently from the Monte-Carlo box (``BOX``): engine torque
@@ -21,6 +23,12 @@ the controller kernel of the nodes). Per controller: the share of launches locke
 ``LOCK_WITHIN`` s, the engine minimum, stalls, the lurch of ``clutch_analysis.metrics`` against
 its bound, the dissipated energy and the peak plate temperature; one table (stdout,
 ``robustness.md``, ``robustness.csv`` with every case) and one figure (``robustness.png``).
+
+``--params-file`` and ``--set`` mean what they mean to ``clutch-sim``: the files come after
+the defaults and each controller's own file, the ``--set`` values (``parse_sets``) on top of
+each case's own parameters (a ``--set`` of a name the case sets replaces the case's value),
+and the vehicle the plant is given is the controller's too. ``--mismatch`` runs the
+model-mismatch axis of ``clutch_sim.mismatch`` instead of the Monte Carlo.
 """
 
 from __future__ import annotations
@@ -42,13 +50,17 @@ from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import clutch_side_model
 from clutch_msgs_config.config import (
     ConfigError,
+    Scenario,
     config_dir,
     default_param_files,
     load_scenario,
+    parse_sets,
 )
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.vehicle import VehicleParams
+from clutch_sim import mismatch
 from clutch_sim.closed_loop import simulate_batch
+from clutch_sim.mismatch import GEAR_DURATION, GEARS
 
 # (name, low, high): the Monte-Carlo box, uniform on each axis
 BOX: tuple[tuple[str, float, float], ...] = (
@@ -93,6 +105,10 @@ class Case:
             "faults.seed": self.index,
         }
 
+    def controller_overrides(self) -> dict[str, Any]:
+        """None: the box's errors are the rig's, the controller is as configured."""
+        return {}
+
     def values(self) -> dict[str, float]:
         return {name: getattr(self, name) for name, _, _ in BOX}
 
@@ -114,7 +130,7 @@ def corner_cases(start: int = 0) -> list[Case]:
 
 @dataclass(frozen=True)
 class Outcome:
-    case: Case
+    case: Any  # a Case, or a mismatch.MismatchCase
     metrics: LaunchMetrics
 
     @property
@@ -140,27 +156,41 @@ def controller_file(spec: str) -> tuple[str, Path | None]:
     return name, preset
 
 
-def run_cases(cases: Sequence[Case], params_file: Path | None = None, *,
-              duration: float = DURATION, batch: int = 100,
-              show_progress: bool = True) -> list[Outcome]:
-    """Launch every case with the controller of the default parameter files plus
-    ``params_file``; batches of ``batch`` rigs through the offline simulator."""
+def _node_values(scenario: Scenario, files: Sequence[Path], case: Any,
+                 sets: Mapping[str, Mapping[str, Any]]) -> tuple[dict, dict]:
+    """Plant and controller parameter values of one case with the ``--set`` overrides on
+    top of the case's own; the vehicle the plant is given is the controller's too (as in
+    ``clutch_sim.closed_loop.simulate``)."""
+    plant = {**case.plant_overrides(), **sets.get(PLANT_NODE, {})}
+    shared = {k: v for k, v in plant.items() if k.startswith("vehicle.")}
+    controller = {**shared, **case.controller_overrides(), **sets.get(CONTROLLER_NODE, {})}
+    return (scenario.params(PLANT_NODE, files, plant),
+            scenario.params(CONTROLLER_NODE, files, controller))
+
+
+def run_cases(cases: Sequence[Any], params_file: Path | None = None, *,
+              duration: float = DURATION, batch: int = 100, show_progress: bool = True,
+              extra_files: Sequence[Path] = (),
+              sets: Mapping[str, Mapping[str, Any]] | None = None) -> list[Outcome]:
+    """Launch every case (a ``Case`` or anything with ``plant_overrides()`` and
+    ``controller_overrides()``) with the controller of the default parameter files plus
+    ``params_file``, then ``extra_files`` (``--params-file``) and ``sets`` (``--set``, as
+    ``parse_sets`` returns them); batches of ``batch`` rigs through the offline simulator."""
     scenario = load_scenario(SCENARIO)
-    files = [*default_param_files(), *([params_file] if params_file else [])]
-    controller_values = scenario.params(CONTROLLER_NODE, files)
+    files = [*default_param_files(), *([params_file] if params_file else []), *extra_files]
     outcomes: list[Outcome] = []
     chunks = [cases[i:i + batch] for i in range(0, len(cases), batch)]
     for chunk in (progress.track(chunks, desc="launches", unit="batch")
                   if show_progress else chunks):
-        plant_values = [scenario.params(PLANT_NODE, files, case.plant_overrides())
-                        for case in chunk]
-        trace = simulate_batch(plant_values, [controller_values] * len(chunk), duration,
-                               signals=SIGNALS)
+        values = [_node_values(scenario, files, case, sets or {}) for case in chunk]
+        plant_values = [p for p, _ in values]
+        controller_values = [c for _, c in values]
+        trace = simulate_batch(plant_values, controller_values, duration, signals=SIGNALS)
         for r, case in enumerate(chunk):
             rig = {k: (v if v.ndim == 1 else v[r]) for k, v in trace.items()}
             metrics = launch_metrics(rig, VehicleParams.from_values(plant_values[r]),
                                      engine_speed_min=float(
-                                         controller_values["engine_speed_min"]))
+                                         controller_values[r]["engine_speed_min"]))
             outcomes.append(Outcome(case, metrics))
     return outcomes
 
@@ -331,18 +361,83 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--runs", type=int, default=200, help="Monte-Carlo launches")
     parser.add_argument("--seed", type=int, default=0, help="seed of the set of cases")
     parser.add_argument("--corners", action="store_true",
-                        help="also run the 32 corners of the box (their own table)")
+                        help="also run the 32 corners of the box (their own table; with "
+                             "--mismatch: each mass and inertia error at every corner)")
     parser.add_argument("--controller", action="append", metavar="NAME[=FILE]",
                         help="a controller: default, a preset (paper) or name=parameter "
                              "file on top of the defaults (default: default and paper)")
+    parser.add_argument("--params-file", action="append", default=[], metavar="FILE",
+                        help="a parameter file applied after each controller's (as in "
+                             "clutch-sim)")
+    parser.add_argument("--set", action="append", default=[], metavar="[NODE:]NAME=VALUE",
+                        help="a parameter on top of each case's own (as in clutch-sim), e.g. "
+                             "clutch_plant:vehicle.mass=1800")
     parser.add_argument("--out", default="runs/robustness",
                         help="folder for robustness.md, robustness.csv and robustness.png")
     parser.add_argument("--duration", type=float, default=DURATION,
-                        help="seconds simulated per launch")
+                        help="seconds simulated per launch (with --mismatch: per first-gear "
+                             "launch)")
+    parser.add_argument("--mismatch", action="store_true",
+                        help="instead of the Monte Carlo, the model-mismatch axis: gear "
+                             "belief, mass and inertia beliefs (robustness_mismatch.md, "
+                             ".csv, .png)")
+    parser.add_argument("--gears", default=",".join(map(str, GEARS)), metavar="G,G,...",
+                        help="with --mismatch: the plant gears of the gear-belief table")
+    parser.add_argument("--gear-duration", type=float, default=GEAR_DURATION,
+                        help="with --mismatch: seconds simulated per gear-belief launch")
     parser.add_argument("--design", action="store_true",
                         help="print the clutch side against the observers' rigid model "
                              "(mismatch and small-gain margin) and stop")
     return parser
+
+
+def _fail(message: str) -> int:
+    print(f"clutch-robustness: {message}", file=sys.stderr)
+    return 2
+
+
+def check_settings(controllers: Mapping[str, Path | None], extra_files: Sequence[Path],
+                   sets: Mapping[str, Mapping[str, Any]]) -> None:
+    """Raise ConfigError, before anything runs, if the files or ``--set`` values do not
+    make valid parameters for both nodes with every controller."""
+    scenario = load_scenario(SCENARIO)
+    nominal = Case(0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    for path in controllers.values():
+        files = [*default_param_files(), *([path] if path else []), *extra_files]
+        _node_values(scenario, files, nominal, sets)
+
+
+def _mismatch_main(options: argparse.Namespace, controllers: Mapping[str, Path | None],
+                   extra_files: Sequence[Path], sets: Mapping[str, Mapping[str, Any]],
+                   command: str) -> int:
+    try:
+        gears = [int(g) for g in options.gears.split(",") if g.strip()]
+    except ValueError:
+        gears = [0]
+    if any(g not in GEARS for g in gears) or options.gear_duration <= 0:
+        return _fail(f"--gears takes gears of {GEARS[0]}-{GEARS[-1]} (comma separated) and "
+                     "--gear-duration a positive number of seconds")
+    durations = {mismatch.GEAR_TABLE: options.gear_duration,
+                 mismatch.BELIEF_TABLE: options.duration}
+    corners = corner_cases() if options.corners else []
+    started = wall.perf_counter()
+    results = {}
+    for name, path in controllers.items():
+        def runner(cases: Sequence[Any], duration: float, path: Path | None = path
+                   ) -> list[Outcome]:
+            return run_cases(cases, path, duration=duration, batch=len(cases),
+                             extra_files=extra_files, sets=sets)
+        results[name] = mismatch.run(runner, gears, corners, durations)
+    text = mismatch.report(results, durations, command)
+    print(text)
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "robustness_mismatch.md").write_text(text, encoding="utf-8")
+    mismatch.write_csv(out / "robustness_mismatch.csv", results, [n for n, _, _ in BOX])
+    mismatch.plot(out / "robustness_mismatch.png", results, ENGINE_SPEED_BOUND)
+    print(f"written: {out}/robustness_mismatch.md, .csv, .png "
+          f"({wall.perf_counter() - started:.0f} s)")
+    return 0
 
 
 def main(args: list[str] | None = None) -> int:
@@ -351,28 +446,31 @@ def main(args: list[str] | None = None) -> int:
         print(design_summary())
         return 0
     if options.runs < 1 or options.duration <= LOCK_WITHIN:
-        print(f"clutch-robustness: --runs must be at least 1 and --duration above "
-              f"{LOCK_WITHIN} s", file=sys.stderr)
-        return 2
+        return _fail(f"--runs must be at least 1 and --duration above {LOCK_WITHIN} s")
     try:
         controllers = dict(controller_file(s) for s in (options.controller or CONTROLLERS))
+        extra_files = [Path(p) for p in options.params_file]
+        sets = parse_sets(options.set)
+        check_settings(controllers, extra_files, sets)
     except ConfigError as exc:
-        print(f"clutch-robustness: {exc}", file=sys.stderr)
-        return 2
-    sets = {"Monte Carlo": draw_cases(options.runs, options.seed)}
+        return _fail(f"configuration error: {exc}")
+    if options.mismatch:
+        command = "clutch-robustness " + " ".join(args if args is not None else sys.argv[1:])
+        return _mismatch_main(options, controllers, extra_files, sets, command)
+    sets_of_cases = {"Monte Carlo": draw_cases(options.runs, options.seed)}
     if options.corners:
-        sets["corners"] = corner_cases(options.runs)
+        sets_of_cases["corners"] = corner_cases(options.runs)
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     report = [f"# clutch-robustness: {options.runs} launches (seed {options.seed})", ""]
     started = wall.perf_counter()
-    for title, cases in sets.items():
+    for title, cases in sets_of_cases.items():
         try:
-            results = {name: run_cases(cases, path, duration=options.duration)
+            results = {name: run_cases(cases, path, duration=options.duration,
+                                       extra_files=extra_files, sets=sets)
                        for name, path in controllers.items()}
         except ConfigError as exc:
-            print(f"clutch-robustness: configuration error: {exc}", file=sys.stderr)
-            return 2
+            return _fail(f"configuration error: {exc}")
         table = markdown_table({name: summary(o) for name, o in results.items()})
         print(f"{title} ({len(cases)} launches per controller)\n{table}\n")
         report += [f"## {title} ({len(cases)} launches per controller)", "", table, ""]
