@@ -21,8 +21,8 @@ from clutch_controller.layout import (
     LOCKED,
     N_CONTROL_PARAMS,
     N_CONTROL_STATE,
-    NO_KILL_CLUTCH_OPEN,
     NO_KILL_NONE,
+    NO_KILL_OFF,
     TERMINAL,
     C,
     U,
@@ -87,7 +87,11 @@ def test_engine_torque_offset_minus_10_drops_the_papers_engine_but_not_the_defau
     offset = {"faults.actuator_offset.engine": -10.0}
     paper = simulate("standard_launch", files=PAPER, plant_overrides=offset, duration=4.0)
     default = simulate("standard_launch", plant_overrides=offset, duration=4.0)
-    assert paper.metrics.engine_speed_min < 60.0 and not paper.metrics.locked  # 52 rad/s
+    unguarded = simulate("standard_launch", files=PAPER, duration=4.0, plant_overrides=offset,
+                         controller_overrides={"stall_guard_horizon": 0.0})
+    assert unguarded.metrics.engine_speed_min < 90.0  # 68 rad/s with both guards off
+    # the no-kill supervisor on the measured speed holds the paper's engine (92.4 rad/s)
+    assert paper.metrics.engine_speed_min >= 90.0 and not paper.metrics.stalled
     assert default.metrics.engine_speed_min >= 98.0 and default.metrics.locked
 
 
@@ -358,36 +362,50 @@ def test_unknown_shape_or_law_is_refused():
 
 
 # ------------------------------------------------------------------ no-kill: why
-def test_the_papers_low_engine_is_explained_and_the_defaults_never_is():
-    offset = {"faults.actuator_offset.engine": -10.0}
-    for files, below in ((PAPER, True), (None, False)):
-        pv = [node_params("clutch_plant", None, offset)]
-        cv = [node_params("clutch_controller", files)]
-        ctl = controller(files=files)
-        plant = Driveline.from_values(pv)
-        codes = []
-        for _ in range(3000):
-            cmd = ctl.step(plant.time, plant.engine_speed, plant.clutch_speed,
-                           plant.wheel_speed)
-            codes.append(int(cmd.no_kill_limit[0]))
-            plant.step(cmd.engine_torque, cmd.clutch_torque)
-        assert cv[0]["law"] == ("decoupling" if files else "disturbance_observer")
-        if below:  # the engine makes 10 N m less and the paper's engine loop lags behind
-            assert codes.count(NO_KILL_CLUTCH_OPEN) > 2000
-        else:
-            assert set(codes) == {NO_KILL_NONE}
+def _no_kill_codes(files, overrides: dict) -> tuple[list[int], float]:
+    """The no-kill codes of 3 s of standard launch with 10 N m less engine torque, and the
+    lowest engine speed (rad/s)."""
+    ctl = controller(overrides, files=files)
+    plant = Driveline.from_values([node_params("clutch_plant", None,
+                                               {"faults.actuator_offset.engine": -10.0})])
+    codes, lowest = [], math.inf
+    for _ in range(3000):
+        cmd = ctl.step(plant.time, plant.engine_speed, plant.clutch_speed, plant.wheel_speed)
+        codes.append(int(cmd.no_kill_limit[0]))
+        lowest = min(lowest, float(np.ravel(plant.engine_speed)[0]))
+        plant.step(cmd.engine_torque, cmd.clutch_torque)
+    return codes, lowest
+
+
+def test_without_its_guards_the_papers_low_engine_is_explained():
+    # the engine makes 10 N m less and the paper's engine loop lags behind; with the no-kill
+    # guards off (stall_guard_horizon 0) the engine falls below its minimum and every sample
+    # below says why
+    codes, lowest = _no_kill_codes(PAPER, {"stall_guard_horizon": 0.0})
+    assert lowest < 80.0
+    assert codes.count(NO_KILL_OFF) > 2000
+    assert NO_KILL_NONE in codes  # before it fell
+
+
+def test_with_the_guards_no_law_lets_the_engine_below_its_minimum():
+    for files in (PAPER, None):
+        codes, lowest = _no_kill_codes(files, {})
+        assert lowest >= 90.0
+        assert set(codes) == {NO_KILL_NONE}
 
 
 def test_the_report_says_for_how_long_and_why_the_engine_was_below_its_minimum():
     run = simulate("standard_launch", files=PAPER,
-                   plant_overrides={"faults.actuator_offset.engine": -10.0})
+                   plant_overrides={"faults.actuator_offset.engine": -10.0},
+                   controller_overrides={"stall_guard_horizon": 0.0})
     trace = dict(run.trace)
-    trace["no_kill_limit"] = np.where(trace["engine_speed"] < 90.0, NO_KILL_CLUTCH_OPEN, 0)
+    assert np.count_nonzero(trace["engine_speed"] < 90.0) > 100
+    trace["no_kill_limit"] = np.where(trace["engine_speed"] < 90.0, NO_KILL_OFF, 0)
     note = no_kill_note(trace, run.metrics)
     below = np.count_nonzero(trace["engine_speed"] < 90.0) * 1e-3
     assert note.startswith(f"engine below engine_speed_min (min "
                            f"{run.metrics.engine_speed_min:.1f} rad/s, {below:.2f} s): ")
-    assert itf.NO_KILL_REASONS[NO_KILL_CLUTCH_OPEN] in note
+    assert itf.NO_KILL_REASONS[NO_KILL_OFF] in note
     assert no_kill_note(simulate("standard_launch").trace,
                         simulate("standard_launch").metrics) is None
 

@@ -97,6 +97,13 @@ X = kernel_layout("ControlState", (
     "planned_slip_rate",        # rad/s^2, the planned slip rate through the engine's lag
     "terminal_engine_error",    # N*m, d_e low-passed (the terminal phase's engine torque)
     "engine_step",              # N*m, the engine torque's step at lock-up, fading
+    "guard_speed",              # rad/s, no-kill supervisor: low-passed measured engine speed
+    "guard_rate",               # rad/s^2, its low-passed rate
+    "guard_error",              # rad/s, guard level minus the predicted speed (last sample)
+    "guard_active",             # flag: the supervisor holds the clutch under its ceiling
+    "guard_ceiling",            # N*m, its ceiling on the clutch capacity
+    "guard_demand",             # N*m, the law's clutch capacity before the ceiling
+    "guard_engine_floor",       # N*m, its floor under the engine torque (fades on release)
 ))
 
 # the command row: the command's torques and the controller-status signals the step computes

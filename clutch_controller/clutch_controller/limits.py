@@ -1,6 +1,8 @@
 """Limits and filters both control laws share (numba kernels, no ROS imports): the road load,
-the no-kill guard, the clutch and engine torque limits, the reference governor, a first-order
-lag, the command row and the no-kill report. Their priority order is in docs/controllers.md.
+the no-kill guards (the laws' own, and the supervisor on the measured engine speed above them
+all), the clutch and engine torque limits, the reference governor, a first-order lag, the
+command row and the no-kill report. Their priority order is in docs/controllers.md and
+docs/safety.md.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ _road_load_torque = njit(_nrt=False, error_model="numpy")(road_load_torque)
 
 ENGINE_RATE_FILTER = 0.02  # s, low-pass on the measured engine acceleration (paper law's guard)
 STALL_GUARD_GAIN = 0.1     # fraction of the torque deficit taken off per control step
+GUARD_RELEASE = 0.2        # s, the supervisor's engine torque floor fades with this
 
 
 @kernel
@@ -84,6 +87,71 @@ def guard_deficit(c, x, engine_speed, enabled):
 
 
 @kernel
+def measured_guard(c, x, engine_speed, dt, enabled):
+    """The no-kill supervisor on the measured engine speed (rad/s) after ``dt`` s, whatever
+    the law's model believes: the speed low-passed, its rate, the prediction one
+    stall_guard_horizon ahead against the guard level engine_speed_min + stall_guard.margin.
+    Below it the supervisor takes over: the engine torque floor goes to engine_torque_max,
+    the clutch capacity goes under a ceiling that a PI on the predicted speed error moves
+    (velocity form, from the capacity held when it took over; a locked clutch from what the
+    engine can carry at full torque, opened at clamp_rate while the engine still falls). It
+    lets go once the engine is above the level and the
+    ceiling above the law's own demand; the floor then fades (GUARD_RELEASE)."""
+    if dt > 0.0:
+        before = x[X.guard_speed]
+        x[X.guard_speed] = before + dt / (c[C.stall_guard_filter] + dt) * (
+            engine_speed - before)
+        x[X.guard_rate] += dt / (ENGINE_RATE_FILTER + dt) * (
+            (x[X.guard_speed] - before) / dt - x[X.guard_rate])
+    else:
+        x[X.guard_speed] = engine_speed
+        x[X.guard_rate] = 0.0
+    horizon = c[C.stall_guard_horizon]
+    torque_max = c[C.engine_torque_max]
+    level = c[C.engine_speed_min] + c[C.stall_guard_margin]
+    error = level - (x[X.guard_speed] + horizon * x[X.guard_rate])
+    acting = x[X.guard_active] > 0.5
+    if not (enabled and horizon > 0.0):
+        acting = False
+    elif not acting and error > 0.0:
+        acting = True  # take over from the clutch as it is (no step of the capacity)
+        x[X.guard_ceiling] = x[X.capacity]
+        if x[X.phase] == LOCKED:  # stuck: at most what the engine carries at full torque
+            x[X.guard_ceiling] = min(x[X.capacity], max(
+                torque_max - c[C.engine_damping] * x[X.guard_speed], 0.0))
+        x[X.guard_error] = 0.0
+    if acting:
+        x[X.guard_ceiling] -= c[C.stall_guard_p] * (error - x[X.guard_error]) + \
+            c[C.stall_guard_i] * error * dt
+        if x[X.phase] == LOCKED and error > 0.0 and x[X.guard_rate] < 0.0:
+            # a stuck clutch carries less than its capacity: the ceiling acts only once it
+            # slips, so while the engine still falls it opens at the clamp rate
+            x[X.guard_ceiling] -= c[C.clamp_rate] * dt
+        x[X.guard_ceiling] = min(max(x[X.guard_ceiling], 0.0), c[C.clutch_torque_max])
+        x[X.guard_engine_floor] = torque_max
+        if error < 0.0 and x[X.guard_ceiling] >= x[X.guard_demand]:
+            acting = False  # the law's own clutch no longer pulls the engine down
+    elif dt > 0.0:
+        x[X.guard_engine_floor] *= math.exp(-dt / GUARD_RELEASE)
+    x[X.guard_error] = error
+    x[X.guard_active] = 1.0 if acting else 0.0
+
+
+@kernel
+def guard_ceiling(x, torque):
+    """The clutch capacity (N*m) under the supervisor's ceiling while it acts."""
+    if x[X.guard_active] > 0.5:
+        return min(torque, x[X.guard_ceiling])
+    return torque
+
+
+@kernel
+def engine_floor(c, x):
+    """The engine torque's lower limit (N*m): engine_torque_min, raised by the supervisor."""
+    return min(max(c[C.engine_torque_min], x[X.guard_engine_floor]), c[C.engine_torque_max])
+
+
+@kernel
 def clutch_limits(c, x, demand, v1, drag, deficit, dt, enabled):
     """The clutch capacity command (N*m) from the demand (N*m): engine priority, no-kill
     guard, rise rate, [0, T_cl,max], clamp-shut once locked; stored as the capacity."""
@@ -100,6 +168,8 @@ def clutch_limits(c, x, demand, v1, drag, deficit, dt, enabled):
         torque = min(max(capacity, torque) + c[C.clamp_rate] * dt, torque_max)
     elif not enabled:
         torque = 0.0
+    x[X.guard_demand] = torque
+    torque = guard_ceiling(x, torque)
     x[X.capacity] = torque
     return torque
 
@@ -114,7 +184,7 @@ def engine_torque(c, x, clutch_torque, load, v1, drag):
         torque = load + (je + j1) * v1 + drag
     else:
         torque = clutch_torque + drag + je * v1
-    saturated = min(max(torque, c[C.engine_torque_min]), c[C.engine_torque_max])
+    saturated = min(max(torque, engine_floor(c, x)), c[C.engine_torque_max])
     if locked:
         v1_applied = (saturated - drag - load) / (je + j1)
     else:
@@ -144,15 +214,15 @@ def write_command(x, u, engine, clutch, slip_ref, engine_ref, v1, v2):
     u[U.v1] = v1
     u[U.v2] = v2
     u[U.locked] = 1.0 if x[X.phase] == LOCKED else 0.0
-    u[U.stall_guard] = x[X.stall_guard]
+    u[U.stall_guard] = max(x[X.stall_guard], x[X.guard_active])
 
 
 @kernel
-def no_kill_report(c, x, u, engine_speed, enabled):
-    """Why the engine (speed in rad/s) runs below engine_speed_min while engaging
-    (``U.no_kill_limit``, ``NO_KILL_*``); 0 when it does not."""
+def no_kill_report(c, x, u, enabled):
+    """Why the engine runs below engine_speed_min (its low-passed measured speed, rad/s),
+    slipping or locked (``U.no_kill_limit``, ``NO_KILL_*``); 0 when it does not."""
     code = NO_KILL_NONE
-    if enabled and x[X.phase] != LOCKED and engine_speed < c[C.engine_speed_min]:
+    if enabled and x[X.guard_speed] < c[C.engine_speed_min]:
         if u[U.engine_torque] >= c[C.engine_torque_max]:
             code = NO_KILL_ENGINE_LIMIT
         elif u[U.clutch_torque] <= 0.0:

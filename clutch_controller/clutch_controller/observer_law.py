@@ -22,11 +22,14 @@ from clutch_controller.layout import (
 )
 from clutch_controller.limits import (
     clutch_limits,
+    engine_floor,
     engine_torque,
     governor,
+    guard_ceiling,
     guard_deficit,
     lagged,
     load_torque,
+    measured_guard,
     no_kill_report,
     write_command,
 )
@@ -157,8 +160,7 @@ def _engine_command(c, x, clutch, load, v1, drag, dt, locked_before, torque_befo
         x[X.engine_step] = torque_before - torque
     else:
         x[X.engine_step] *= math.exp(-dt / ENGINE_STEP_FADE)
-    torque = min(max(torque + x[X.engine_step], c[C.engine_torque_min]),
-                 c[C.engine_torque_max])
+    torque = min(max(torque + x[X.engine_step], engine_floor(c, x)), c[C.engine_torque_max])
     if locked:  # the engine loop is told the acceleration the torque sent gives
         v1_applied = (torque - drag - load) / (je + j1)
     if terminal and abs(v1_applied - v1) > 1e-9:
@@ -210,6 +212,7 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     load_eff = load - clutch_error
     drag_eff = drag - engine_error
     deficit = _estimated_guard(c, x, engine_est, engine_error, load, locked_before, enabled)
+    measured_guard(c, x, engine_speed, dt, enabled)  # on the measurement, not the model
     x[X.prev_engine_speed] = engine_speed
     x[X.prev_clutch_speed] = clutch_speed
     x[X.prev_driveline_speed] = driveline_speed
@@ -226,7 +229,7 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     limited = clutch_limits(c, x, demand, v1, drag_eff, deficit, dt, enabled)
     if terminal_due(c, x, demand, dt, enabled):
         limited = begin_terminal(c, x, slip_ref, slope, load_eff, engine_error, dt)
-    clutch = _clutch_command(c, x, limited, dt, starting, enabled)
+    clutch = guard_ceiling(x, _clutch_command(c, x, limited, dt, starting, enabled))
 
     # the engine: its own loop's acceleration (v1), or, in the terminal phase, the clutch
     # side's (as planned: no noise) plus v2, so that d(slip)/dt = v2
@@ -262,7 +265,7 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     write_command(x, u, torque, clutch, slip_ref, x[X.engine_ref], v1, v2)
     u[U.engine_disturbance] = engine_error
     u[U.clutch_disturbance] = clutch_error
-    no_kill_report(c, x, u, engine_est, enabled)
+    no_kill_report(c, x, u, enabled)
 
 
 stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_controller.limits",

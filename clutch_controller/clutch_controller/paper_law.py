@@ -16,6 +16,7 @@ from clutch_controller.limits import (
     engine_torque,
     governor,
     load_torque,
+    measured_guard,
     no_kill_report,
     stall_guard,
     write_command,
@@ -45,6 +46,7 @@ def paper_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     j1 = c[C.reflected_inertia]
 
     deficit = stall_guard(c, x, engine_speed, dt, enabled)
+    measured_guard(c, x, engine_speed, dt, enabled)
     clutch = clutch_limits(c, x, load + j1 * (v1 - v2), v1, drag, deficit, dt, enabled)
     torque, v1_applied = engine_torque(c, x, clutch, load, v1, drag)
 
@@ -56,7 +58,7 @@ def paper_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
         pid_track(c, SLIP_GAINS, x, SLIP_PID, v2_applied)
     governor(x, v2, v2_applied, slipping)
     write_command(x, u, torque, clutch, slip_ref, engine_ref, v1, v2)
-    no_kill_report(c, x, u, engine_speed, enabled)
+    no_kill_report(c, x, u, enabled)
 
 
 stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_controller.limits",

@@ -297,6 +297,20 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("stall_guard_horizon", 0.1, "no-kill guard: if the engine speed, extrapolated this "
           "far ahead, falls below engine_speed_min, the clutch torque is cut so the engine "
           "can recover (0: off)", "s", min=0.0, max=2.0),
+    _spec("stall_guard.margin", 2.0, "no-kill supervisor on the measured engine speed: it "
+          "acts once the low-passed measured speed, extrapolated stall_guard_horizon ahead, "
+          "falls below engine_speed_min + this (engine torque to engine_torque_max, the clutch "
+          "capacity under a PI ceiling on that speed; also a locked clutch)", "rad/s",
+          min=0.0, max=50.0),
+    _spec("stall_guard.p", 3.0, "no-kill supervisor: proportional gain of its clutch "
+          "capacity ceiling on the predicted engine speed below the guard level",
+          "N*m*s/rad", min=0.0, max=100.0),
+    _spec("stall_guard.i", 20.0, "no-kill supervisor: integral gain of its clutch capacity "
+          "ceiling (the ceiling moves this fast per rad/s of error; it also releases the "
+          "clutch again at this rate once the engine is above the guard level)", "N*m/rad",
+          min=0.0, max=1000.0),
+    _spec("stall_guard.filter", 0.02, "no-kill supervisor: time constant of the low-pass on "
+          "the measured engine speed (sensor noise)", "s", min=0.0, max=0.2),
     _spec("observer.engine_bandwidth", 40.0, OBSERVER_LAW + "bandwidth w_o of the engine "
           "observer (engine speed and its torque error d_e, which a clutch torque error "
           "enters first; 0: off, the measured speed, no estimate)", "rad/s", min=0.0,

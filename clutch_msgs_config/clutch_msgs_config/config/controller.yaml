@@ -40,6 +40,11 @@ clutch_controller:
     clutch_rate_max: 300.0  # N*m/s
     clamp_rate: 500.0  # N*m/s
     stall_guard_horizon: 0.1  # s
+    stall_guard:
+      margin: 2.0  # rad/s
+      p: 3.0  # N*m*s/rad
+      i: 20.0  # N*m/rad
+      filter: 0.02  # s
     observer:
       engine_bandwidth: 40.0  # rad/s
       driveline_bandwidth: 5.0  # rad/s
