@@ -24,6 +24,17 @@ are counted on /diagnostics (``log_lines_suppressed``) and the next line of the 
 many there were.
 With ``open_loop.enabled`` the node answers every sample with fixed torques instead (the
 paper's open-loop Karnopp runs), keeping the lockstep handshake.
+
+The plant's vehicle (``/clutch_rig/vehicle``, latched) is compared with this node's own
+``vehicle.*`` values. When they differ, one warning names each differing parameter with both
+values, /diagnostics says the same while it lasts, and ``vehicle_mismatch`` decides: adopt
+(the model is the plant's vehicle, ``model_error.*`` still applied on top, from the next
+sample; an engagement under way and not locked restarts from the measured slip) or refuse
+(clutch open, engine held, /diagnostics ERROR, until the vehicles agree). The greeting that
+starts a waiting plant is held until the plant's vehicle has arrived (``VEHICLE_WAIT`` s at
+most after the plant's state writer was found), so a lockstep run plans with the right vehicle
+from its first sample. A vehicle message that is not one (``interface.read_vehicle_message``)
+is refused with one log line and counted; when the vehicles agree nothing changes.
 """
 
 from __future__ import annotations
@@ -36,7 +47,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.time import Time
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
 from clutch_controller.belief import believed_vehicle
 from clutch_controller.decoupling import (
@@ -55,6 +66,7 @@ from clutch_msgs_config.vehicle import VehicleParams
 LOG_EVERY = 2.0  # s between two log lines of one kind (the lines between are counted)
 SAFE_COMMAND_PERIOD = 0.01  # s between safe commands while feedback is stale
 MAX_SAMPLE_TIME = 1e9       # s: a sample time beyond is a glitch (ROS time ends in 2262)
+VEHICLE_WAIT = 1.0  # s the greeting waits for the plant's vehicle once its state writer is found
 
 
 class ControllerNode(Node):
@@ -65,13 +77,21 @@ class ControllerNode(Node):
         super().__init__(itf.CONTROLLER_NODE, start_parameter_services=False)
         self.gate = parameter_gate(self, itf.CONTROLLER_NODE, self._on_params)
         values = dict(self.gate.values)
-        self.vehicle = VehicleParams.from_values(values)
+        self.own_vehicle = VehicleParams.from_values(values)
+        self.vehicle = self.own_vehicle  # the vehicle the model is of (the plant's: adopted)
         self.controller = DecouplingController(
             believed_vehicle(self.vehicle, values), Settings.from_values(values),
             Gains.from_values(values, "engine_pid"), Gains.from_values(values, "slip_pid"))
         self.counters = {"samples": 0, "refused_samples": 0, "resent": 0, "stale_events": 0,
                          "restarts": 0, "frozen_events": 0, "engine_below_min": 0,
-                         "non_finite_commands": 0, "log_lines_suppressed": 0}
+                         "non_finite_commands": 0, "log_lines_suppressed": 0,
+                         "vehicle_mismatches": 0, "refused_vehicle_messages": 0}
+        # the plant's vehicle: its last message's text, node and values, and the differences
+        # from this node's own (name, plant's value, own value); empty: they agree
+        self._vehicle_text: str | None = None
+        self.plant_vehicle: tuple[str, dict] | None = None
+        self.vehicle_differences: list[tuple[str, object, object]] = []
+        self._plant_found: float | None = None  # monotonic time the state writer was found
         self._below_seq: float | None = None
         self._below_reason = 0  # last NO_KILL_REASONS code seen (0: never below)
         self._last_speeds: tuple[float, float, float] | None = None
@@ -101,6 +121,8 @@ class ControllerNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
         self.state_sub = self.create_subscription(Float64MultiArray, itf.STATE_TOPIC,
                                                   self.on_state, qos)
+        self.vehicle_sub = self.create_subscription(String, itf.VEHICLE_TOPIC, self.on_vehicle,
+                                                    itf.ros_qos(itf.VEHICLE_QOS))
         # use_sim_time: the ROS time is the plant's sample time taken from each state (the
         # plant publishes /clock k with the same time just before state k), not from rclpy's
         # /clock subscription: one DDS message fewer to take per period on the critical path
@@ -151,6 +173,72 @@ class ControllerNode(Node):
         self.controller.settings = Settings.from_values(values)
         if bool(values["enabled"]) and not was_enabled:
             self.restart_pending = True  # a new engagement from the measured slip
+        if "vehicle_mismatch" in changed:
+            self._plan_vehicle()
+
+    # ------------------------------------------------------------------ the plant's vehicle
+    def on_vehicle(self, msg: String) -> None:
+        """The plant's vehicle (``interface.read_vehicle_message``), from DDS or from the
+        one-process rig: compared with this node's own, the model follows
+        ``vehicle_mismatch``."""
+        text = getattr(msg, "data", None)
+        if text == self._vehicle_text:
+            return  # the same message again (one process: delivered twice)
+        try:
+            node, plant = itf.read_vehicle_message(text)
+        except ValueError as error:
+            self.counters["refused_vehicle_messages"] += 1
+            self._log("refused_vehicle_messages",
+                      f"refused a message on {itf.VEHICLE_TOPIC}: {str(error)[:300]}")
+            return
+        self._vehicle_text = text
+        self.plant_vehicle = (node, plant)
+        own = itf.vehicle_values(self.gate.values)
+        before = self.vehicle_differences
+        self.vehicle_differences = [(name, plant[name], own[name]) for name in itf.VEHICLE_NAMES
+                                    if plant[name] != own[name]]
+        if self.vehicle_differences:
+            self.counters["vehicle_mismatches"] += 1
+            self._log("vehicle_mismatches", f"{self._mismatch_text()}; "
+                      f"vehicle_mismatch {self.gate.values['vehicle_mismatch']}: "
+                      + self._reaction_text())
+        elif before:
+            self._log("vehicle_agrees", f"the vehicle of {node} agrees with this node's "
+                      f"(identity {itf.vehicle_identity(own)})", warn=False)
+        self._plan_vehicle()
+
+    def _mismatch_text(self) -> str:
+        """The differing vehicle parameters, the plant's value and this node's."""
+        node = self.plant_vehicle[0] if self.plant_vehicle else "the plant"
+        return f"the vehicle of {node} differs from this controller's: " + ", ".join(
+            f"{name} {plant!r} (plant) vs {own!r} (controller)"
+            for name, plant, own in self.vehicle_differences)
+
+    def _reaction_text(self) -> str:
+        if self.gate.values["vehicle_mismatch"] == "refuse":
+            return "refusing to engage (clutch open, engine held) until the vehicles agree"
+        return "planning with the plant's vehicle (model_error.* on top)"
+
+    def _refusing(self) -> bool:
+        return bool(self.vehicle_differences) and self.gate.values["vehicle_mismatch"] == \
+            "refuse"
+
+    def _plan_vehicle(self) -> None:
+        """The model of the vehicle the controller plans with: the plant's when the vehicles
+        differ and ``vehicle_mismatch`` is adopt, else its own (``model_error.*`` on top of
+        either); a change restarts an engagement under way and not locked."""
+        adopt = self.vehicle_differences and self.gate.values["vehicle_mismatch"] == "adopt"
+        vehicle = (VehicleParams.from_values(self.plant_vehicle[1]) if adopt
+                   else self.own_vehicle)
+        if self._refusing():
+            self.controller.reset()
+            self.restart_pending = True
+        if vehicle == self.vehicle:
+            return
+        self.vehicle = vehicle
+        self.controller.set_vehicle(believed_vehicle(vehicle, self.gate.values))
+        if self.controller.last is not None and not self.controller.locked[0]:
+            self.restart_pending = True
 
     # ------------------------------------------------------------------ feedback
     def _indices(self, msg: Float64MultiArray) -> dict[str, int] | None:
@@ -189,6 +277,11 @@ class ControllerNode(Node):
             self._ros_clock.set_ros_time_override(
                 Time(nanoseconds=round(time * 1e9), clock_type=ClockType.ROS_TIME))
         now = wall.monotonic()
+        if self._refusing():  # answer every sample (lockstep handshake) with the hold
+            self.last_feedback, self.feedback_stale = now, False
+            self.last_seq, self.last_time = seq, time
+            self._publish_hold(seq)
+            return
         applying = ("clutch_capacity" in index and data[index["clutch_capacity"]] > 1.0
                     and abs(speeds[0] - speeds[1]) > 1.0)
         if self._frozen(speeds, applying, time):
@@ -302,7 +395,12 @@ class ControllerNode(Node):
             # that the controller is there at both ends (a plant with wait_for_subscribers
             # starts on it, so no first state goes to a reader that has not matched yet)
             if self.local_plant is None and self.state_sub.get_publisher_count() > 0:
-                self._publish_safe()
+                now = wall.monotonic()
+                if self._plant_found is None:
+                    self._plant_found = now
+                if (self.plant_vehicle is not None or self.counters["refused_vehicle_messages"]
+                        or now - self._plant_found >= VEHICLE_WAIT):
+                    self._publish_safe()
             return
         late = timeout > 0 and wall.monotonic() - self.last_feedback > timeout
         if not (late or self._frozen_reported):
@@ -313,6 +411,14 @@ class ControllerNode(Node):
             self._log("stale_events", "feedback stale (late or frozen): commanding the "
                       "clutch open")
         self._publish_safe()
+
+    def _publish_hold(self, seq: float) -> None:
+        """Refusing a vehicle that differs: the safe command answering ``seq`` and a status
+        row of no engagement."""
+        self._publish_safe(seq)
+        reference = float(self.gate.values["engine_speed_reference"])
+        self.status_pub.publish(self.status_packer.pack((
+            seq, self.last_time, 0.0, reference, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
 
     def _publish_safe(self, seq: float = -1.0) -> None:
         """Clutch open, engine torque that holds its reference speed unloaded; seq -1: no
@@ -349,12 +455,18 @@ class ControllerNode(Node):
         status = DiagnosticStatus(name=f"{self.get_name()}: decoupling", hardware_id="sim")
         below_now = (self.controller.last is not None
                      and int(self.controller.last.no_kill_limit[0]) != 0)
-        if self.feedback_stale:
+        if self._refusing():
+            status.level = DiagnosticStatus.ERROR
+            status.message = f"{self._mismatch_text()}; {self._reaction_text()}"
+        elif self.feedback_stale:
             status.level, status.message = DiagnosticStatus.WARN, "feedback stale: clutch open"
         elif below_now:
             status.level = DiagnosticStatus.WARN
             status.message = ("engine below engine_speed_min: "
                               + itf.NO_KILL_REASONS[int(self.controller.last.no_kill_limit[0])])
+        elif self.vehicle_differences:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"{self._mismatch_text()}; {self._reaction_text()}"
         elif self.last_feedback is None:
             status.level, status.message = DiagnosticStatus.WARN, "no feedback yet"
         else:
@@ -367,10 +479,23 @@ class ControllerNode(Node):
             ("engine_below_min_reason", itf.NO_KILL_REASONS[self._below_reason]
              if self._below_reason else "never below"),
             ("feedback_stale", self.feedback_stale),
+            ("vehicle", self._vehicle_status()),
             ("refused_parameter_sets", self.gate.refused),
             ("pid_rejected_inputs",
              self.controller.engine_pid.rejected + self.controller.slip_pid.rejected),
             *self.counters.items(), *((f"rt_{k}", v) for k, v in self.process_status.items())))
+
+
+    def _vehicle_status(self) -> str:
+        """The /diagnostics value on the plant's vehicle."""
+        own = itf.vehicle_identity(self.gate.values)
+        if self.plant_vehicle is None:
+            return f"own {own}; the plant's not received"
+        if not self.vehicle_differences:
+            return f"agrees with {self.plant_vehicle[0]} ({own})"
+        theirs = itf.vehicle_identity(self.plant_vehicle[1])
+        differing = ", ".join(f"{n} {p!r} vs {o!r}" for n, p, o in self.vehicle_differences)
+        return f"own {own}, plant {theirs}: {differing}"
 
 
 def main(args: list[str] | None = None) -> int:

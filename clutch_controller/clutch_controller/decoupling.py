@@ -208,6 +208,24 @@ class DecouplingController:
         self.state = np.zeros((n, N_CONTROL_STATE))
         self.commands = np.zeros((n, N_CONTROL_OUT))
         self._speeds = np.zeros((n, N_MEASURED))
+        self.set_vehicle(vehicles)
+        self.settings = settings
+        self.engine_pid = Pid(engine_gains, self.shape,
+                              storage=(self.params, C.engine_gains, self.state, X.engine_pid))
+        self.slip_pid = Pid(slip_gains, self.shape,
+                            storage=(self.params, C.slip_gains, self.state, X.slip_pid))
+        self.reset()
+        # compile (or load from numba's cache) the step now rather than at the first sample
+        control_batch(0.0, self._speeds[:0], self.params[:0], self.state[:0], self.commands[:0])
+
+    def set_vehicle(self, vehicles: VehicleParams | Sequence[VehicleParams]) -> None:
+        """Plan with another model of the vehicle (one, or one per rig) from the next step
+        on; the engagement state is kept (``reset`` starts a new one)."""
+        if isinstance(vehicles, VehicleParams):
+            vehicles = [vehicles] * self.shape[0]
+        vehicles = list(vehicles)
+        if len(vehicles) != self.shape[0]:
+            raise ValueError(f"{len(vehicles)} vehicles for {self.shape[0]} rigs")
         for name in MODEL_FIELDS:
             self.params[:, getattr(C, name)] = stacked(vehicles, name)
         self.params[:, C.clutch_side_weight] = [
@@ -217,14 +235,6 @@ class DecouplingController:
         self._road_terms = road_load_terms(*(stacked(vehicles, name) for name in (
             "mass", "rolling_resistance", "road_grade", "rolling_speed_band", "air_density",
             "drag_area")))
-        self.settings = settings
-        self.engine_pid = Pid(engine_gains, self.shape,
-                              storage=(self.params, C.engine_gains, self.state, X.engine_pid))
-        self.slip_pid = Pid(slip_gains, self.shape,
-                            storage=(self.params, C.slip_gains, self.state, X.slip_pid))
-        self.reset()
-        # compile (or load from numba's cache) the step now rather than at the first sample
-        control_batch(0.0, self._speeds[:0], self.params[:0], self.state[:0], self.commands[:0])
 
     @property
     def settings(self) -> Settings:

@@ -11,7 +11,7 @@ from clutch_msgs_config.schema import choice_reason, values_dataclass
 
 # the node's own parameters and the two loops' gains (``pid.Gains``) are not the law's
 _NOT_LAW = ("engine_pid.", "slip_pid.", "open_loop.", "feedback_timeout",
-            "frozen_feedback_timeout", "model_error.")
+            "frozen_feedback_timeout", "model_error.", "vehicle_mismatch")
 
 
 @values_dataclass(s for s in CONTROLLER if not s.name.startswith(_NOT_LAW))

@@ -8,13 +8,22 @@ Feedback and command are each one labelled ``std_msgs/Float64MultiArray`` so a c
 sees one consistent snapshot (per-signal topics can arrive out of step with each other).
 The plant also publishes each signal as its own ``std_msgs/Float64`` / ``std_msgs/Bool`` for
 PlotJuggler, Foxglove and ``ros2 topic echo``, and it accepts per-signal torque commands for
-open-loop work from ``ros2 topic pub``.
+open-loop work from ``ros2 topic pub``. Once at start the plant publishes its vehicle
+(``/clutch_rig/vehicle``, JSON in a ``std_msgs/String``) so a controller can check that its
+model is of the same vehicle.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
+
+from clutch_msgs_config.params import VEHICLE, check_consistency
+from clutch_msgs_config.schema import check_value, coerce
 
 NAMESPACE = "/clutch_rig"
 
@@ -150,6 +159,87 @@ RECORDER_PROGRESS_LABELS: tuple[str, ...] = (
 )
 RECORDER_PROGRESS_EVERY = 50
 
+# --- the plant's vehicle (std_msgs/String, JSON), published once at start, latched
+# (VEHICLE_QOS: transient_local, so a controller started later still gets it): what a
+# controller's model must agree with. ``vehicle_message`` writes it, ``read_vehicle_message``
+# checks and reads it; ``ros2 topic echo /clutch_rig/vehicle`` shows it.
+VEHICLE_TOPIC = f"{NAMESPACE}/vehicle"
+VEHICLE_FIELDS: tuple[Signal, ...] = (
+    Signal("node", "", "name of the plant node that publishes it"),
+    Signal("gear", "1", "the engaged gear (vehicle.gear)"),
+    Signal("ratio", "1", "total ratio of the engaged gear, gear_ratios[gear - 1] * final_drive"),
+    Signal("identity", "", "first 12 hex digits of the SHA-256 of the canonical JSON of the "
+           "vehicle values (sorted names, no spaces): equal identities, equal vehicles"),
+    Signal("vehicle", "", "every vehicle.* parameter of the plant by its full name (SI units)"),
+)
+VEHICLE_MESSAGE_MAX = 16384  # characters: a longer vehicle message is refused unread
+VEHICLE_NAMES: tuple[str, ...] = tuple(s.name for s in VEHICLE)
+_VEHICLE_SPECS = {s.name: s for s in VEHICLE}
+
+
+def vehicle_values(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``vehicle.*`` entries of parameter values, typed as declared (a double array as a
+    list of doubles); a missing name takes its default."""
+    return {name: coerce(spec, values.get(name, spec.default))
+            for name, spec in _VEHICLE_SPECS.items()}
+
+
+def vehicle_identity(values: Mapping[str, Any]) -> str:
+    """12 hex digits naming the vehicle of ``values`` (its ``vehicle.*`` entries)."""
+    canonical = json.dumps(vehicle_values(values), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()[:12]
+
+
+def vehicle_message(node: str, values: Mapping[str, Any]) -> str:
+    """The vehicle topic's JSON text for the plant ``node`` with parameter ``values``."""
+    vehicle = vehicle_values(values)
+    gear = vehicle["vehicle.gear"]
+    ratio = vehicle["vehicle.gear_ratios"][gear - 1] * vehicle["vehicle.final_drive"]
+    return json.dumps({"node": node, "gear": gear, "ratio": ratio,
+                       "identity": vehicle_identity(vehicle), "vehicle": vehicle})
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def read_vehicle_message(text: Any) -> tuple[str, dict[str, Any]]:
+    """(node, vehicle values) of a vehicle topic's text; ValueError saying why it is not one
+    (not JSON, a name missing or unknown, a value of the wrong type, out of range or not
+    finite, an identity that does not match the values)."""
+    if not isinstance(text, str) or len(text) > VEHICLE_MESSAGE_MAX:
+        raise ValueError(f"not a text of at most {VEHICLE_MESSAGE_MAX} characters")
+    try:
+        doc = json.loads(text, parse_constant=_refuse_constant)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+    except ValueError as error:  # json.JSONDecodeError is one
+        raise ValueError(f"not JSON ({error})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("vehicle"), dict):
+        raise ValueError('not an object with a "vehicle" object')
+    node, identity, given = doc.get("node"), doc.get("identity"), doc["vehicle"]
+    if not (isinstance(node, str) and 0 < len(node) <= 256 and isinstance(identity, str)):
+        raise ValueError('"node" and "identity" must be short texts')
+    unknown = sorted(str(n)[:64] for n in given if n not in _VEHICLE_SPECS)
+    missing = [n for n in VEHICLE_NAMES if n not in given]
+    if unknown or missing:
+        raise ValueError(f"unknown names {unknown}, missing names {missing}")
+    for name, value in given.items():
+        if isinstance(value, float) and not math.isfinite(value):  # (a huge literal: inf)
+            raise ValueError(f"{name}: {value} is not finite")
+        reason = check_value(_VEHICLE_SPECS[name], value)
+        if reason:
+            raise ValueError(reason)
+    vehicle = vehicle_values(given)
+    reason = check_consistency(vehicle)
+    if reason:
+        raise ValueError(reason)
+    if identity != vehicle_identity(vehicle):
+        raise ValueError(f"identity {identity[:64]!r} is not the one of its values "
+                         f"({vehicle_identity(vehicle)})")
+    return node, vehicle
+
+
 CLOCK_TOPIC = "/clock"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 PARAMETER_EVENTS_TOPIC = "/parameter_events"
@@ -157,6 +247,8 @@ PARAMETER_EVENTS_TOPIC = "/parameter_events"
 FLOAT64 = "std_msgs/msg/Float64"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
 BOOL = "std_msgs/msg/Bool"
+STRING = "std_msgs/msg/String"
+VEHICLE_TYPE = STRING
 CLOCK = "rosgraph_msgs/msg/Clock"
 
 # Default node names (a launch file may remap them).
@@ -201,6 +293,8 @@ TOPIC_TYPES: dict[str, str] = {
 PLANT_TOPICS: tuple[str, ...] = (STATE_TOPIC, *SIGNAL_TOPICS.values(), *FLAG_TOPICS.values(),
                                  CLOCK_TOPIC)
 PROGRESS_QOS = QosSpec(depth=10)
+# the vehicle: one message, kept by the plant's writer for every reader that matches later
+VEHICLE_QOS = QosSpec(depth=1, durability="transient_local")
 
 
 def topic_mask(topics) -> int:
@@ -210,7 +304,8 @@ def topic_mask(topics) -> int:
 
 
 def rig_topics() -> list[str]:
-    """Every topic of the rig itself (without /clock, /diagnostics, /parameter_events)."""
+    """Every topic of the rig itself (without /clock, /diagnostics, /parameter_events and
+    the latched vehicle topic, which a recorder of samples does not take)."""
     return list(TOPIC_TYPES)
 
 

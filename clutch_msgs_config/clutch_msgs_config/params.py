@@ -365,6 +365,12 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "plant reports torque on a slipping clutch, count as stale feedback (a frozen "
           "sensor; 0: off)", "s", min=0.0, max=10.0),
     *MODEL_ERROR,
+    _spec("vehicle_mismatch", "adopt", "reaction when the plant's published vehicle "
+          "(/clutch_rig/vehicle) differs from this node's vehicle.* values (a warning naming "
+          "each difference and a /diagnostics status while it lasts, either way): adopt (plan "
+          "with the plant's vehicle, model_error.* on top, from the next sample) or refuse "
+          "(clutch open, engine held at engine_speed_reference, /diagnostics ERROR, until "
+          "they agree)", choices=("adopt", "refuse")),
     _spec("enabled", True, "false: command the clutch open and the engine to hold"),
     _spec("open_loop.enabled", False, "answer every sample with the fixed torques below "
           "instead of the decoupling controller (paper VI.2 open-loop runs)"),

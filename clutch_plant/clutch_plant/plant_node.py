@@ -1,7 +1,9 @@
 """Plant node: simulates the driveline and publishes it like a rig's sensors.
 
 Publishes ``/clutch_rig/state`` (labelled Float64MultiArray, every control period), the
-per-signal Float64/Bool topics, ``/clock`` in lockstep and ``/diagnostics`` at 1 Hz; takes
+per-signal Float64/Bool topics, ``/clock`` in lockstep and ``/diagnostics`` at 1 Hz, and
+once at start, before it waits for anyone, its vehicle on ``/clutch_rig/vehicle`` (latched:
+the engaged gear, its ratio, every ``vehicle.*`` value and their identity); takes
 ``/clutch_rig/command`` (labelled Float64MultiArray) and the open-loop per-signal commands.
 
 Time modes (parameter ``time_mode``, read-only):
@@ -44,7 +46,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Bool, Float64, Float64MultiArray
+from std_msgs.msg import Bool, Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from clutch_msgs_config import interface as itf
@@ -152,6 +154,11 @@ class PlantNode(Node):
                                      self._on_recorder_progress,
                                      itf.ros_qos(itf.PROGRESS_QOS))
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
+        # the vehicle a controller's model must agree with, kept for late readers
+        self.vehicle_msg = String(data=itf.vehicle_message(self.get_name(), values))
+        self.vehicle_pub = self.create_publisher(String, itf.VEHICLE_TOPIC,
+                                                 itf.ros_qos(itf.VEHICLE_QOS))
+        self.vehicle_pub.publish(self.vehicle_msg)
 
         self.command_sub = self.create_subscription(Float64MultiArray, itf.COMMAND_TOPIC,
                                                     self.on_command, control_qos)
@@ -176,7 +183,8 @@ class PlantNode(Node):
             f"plant up: {values['model']}, {values['time_mode']}, "
             f"{values['control_rate']:.0f} Hz, gear "
             f"{self.vehicle.gear} (i = {self.vehicle.ratio:.2f}), J_1 = "
-            f"{self.vehicle.reflected_inertia:.3f} kg m^2")
+            f"{self.vehicle.reflected_inertia:.3f} kg m^2, vehicle identity "
+            f"{itf.vehicle_identity(values)}")
         self._maybe_start()
 
     def _sample_publishers(self) -> dict[int, object]:

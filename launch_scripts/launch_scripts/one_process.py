@@ -48,6 +48,7 @@ class InProcessLink:
         plant.local_controller = self._poster(controller.on_state)
         controller.local_plant = self._poster(plant.on_command)
         plant.controller_seen = True  # it is here: no greeting over DDS needed
+        controller.on_vehicle(plant.vehicle_msg)  # before any state: planned from sample 0
         controller.handed_over = plant.recorded_to_end
         if plant.running and plant.lockstep:  # started before the link: state 0 again
             plant.publish_state()

@@ -66,6 +66,7 @@ clutch_controller:
       engine_inertia: 0.0
       clutch_inertia: 0.0
       gearbox_inertia: 0.0
+    vehicle_mismatch: adopt
     enabled: true
     open_loop:
       enabled: false
