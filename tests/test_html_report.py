@@ -1,9 +1,11 @@
-"""HTML pages of runs and sweeps: written by the real commands, opened in a real headless
-Chromium (Debian's chromium + chromedriver through selenium), offline."""
+"""HTML pages of runs, sweeps and the Monte Carlo: written by the real commands, opened in a
+real headless Chromium (Debian's chromium + chromedriver through selenium), offline, at a
+desktop size and at a phone's; axes that do not magnify round-off (pages and PNGs)."""
 
 from __future__ import annotations
 
 import io
+import json
 import re
 import shutil
 import subprocess
@@ -16,7 +18,7 @@ import pytest
 from clutch_analysis import html_report, report
 from clutch_bag.bag import BagWriter, qos_dict, typestore
 from clutch_msgs_config import interface as itf
-from clutch_sim import sweep
+from clutch_sim import robustness, sweep
 from clutch_sim.closed_loop import simulate
 
 PLOTLY_JS = 4.5e6  # bytes of plotly.js every page inlines (4.8 MB in plotly 7.1)
@@ -90,7 +92,8 @@ def write_run_bag(path: Path, run, changes=()) -> Path:
 
 @pytest.fixture(scope="module")
 def pages(tmp_path_factory):
-    """report.html of one run, comparison.html of two, sweep.html: from the commands."""
+    """report.html of one run, comparison.html of two, sweep.html, robustness.html: from
+    the commands."""
     base = tmp_path_factory.mktemp("pages")
     paper = write_run_bag(base / "paper_gains", simulate("standard_launch"),
                           changes=[(1.0, "slip_pid.p", 1.6)])
@@ -101,9 +104,11 @@ def pages(tmp_path_factory):
     assert sweep.main(["--scenario", "gamma_5", "--param", "vehicle.gear=1,2", "--param",
                        "slip_reference.gamma=2,5", "--duration", "6",
                        "--out", str(base / "sweep")]) == 0
+    assert robustness.main(["--runs", "3", "--out", str(base / "mc")]) == 0
     return {"report": base / "one" / "report.html",
             "comparison": base / "two" / "comparison.html",
-            "sweep": base / "sweep" / "sweep.html"}
+            "sweep": base / "sweep" / "sweep.html",
+            "robustness": base / "mc" / "robustness.html"}
 
 
 def run_plots() -> set[str]:
@@ -149,6 +154,7 @@ def test_report_page_holds_metrics_gains_changes_and_lockup(pages):
 def test_pages_inline_plotly_once_and_load_nothing(pages):
     for page in pages.values():
         text = page.read_text(encoding="utf-8")
+        assert re.search(r'<meta name="viewport" content="width=device-width', text), page
         assert text.count("plotly.js v") == 1              # the library, inlined once
         assert not re.search(r"<script[^>]+src=", text)   # nothing fetched
         assert not re.search(r"<link[^>]+href=\"?https?:", text)
@@ -276,3 +282,121 @@ def test_declarations_are_changes_only_when_they_change_a_value(tmp_path):
     changes = [(round(c["log_time"], 3), c["name"], c["value"])
                for c in report.analyse(bag).changes]
     assert changes == [(0.2, "slip_pid.i", i + 1.0), (0.4, "slip_pid.p", p + 0.5)]
+
+
+# ---------------------------------------------------------------- on a phone
+PHONE = {"width": 390, "height": 844, "deviceScaleFactor": 3, "mobile": True}
+LAYOUT_JS = """
+const plots = Array.from(document.querySelectorAll('div.plot .js-plotly-plot'));
+const tables = Array.from(document.querySelectorAll('table')).filter(t => t.offsetParent);
+return {inner: window.innerWidth, scroll: document.documentElement.scrollWidth,
+        plots: plots.map(p => ({id: p.id, width: p.getBoundingClientRect().width,
+                                 drawn: !!p._fullLayout})),
+        tables: tables.map(t => {
+          const box = t.parentElement, wide = t.getBoundingClientRect().width;
+          return {wide: wide, room: box.clientWidth,
+                  scrolls: ['auto', 'scroll'].includes(getComputedStyle(box).overflowX)};
+        })};
+"""
+
+
+@pytest.mark.parametrize("page", ["report", "comparison", "sweep", "robustness"])
+def test_a_page_reads_on_a_phone(browser, pages, page):
+    # a phone of 390 css px (3x): the page lays out at that width, nothing scrolls the page
+    # sideways, plots take the width, a table wider than the screen scrolls in its own box
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    browser.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", PHONE)
+    try:
+        browser.get(pages[page].as_uri())
+        WebDriverWait(browser, 30).until(lambda d: d.execute_script(
+            "return document.readyState") == "complete" and all(
+            p["drawn"] for p in d.execute_script(LAYOUT_JS)["plots"]))
+        layout = browser.execute_script(LAYOUT_JS)
+    finally:
+        browser.execute_cdp_cmd("Emulation.clearDeviceMetricsOverride", {})
+    assert layout["inner"] == PHONE["width"], layout["inner"]   # the viewport is honoured
+    assert layout["scroll"] <= PHONE["width"], layout["scroll"]
+    assert layout["plots"]
+    for plot in layout["plots"]:
+        assert 0.85 * PHONE["width"] <= plot["width"] <= PHONE["width"], plot
+    for table in layout["tables"]:
+        assert table["wide"] <= table["room"] + 1 or table["scrolls"], table
+
+
+# ---------------------------------------------------------------- axes and round-off
+def _figure(text: str, plot_id: str) -> tuple[list, dict]:
+    """The data and layout plotly is given for ``plot_id`` in a page."""
+    start = re.search(r'Plotly\.newPlot\(\s*"' + re.escape(plot_id) + r'",\s*', text).end()
+    decoder = json.JSONDecoder()
+    data, end = decoder.raw_decode(text, start)
+    layout, _ = decoder.raw_decode(text, re.compile(r",\s*").match(text, end).end())
+    return data, layout
+
+
+def _flat_sweep(path: Path) -> Path:
+    """A sweep page whose lock-up time spreads by 1e-14 s over three gears (round-off) and
+    whose energy really differs."""
+    points = [{"vehicle.gear": g} for g in (1, 2, 3)]
+    metrics = [{"t_lock": 1.782 + d, "dissipated_energy": e}
+               for d, e in ((0.0, 3000.0), (1e-14, 3300.0), (-1e-14, 3600.0))]
+    return html_report.write_sweep(["vehicle.gear"], points, metrics, path,
+                                   plotted=["t_lock", "dissipated_energy"])
+
+
+def test_a_round_off_spread_gets_a_range_around_its_value(tmp_path):
+    text = _flat_sweep(tmp_path / "sweep.html").read_text(encoding="utf-8")
+    _, layout = _figure(text, "plot-t_lock")
+    low, high = layout["yaxis"]["range"]
+    assert low < 1.782 < high and high - low >= 0.05 * 1.782   # not a 1e-14 s drop
+    _, layout = _figure(text, "plot-dissipated_energy")
+    assert "range" not in layout.get("yaxis", {})              # a real spread: autorange
+
+
+def test_a_round_off_spread_draws_readable_ticks(browser, tmp_path):
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    browser.get(_flat_sweep(tmp_path / "sweep.html").as_uri())
+    ticks_js = ("return Array.from(document.querySelectorAll("
+                "'#plot-t_lock .ytick text')).map(t => t.textContent);")
+    WebDriverWait(browser, 30).until(lambda d: d.execute_script(ticks_js))
+    ticks = browser.execute_script(ticks_js)
+    assert len(ticks) >= 3, ticks
+    for tick in ticks:
+        assert len(tick) <= 5, ticks                           # 1.75, 1.8, not 1.78200000001
+    assert all(1.6 < float(t) < 1.9 for t in ticks), ticks
+
+
+def test_sweep_pngs_draw_a_round_off_spread_on_a_readable_range(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    axes_seen = {}
+    save = Figure.savefig
+
+    def recording(fig, path, *args, **kwargs):
+        fig.canvas.draw()
+        ax = fig.axes[0]
+        axes_seen[Path(path).stem] = (ax.get_ylim(), ax.yaxis.get_offset_text().get_text(),
+                                      [t.get_text() for t in ax.get_yticklabels()])
+        return save(fig, path, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", recording)
+    gear = sweep.parse_axis("vehicle.gear=1,2,3")
+    metrics = [{k: 10.0 * g for k in sweep.PLOTTED} | {"t_lock": 1.782 + d}
+               for g, d in ((1, 0.0), (2, 1e-14), (3, -1e-14))]
+    sweep.write_outputs([gear], [{gear: g} for g in (1, 2, 3)], metrics, tmp_path)
+    (low, high), offset, labels = axes_seen["t_lock"]
+    assert low < 1.782 < high and high - low >= 0.05 * 1.782, (low, high)
+    assert offset == "" and all(len(t) <= 5 for t in labels), (offset, labels)
+    (low, high), _, _ = axes_seen["lurch"]                    # 10, 20, 30: autoscaled
+    assert low <= 10.0 and 30.0 <= high < 40.0
+
+
+def test_flat_means_a_spread_within_a_billionth_of_the_magnitude():
+    assert html_report.flat_range([1.782, 1.782 + 1e-14, np.nan]) == pytest.approx(
+        (1.782 - 0.0891, 1.782 + 0.0891))
+    assert html_report.flat_range([0.0, 5e-10]) == pytest.approx((-0.05, 0.05), abs=1e-9)
+    assert html_report.flat_range([1e6, 1e6 + 1e-4]) is not None
+    assert html_report.flat_range([1e6, 1e6 + 1e-2]) is None
+    assert html_report.flat_range([1.0, 1.001]) is None
+    assert html_report.flat_range([np.nan]) is None

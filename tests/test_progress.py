@@ -1,10 +1,12 @@
-"""Progress bars: shown on a terminal, absent when the output is piped."""
+"""Progress bars: shown on a terminal, absent when the output is piped; they count runs
+(launches), not batches."""
 
 from __future__ import annotations
 
 import fcntl
 import os
 import pty
+import re
 import select
 import struct
 import subprocess
@@ -52,3 +54,14 @@ def test_sweep_prints_no_bar_when_piped(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "clutch-sweep:" not in result.stderr and "\r" not in result.stderr
     assert "2 runs in" in result.stdout
+
+
+def test_robustness_bar_counts_launches(tmp_path):
+    # 3 Monte-Carlo launches for each of the two controllers: one bar of 6 launches
+    code, text = _run_on_a_terminal([sys.executable, "-m", "clutch_sim.robustness", "--runs",
+                                     "3", "--out", str(tmp_path)])
+    assert code == 0, text
+    assert "clutch-robustness: 100%" in text and "6/6 [" in text, text
+    assert "launch/s" in text or "s/launch" in text, text
+    counts = [int(n) for n in re.findall(r"\| (\d)/6 \[", text)]
+    assert counts and counts[-1] == 6 and 3 in counts, counts  # a batch's launches each

@@ -1,14 +1,18 @@
 """The Monte Carlo of the default controller (clutch_sim.robustness, ``clutch-robustness``;
 docs/robustness.md): its published set and corners, its worst corners and a set of draws not
 tuned on meet every target; the draws are reproducible and inside the box; the command writes
-its table, CSV and figure; the design's small-gain view of the clutch-side observer;
-``--set`` and ``--params-file`` give the experiment clutch-sim gives; the model-mismatch
-axis (``--mismatch``, clutch_sim.mismatch) reports what the traces of its cases show."""
+its table, CSV, figure and self-contained page; the design's small-gain view of the
+clutch-side observer; ``--set`` and ``--params-file`` give the experiment clutch-sim gives;
+the model-mismatch axis (``--mismatch``, clutch_sim.mismatch) reports what the traces of its
+cases show."""
 
 from __future__ import annotations
 
+import csv
+import html
 import itertools
 import json
+import re
 
 import numpy as np
 import pytest
@@ -83,6 +87,48 @@ def test_clutch_robustness_writes_its_table_csv_and_figure(tmp_path, capsys):
     assert robustness.main(["--runs", "0"]) == 2
     assert robustness.main(["--controller", "nonsense"]) == 2
     assert "unknown controller" in capsys.readouterr().err
+
+
+def _page_rows(text: str) -> list[list[str]]:
+    """The cells of every table row of an HTML page (header rows out)."""
+    return [[html.unescape(c) for c in re.findall(r"<td[^>]*>(.*?)</td>", row)]
+            for row in re.findall(r"<tr[^>]*>(.*?)</tr>", text, re.S) if "<td" in row]
+
+
+def _markdown_rows(text: str) -> list[list[str]]:
+    return [[c.strip() for c in line.strip().strip("|").split("|")]
+            for line in text.splitlines() if line.startswith("| ") and "---" not in line]
+
+
+def _self_contained(text: str) -> None:
+    assert text.count("plotly.js v") == 1                  # the library, inlined once
+    assert not re.search(r"<script[^>]+src=", text)       # nothing fetched
+    assert not re.search(r"<link[^>]+href=\"?https?:", text)
+
+
+def test_clutch_robustness_writes_a_page_of_both_controllers(tmp_path):
+    out = tmp_path / "mc"
+    assert robustness.main(["--runs", "3", "--corners", "--out", str(out)]) == 0
+    text = (out / "robustness.html").read_text(encoding="utf-8")
+    _self_contained(text)
+    rows = _page_rows(text)
+    # the summary rows are the Markdown table's, both controllers, both sets of cases
+    summary = [r for r in _markdown_rows((out / "robustness.md").read_text())
+               if r[0] != "controller"]
+    assert [r[0] for r in summary] == ["default", "paper", "default", "paper"]
+    assert all(r in rows for r in summary), summary
+    # every case of each controller, its t_lock as robustness.csv has it
+    for set_tag, count in (("", 3), ("_corners", 32)):
+        with (out / f"robustness{set_tag}.csv").open() as stream:
+            cases = list(csv.DictReader(stream))
+        for case in cases:
+            t_lock = f"{float(case['t_lock']):.4g}" if case["t_lock"] else "n/a"
+            assert any(r[0] == case["case"] and r[6] == t_lock for r in rows), case
+        assert {c["controller"] for c in cases} == {"default", "paper"}
+        assert len(cases) == 2 * count
+    plots = re.findall(r'<div class="plot" data-plot="([^"]+)"', text)
+    assert plots == [f"plot-{t}-{p}" for t in ("mc", "corners")
+                     for p in ("t_lock", "engine", "lurch")]
 
 
 def test_the_momentum_speed_keeps_the_rigid_model_where_the_disc_speed_does_not():
@@ -177,6 +223,11 @@ def test_the_mismatch_table_reports_what_the_traces_show(tmp_path, capsys):
     # gear 2 against beliefs 1-5, and no error plus six errors in first gear, per controller
     assert len(rows) == 1 + 2 * (5 + 7)
     assert (out / "robustness_mismatch.png").stat().st_size > 20_000
+    page = (out / "robustness_mismatch.html").read_text(encoding="utf-8")
+    _self_contained(page)
+    table_rows = [r for r in _markdown_rows(text) if r[0] != "model error"]
+    assert {r[1] for r in table_rows} == {"default", "paper"} and len(table_rows) == 2 * (5 + 7)
+    assert all(r in _page_rows(page) for r in table_rows)   # every row of both tables
     checked = [("gear 2, believed 1", {"vehicle.gear": 2}, {"model_error.gear": 1}, 6.0),
                ("mass +50 %", {}, {"model_error.mass": 0.5}, robustness.DURATION)]
     for controller in robustness.CONTROLLERS:

@@ -10,6 +10,12 @@ Each page inlines plotly.js once (plotly's own ``include_plotlyjs=True``), so it
 with nothing beside it; that script is ~4.8 MB of every page. Long runs are reduced for display
 to at most ``MAX_POINTS`` points per curve by keeping the minimum and maximum of every block of
 samples (peaks survive); the page says when it did that. Tables use every sample.
+
+Pages read on a phone: a viewport meta tag, tables that scroll sideways inside their own box,
+plots as wide as the page. No axis magnifies round-off: values whose spread is at most
+``FLAT_RTOL`` times their magnitude (``flat_range``) are drawn on their value ± 5 % (the
+sweep's PNGs use the same rule). The building blocks (``page``, ``table``, ``cell``,
+``Figures``, ``hold_flat_y``) make the other commands' pages (``clutch-robustness``).
 """
 
 from __future__ import annotations
@@ -48,17 +54,27 @@ RUN_PANELS: tuple[tuple[str, str, str, tuple[tuple[str, str], ...]], ...] = (
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1200px;
-       color: #222; padding: 0 1em; }
+       color: #222; padding: 0 1em; overflow-wrap: anywhere; }
 h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 1.6em; }
 table { border-collapse: collapse; margin: 0.5em 0; font-size: 0.92em; }
-th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right;
+         overflow-wrap: normal; }
 th { background: #f3f3f3; } td.name, th.name { text-align: left; }
 .note { background: #fff8e1; border-left: 4px solid #f0b400; padding: 0.4em 0.8em; }
 .warn { background: #fdecea; border-left: 4px solid #d62728; padding: 0.4em 0.8em; }
 .differs { background: #e8f0fe; }
-.plot { margin: 1em 0; }
-.wide { overflow-x: auto; }
+.plot { margin: 1em 0; width: 100%; }
+.wide { overflow-x: auto; max-width: 100%; }
 .tables { display: flex; flex-wrap: wrap; gap: 2em; align-items: flex-start; }
+.tables > div { min-width: 0; max-width: 100%; }
+details > summary { cursor: pointer; margin: 0.5em 0; }
+@media (max-width: 600px) {
+  body { margin: 0.5em auto; padding: 0 0.5em; }
+  h1 { font-size: 1.25em; }
+  table { font-size: 0.82em; }
+  th, td { padding: 0.2em 0.35em; }
+  .tables { gap: 0.5em; }
+}
 """
 
 
@@ -90,7 +106,7 @@ def envelope(x: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS
     return x[keep], y[keep]
 
 
-def _cell(value: Any, unit: str = "") -> str:
+def cell(value: Any, unit: str = "") -> str:
     if value is None:
         return "n/a"
     if isinstance(value, bool):
@@ -100,14 +116,15 @@ def _cell(value: Any, unit: str = "") -> str:
             return str(value)
         return f"{value:.4g} {unit}".rstrip()
     if isinstance(value, (list, tuple)):
-        return ", ".join(_cell(v) for v in value)
+        return ", ".join(cell(v) for v in value)
     return f"{value} {unit}".rstrip()
 
 
-def _table(head: Sequence[str], rows: Sequence[Sequence[str]],
-           differs: Sequence[bool] | None = None) -> str:
-    """An HTML table; cells are already text (escaped here), the first column is a name."""
-    out = ["<table><tr>" + "".join(
+def table(head: Sequence[str], rows: Sequence[Sequence[str]],
+          differs: Sequence[bool] | None = None) -> str:
+    """An HTML table in a box that scrolls sideways when the table is wider than the page;
+    cells are already text (escaped here), the first column is a name."""
+    out = ['<div class="wide"><table><tr>' + "".join(
         f'<th{" class=name" if i == 0 else ""}>{html.escape(h)}</th>'
         for i, h in enumerate(head)) + "</tr>"]
     for r, row in enumerate(rows):
@@ -115,17 +132,54 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[str]],
         out.append(f"<tr{cls}>" + "".join(
             f'<td{" class=name" if i == 0 else ""}>{html.escape(str(c))}</td>'
             for i, c in enumerate(row)) + "</tr>")
-    out.append("</table>")
+    out.append("</table></div>")
     return "\n".join(out)
 
 
-def _page(title: str, body: Sequence[str]) -> str:
+def page(title: str, body: Sequence[str]) -> str:
+    """A whole self-contained page: ``body`` (HTML) under an ``h1`` of ``title``."""
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            '<meta name="viewport" content="width=device-width, initial-scale=1">'
             f"<title>{html.escape(title)}</title><style>{STYLE}</style></head>\n<body>\n"
             f"<h1>{html.escape(title)}</h1>\n" + "\n".join(body) + "\n</body></html>\n")
 
 
-class _Figures:
+FLAT_RTOL = 1e-9   # a spread up to this share of the values' magnitude is round-off
+FLAT_PAD = 0.05    # half-height of the range around a flat value, share of max(|value|, 1)
+
+
+def flat_range(values: Any) -> tuple[float, float] | None:
+    """The axis range to draw ``values`` on when their spread is round-off, else None
+    (autorange). Flat means |max - min| <= ``FLAT_RTOL`` * max(max |value|, 1 unit); the
+    range is then the middle value ± ``FLAT_PAD`` * max(|middle|, 1 unit). NaN and inf are
+    left out; None when nothing finite is left."""
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    low, high = float(v.min()), float(v.max())
+    if high - low > FLAT_RTOL * max(float(np.abs(v).max()), 1.0):
+        return None
+    middle = 0.5 * (low + high)
+    pad = FLAT_PAD * max(abs(middle), 1.0)
+    return middle - pad, middle + pad
+
+
+def hold_flat_y(fig, values: Any, *, log: bool = False) -> None:
+    """Give the plotly figure's y axis ``flat_range(values)`` when the values are flat; on a
+    log axis (positive values only) one decade around their value, in plotly's decades."""
+    span = flat_range(np.asarray(values, dtype=float)[np.asarray(values, float) > 0]
+                      if log else values)
+    if span is None:
+        return
+    if log:
+        middle = math.log10(0.5 * (span[0] + span[1]))
+        fig.update_yaxes(range=[middle - 0.5, middle + 0.5], autorange=False)
+    else:
+        fig.update_yaxes(range=list(span), autorange=False)
+
+
+class Figures:
     """Plotly figures of one page: plotly.js inlined with the first, once per page."""
 
     def __init__(self) -> None:
@@ -146,6 +200,7 @@ def _run_figure(reports: Sequence[RunReport], panel) -> tuple[Any, int, int] | N
     _, title, ylabel, series = panel
     fig = go.Figure()
     shown = held = 0
+    drawn: list[np.ndarray] = []  # every y value on the axes (for flat_range)
     many = len(reports) > 1
     for k, report in enumerate(reports):
         trace = report.trace
@@ -155,6 +210,7 @@ def _run_figure(reports: Sequence[RunReport], panel) -> tuple[Any, int, int] | N
                 continue
             x, y = envelope(trace["time"], values)
             shown, held = max(shown, len(y)), max(held, len(values))
+            drawn.append(y)
             name = f"{label} ({run_name(report)})" if many else label
             fig.add_trace(go.Scatter(  # float32: half the page's data, ample for display
                 x=x.astype(np.float32), y=y.astype(np.float32), mode="lines", name=name,
@@ -177,10 +233,11 @@ def _run_figure(reports: Sequence[RunReport], panel) -> tuple[Any, int, int] | N
     fig.update_layout(title=title, xaxis_title="time [s]", yaxis_title=ylabel, height=420,
                       margin={"l": 60, "r": 20, "t": 50, "b": 45},
                       legend={"orientation": "h", "y": -0.18}, template="plotly_white")
+    hold_flat_y(fig, np.concatenate(drawn))
     return fig, shown, held
 
 
-def _plots(reports: Sequence[RunReport], figures: _Figures) -> list[str]:
+def _plots(reports: Sequence[RunReport], figures: Figures) -> list[str]:
     body, reduced = [], []
     for panel in RUN_PANELS:
         made = _run_figure(reports, panel)
@@ -218,7 +275,7 @@ def _metric_rows(reports: Sequence[RunReport]) -> tuple[list[list[str]], list[bo
     dicts = [r.metrics.as_dict() for r in reports]
     rows, differs = [], []
     for key in dicts[0]:
-        cells = [_cell(d.get(key), METRIC_UNITS.get(key, "")) for d in dicts]
+        cells = [cell(d.get(key), METRIC_UNITS.get(key, "")) for d in dicts]
         rows.append([key, *cells])
         differs.append(len(set(cells)) > 1)
     return rows, differs
@@ -226,7 +283,7 @@ def _metric_rows(reports: Sequence[RunReport]) -> tuple[list[list[str]], list[bo
 
 def _gain_rows(reports: Sequence[RunReport]) -> tuple[list[list[str]], list[bool]]:
     names = sorted({k for r in reports for k in r.gains})
-    rows = [[n, *(_cell(r.gains.get(n)) for r in reports)] for n in names]
+    rows = [[n, *(cell(r.gains.get(n)) for r in reports)] for n in names]
     return rows, [len(set(row[1:])) > 1 for row in rows]
 
 
@@ -235,7 +292,7 @@ def _change_rows(reports: Sequence[RunReport]) -> list[list[str]]:
     rows = []
     for r in reports:
         for c in r.changes:
-            row = [f"{c['log_time']:.3f}", c["node"], c["name"], _cell(c["value"])]
+            row = [f"{c['log_time']:.3f}", c["node"], c["name"], cell(c["value"])]
             rows.append([run_name(r), *row] if many else row)
     return rows
 
@@ -252,20 +309,20 @@ def _run_body(reports: Sequence[RunReport]) -> list[str]:
         body.append(f"<p>Bag: {html.escape(str(reports[0].bag))}</p>")
     rows, differs = _metric_rows(reports)
     body += ['<div class="tables"><div>', "<h2>Launch metrics</h2>",
-             _table(["metric", *(names if many else ["value"])], rows,
+             table(["metric", *(names if many else ["value"])], rows,
                     differs if many else None), "</div><div>"]
     rows, differs = _gain_rows(reports)
     body.append("<h2>Gains in force at start</h2>")
-    body.append(_table(["parameter", *(names if many else ["value"])], rows,
+    body.append(table(["parameter", *(names if many else ["value"])], rows,
                        differs if many else None) if rows else
                 "<p>No controller parameters recorded in the bag.</p>")
     body.append("</div></div>")
     changes = _change_rows(reports)
     body.append("<h2>Parameter changes during the run</h2>")
-    body.append(_table((["run"] if many else []) + ["time [s]", "node", "parameter", "value"],
+    body.append(table((["run"] if many else []) + ["time [s]", "node", "parameter", "value"],
                        changes) if changes else "<p>None recorded.</p>")
     body.append("<h2>Plots</h2>")
-    body += _plots(reports, _Figures())
+    body += _plots(reports, Figures())
     return body
 
 
@@ -273,7 +330,7 @@ def write_report(report: RunReport, path: str | Path) -> Path:
     """One run as a self-contained HTML page."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(_page(f"Clutch rig run {run_name(report)}", _run_body([report])),
+    path.write_text(page(f"Clutch rig run {run_name(report)}", _run_body([report])),
                     encoding="utf-8")
     return path
 
@@ -283,7 +340,7 @@ def write_comparison(reports: Sequence[RunReport], path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     title = "Clutch rig runs " + " vs ".join(run_name(r) for r in reports)
-    path.write_text(_page(title, _run_body(reports)), encoding="utf-8")
+    path.write_text(page(title, _run_body(reports)), encoding="utf-8")
     return path
 
 
@@ -299,7 +356,7 @@ def write_sweep(axis_names: Sequence[str], points: Sequence[Mapping[str, Any]],
     keys = list(metrics[0]) if metrics else []
     body = [f"<p>{len(points)} runs over {', '.join(html.escape(a) for a in axis_names)}; "
             "the same table is in sweep.csv beside this page.</p>"]
-    figures = _Figures()
+    figures = Figures()
     x_name, others = axis_names[0], list(axis_names[1:])
     body.append("<h2>Plots</h2>")
     for key in plotted:
@@ -311,7 +368,7 @@ def write_sweep(axis_names: Sequence[str], points: Sequence[Mapping[str, Any]],
             groups.setdefault(tag, []).append(
                 (point[x_name], np.nan if value is None else float(value)))
         for g, (tag, pairs) in enumerate(groups.items()):
-            label = ", ".join(f"{a}={_cell(v)}" for a, v in zip(others, tag, strict=True))
+            label = ", ".join(f"{a}={cell(v)}" for a, v in zip(others, tag, strict=True))
             fig.add_trace(go.Scatter(x=[p[0] for p in pairs], y=[p[1] for p in pairs],
                                      mode="lines+markers", name=label or key,
                                      line={"color": COLORS[g % len(COLORS)],
@@ -324,14 +381,15 @@ def write_sweep(axis_names: Sequence[str], points: Sequence[Mapping[str, Any]],
                           yaxis_title=f"{key} [{unit}]" if unit else key, height=380,
                           showlegend=bool(others), template="plotly_white",
                           margin={"l": 60, "r": 20, "t": 50, "b": 45})
+        hold_flat_y(fig, [y for pairs in groups.values() for _, y in pairs])
         body.append(figures.html(fig, f"plot-{key}"))
-    rows = [[*(_cell(p[a]) for a in axis_names), *(_cell(m.get(k), METRIC_UNITS.get(k, ""))
+    rows = [[*(cell(p[a]) for a in axis_names), *(cell(m.get(k), METRIC_UNITS.get(k, ""))
                                                   for k in keys)]
             for p, m in zip(points[:MAX_TABLE_ROWS], metrics[:MAX_TABLE_ROWS], strict=True)]
     body.append("<h2>Runs</h2>")
     if len(points) > MAX_TABLE_ROWS:
         body.append(f'<p class="note">The first {MAX_TABLE_ROWS} of {len(points)} runs; '
                     "sweep.csv has all.</p>")
-    body.append(f'<div class="wide">{_table([*axis_names, *keys], rows)}</div>')
-    path.write_text(_page(title, body), encoding="utf-8")
+    body.append(table([*axis_names, *keys], rows))
+    path.write_text(page(title, body), encoding="utf-8")
     return path

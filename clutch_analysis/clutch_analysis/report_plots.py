@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clutch_analysis.html_report import flat_range
 from clutch_analysis.run_report import RunReport
 
 
@@ -56,21 +57,26 @@ def plot(reports: Sequence[RunReport], out_dir: Path) -> list[Path]:
     for name, ylabel, series in panels:
         fig, ax = plt.subplots(figsize=(8, 4.5))
         shaded = False
+        drawn = []  # every y value on the axes (for flat_range)
         for k, report in enumerate(reports):
             tr = report.trace
             for (key, label), color in zip(series, ("C0", "C1", "C2"), strict=False):
                 if key in tr and np.any(np.isfinite(tr[key])):
                     tag = f"{label} ({report.bag.name})" if len(reports) > 1 else label
-                    ax.plot(*_decimated(tr["time"], tr[key]), styles[k % 4], color=color,
-                            label=tag, lw=1.2)
+                    t, v = _decimated(tr["time"], tr[key])
+                    ax.plot(t, v, styles[k % 4], color=color, label=tag, lw=1.2)
+                    drawn.append(v)
             if report.metrics.t_lock is not None:
-                ax.axvline(report.metrics.t_lock + float(tr["time"][0]), color="grey",
+                ax.axvline(report.metrics.t_lock + report.time_origin, color="grey",
                            ls=styles[k % 4], lw=0.8)
             for gaps in report.lost.values():
                 for t0, t1 in gaps.spans:
                     ax.axvspan(t0, t1, color="red", alpha=0.25, lw=0,
                                label=None if shaded else "lost samples")
                     shaded = True
+        span = flat_range(np.concatenate(drawn)) if drawn else None
+        if span is not None:  # a round-off spread: its value on a readable range
+            ax.set_ylim(*span)
         ax.set_xlabel("time [s]")
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)

@@ -14,13 +14,16 @@ controller's model of the vehicle is wrong on purpose (its ``model_error.*`` par
 
 Per controller and mismatch group: launches, how many keep the engine at or above the
 controller's ``engine_speed_min`` (90 rad/s) up to lock-up, stalls, lock-ups that last to
-the end, the lowest engine speed, the latest lock-up and the largest lurch. The cases come
+the end, the lowest engine speed, the latest lock-up and the largest lurch; as Markdown
+(``report``) and as the body of ``robustness_mismatch.html`` (``html_body``: the tables, a
+map of the gear beliefs and every first-gear launch per group, interactive). The cases come
 from here; ``clutch_sim.robustness`` runs them (this module imports no simulator).
 """
 
 from __future__ import annotations
 
 import csv
+import html
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from clutch_analysis import html_report
 from clutch_analysis.metrics import LaunchMetrics
 
 GEARS = (1, 2, 3, 4, 5)
@@ -115,6 +119,11 @@ def belief_cases(corners: Sequence[BoxCorner] = (), start: int = 0,
     return cases
 
 
+def case_count(gears: Sequence[int], corners: Sequence[BoxCorner]) -> int:
+    """Launches per controller of ``run(runner, gears, corners, ...)``."""
+    return len(gear_cases(gears)) + len(belief_cases(corners))
+
+
 def group_summary(outcomes: Sequence[Outcome]) -> dict[str, Any]:
     """The figures of one controller over one group's launches (SI units)."""
     m = [o.metrics for o in outcomes]
@@ -160,26 +169,35 @@ COLUMNS = (
 )
 
 
+def row_cells(group: str, controller: str, row: Mapping[str, Any]) -> list[str]:
+    """One (group, controller) ``group_summary`` as the text of the ``COLUMNS``."""
+    named = {**row, "group": group, "controller": controller}
+    return ["n/a" if named[key] is None else fmt.format(named[key]) for key, _, fmt in COLUMNS]
+
+
 def markdown_table(rows: Mapping[tuple[str, str], Mapping[str, Any]]) -> str:
     """One row per (group, controller) of ``group_summary`` dicts."""
     lines = ["| " + " | ".join(title for _, title, _ in COLUMNS) + " |",
              "|" + "---|" * len(COLUMNS)]
     for (group, controller), row in rows.items():
-        named = {**row, "group": group, "controller": controller}
-        lines.append("| " + " | ".join("n/a" if named[key] is None else fmt.format(named[key])
-                                       for key, _, fmt in COLUMNS) + " |")
+        lines.append("| " + " | ".join(row_cells(group, controller, row)) + " |")
     return "\n".join(lines)
 
 
-def tables(results: Mapping[str, Sequence[Outcome]]) -> dict[str, str]:
-    """{table title: Markdown table} for the tables the results have cases of."""
+def summaries(results: Mapping[str, Sequence[Outcome]]
+              ) -> dict[str, dict[tuple[str, str], dict[str, Any]]]:
+    """{table title: {(group, controller): group_summary}} for the tables with cases."""
     out = {}
     for table in (GEAR_TABLE, BELIEF_TABLE):
         groups = grouped(results, table)
         if groups:
-            out[table] = markdown_table({key: group_summary(o) for key, o in groups.items()
-                                         if o})
+            out[table] = {key: group_summary(o) for key, o in groups.items() if o}
     return out
+
+
+def tables(results: Mapping[str, Sequence[Outcome]]) -> dict[str, str]:
+    """{table title: Markdown table} for the tables the results have cases of."""
+    return {table: markdown_table(rows) for table, rows in summaries(results).items()}
 
 
 CSV_FIELDS = ("t_lock", "locked", "engine_speed_min", "stall_margin", "stalled", "lurch",
@@ -257,6 +275,78 @@ def report(results: Mapping[str, Sequence[Outcome]], durations: Mapping[str, flo
     for title, table in tables(results).items():
         lines += [f"## {title.capitalize()} ({durations[title]:g} s per launch)", "", table, ""]
     return "\n".join(lines)
+
+
+def _gear_map(name: str, outcomes: Sequence[Outcome]):
+    """A plotly heatmap of one controller's engine minimum (rad/s) over plant gear x believed
+    gear ("no lock" where the clutch is not locked at the end)."""
+    import plotly.graph_objects as go
+
+    plant = sorted({o.case.gear for o in outcomes})
+    grid = np.full((len(plant), len(GEARS)), np.nan)
+    text = [["" for _ in GEARS] for _ in plant]
+    for o in outcomes:
+        r, c = plant.index(o.case.gear), o.case.believed_gear - 1
+        grid[r, c] = o.metrics.engine_speed_min
+        text[r][c] = f"{grid[r, c]:.1f}" + ("" if o.metrics.locked else " no lock")
+    fig = go.Figure(go.Heatmap(
+        z=grid, x=[str(g) for g in GEARS], y=[str(g) for g in plant], text=text,
+        texttemplate="%{text}", colorscale="RdYlGn", zmin=0.0, zmax=110.0,
+        colorbar={"title": {"text": "rad/s"}},
+        hovertemplate="plant gear %{y}, believed %{x}: %{text}<extra></extra>"))
+    fig.update_layout(title=f"{name}: engine minimum, gear belief", height=360,
+                      xaxis_title="believed gear", yaxis_title="plant gear",
+                      template="plotly_white", margin={"l": 60, "r": 20, "t": 50, "b": 45})
+    return fig
+
+
+def _belief_strip(results: Mapping[str, Sequence[Outcome]], bound: float):
+    """Every first-gear launch's engine minimum (rad/s) per model-error group, per
+    controller, with the bound dashed."""
+    import plotly.graph_objects as go
+
+    fig = go.Figure()
+    values = []
+    for k, (name, outcomes) in enumerate(results.items()):
+        belief = [o for o in outcomes if o.case.table == BELIEF_TABLE]
+        values += [o.metrics.engine_speed_min for o in belief]
+        fig.add_trace(go.Scatter(
+            x=[o.metrics.engine_speed_min for o in belief], y=[o.case.group for o in belief],
+            mode="markers", name=name, text=[f"case {o.case.index}" for o in belief],
+            hovertemplate="%{y}<br>%{text}: %{x:.2f} rad/s<extra>" + name + "</extra>",
+            marker={"color": html_report.COLORS[k % len(html_report.COLORS)], "size": 6}))
+    fig.add_vline(x=bound, line={"color": "#d62728", "dash": "dash", "width": 1})
+    fig.update_layout(title="Engine minimum, mass and inertia beliefs (first gear)",
+                      xaxis_title="engine min [rad/s]", template="plotly_white",
+                      height=120 + 28 * len({o.case.group for v in results.values()
+                                             for o in v if o.case.table == BELIEF_TABLE}),
+                      margin={"l": 20, "r": 20, "t": 50, "b": 45},
+                      legend={"orientation": "h", "y": -0.2})
+    fig.update_yaxes(autorange="reversed", automargin=True)
+    span = html_report.flat_range(values)
+    if span is not None:  # the x axis carries the values here
+        fig.update_xaxes(range=list(span), autorange=False)
+    return fig
+
+
+def html_body(results: Mapping[str, Sequence[Outcome]], durations: Mapping[str, float],
+              command: str, figures: html_report.Figures, bound: float = 90.0) -> list[str]:
+    """The body of ``robustness_mismatch.html``: per table its rows and its plots (every
+    launch of every controller)."""
+    body = [f"<p><code>{html.escape(command)}</code>; every launch in "
+            "robustness_mismatch.csv beside this page.</p>"]
+    for title, rows in summaries(results).items():
+        body.append(f"<h2>{html.escape(title.capitalize())} ({durations[title]:g} s per "
+                    "launch)</h2>")
+        body.append(html_report.table([t for _, t, _ in COLUMNS],
+                                      [row_cells(g, c, r) for (g, c), r in rows.items()]))
+        if title == GEAR_TABLE:
+            for name, outcomes in results.items():
+                gear = [o for o in outcomes if o.case.table == GEAR_TABLE]
+                body.append(figures.html(_gear_map(name, gear), f"plot-gear-{name}"))
+        else:
+            body.append(figures.html(_belief_strip(results, bound), "plot-beliefs"))
+    return body
 
 
 Runner = Callable[[Sequence[MismatchCase], float], Sequence[Outcome]]

@@ -22,7 +22,9 @@ Every controller runs the same cases through the offline simulator (the plant ke
 the controller kernel of the nodes). Per controller: the share of launches locked within
 ``LOCK_WITHIN`` s, the engine minimum, stalls, the lurch of ``clutch_analysis.metrics`` against
 its bound, the dissipated energy and the peak plate temperature; one table (stdout,
-``robustness.md``, ``robustness.csv`` with every case) and one figure (``robustness.png``).
+``robustness.md``, ``robustness.csv`` with every case), one figure (``robustness.png``) and
+``robustness.html`` (the tables, every case per controller and interactive plots; one page,
+self-contained). The progress bar (on a terminal) counts launches, a batch's when it ends.
 
 ``--params-file`` and ``--set`` mean what they mean to ``clutch-sim``: the files come after
 the defaults and each controller's own file, the ``--set`` values (``parse_sets``) on top of
@@ -35,17 +37,18 @@ from __future__ import annotations
 
 import argparse
 import csv
+import html
 import itertools
 import sys
 import time as wall
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from clutch_analysis import progress
+from clutch_analysis import html_report, progress
 from clutch_analysis.metrics import LaunchMetrics, launch_metrics
 from clutch_controller.decoupling import clutch_side_model
 from clutch_msgs_config.config import (
@@ -171,17 +174,23 @@ def _node_values(scenario: Scenario, files: Sequence[Path], case: Any,
 def run_cases(cases: Sequence[Any], params_file: Path | None = None, *,
               duration: float = DURATION, batch: int = 100, show_progress: bool = True,
               extra_files: Sequence[Path] = (),
-              sets: Mapping[str, Mapping[str, Any]] | None = None) -> list[Outcome]:
+              sets: Mapping[str, Mapping[str, Any]] | None = None,
+              done: Callable[[int], Any] | None = None) -> list[Outcome]:
     """Launch every case (a ``Case`` or anything with ``plant_overrides()`` and
     ``controller_overrides()``) with the controller of the default parameter files plus
     ``params_file``, then ``extra_files`` (``--params-file``) and ``sets`` (``--set``, as
-    ``parse_sets`` returns them); batches of ``batch`` rigs through the offline simulator."""
+    ``parse_sets`` returns them); batches of ``batch`` rigs through the offline simulator.
+    ``done(n)`` is called with each batch's number of launches when it is judged (a
+    command's progress bar); without it, ``show_progress`` gives the call its own bar."""
+    if done is None and show_progress:
+        with progress.bar(total=len(cases), desc="launches", unit="launch") as own:
+            return run_cases(cases, params_file, duration=duration, batch=batch,
+                             extra_files=extra_files, sets=sets, done=own.update)
     scenario = load_scenario(SCENARIO)
     files = [*default_param_files(), *([params_file] if params_file else []), *extra_files]
     outcomes: list[Outcome] = []
     chunks = [cases[i:i + batch] for i in range(0, len(cases), batch)]
-    for chunk in (progress.track(chunks, desc="launches", unit="batch")
-                  if show_progress else chunks):
+    for chunk in chunks:
         values = [_node_values(scenario, files, case, sets or {}) for case in chunk]
         plant_values = [p for p, _ in values]
         controller_values = [c for _, c in values]
@@ -192,6 +201,8 @@ def run_cases(cases: Sequence[Any], params_file: Path | None = None, *,
                                      engine_speed_min=float(
                                          controller_values[r]["engine_speed_min"]))
             outcomes.append(Outcome(case, metrics))
+        if done is not None:
+            done(len(chunk))
     return outcomes
 
 
@@ -237,21 +248,31 @@ COLUMNS = (
 )
 
 
+def summary_cells(name: str, row: Mapping[str, Any]) -> list[str]:
+    """One controller's ``summary`` as the text of the ``COLUMNS``."""
+    cells = []
+    for key, _, fmt in COLUMNS:
+        value = name if key == "controller" else row[key]
+        cells.append("n/a" if value is None else fmt.format(value))
+    return cells
+
+
+def bound_note(rows: Mapping[str, Mapping[str, Any]]) -> str:
+    """The sentence naming the lurch bound of ``summary`` rows ("" without one)."""
+    bound = next((r["lurch_bound"] for r in rows.values() if r["lurch_bound"]), None)
+    return (f"Lurch bound C = {bound:.3g} rad/s² (clutch_analysis.metrics: 0.063 m/s² · i "
+            "/ r_w).") if bound else ""
+
+
 def markdown_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
     """One row per controller (``summary`` dicts)."""
     lines = ["| " + " | ".join(title for _, title, _ in COLUMNS) + " |",
              "|" + "---|" * len(COLUMNS)]
     for name, row in rows.items():
-        cells = []
-        for key, _, fmt in COLUMNS:
-            value = name if key == "controller" else row[key]
-            cells.append("n/a" if value is None else fmt.format(value))
-        lines.append("| " + " | ".join(cells) + " |")
-    bound = next((r["lurch_bound"] for r in rows.values() if r["lurch_bound"]), None)
+        lines.append("| " + " | ".join(summary_cells(name, row)) + " |")
     lines.append("")
-    if bound:
-        lines.append(f"Lurch bound C = {bound:.3g} rad/s² (clutch_analysis.metrics: 0.063 m/s² · i "
-                     "/ r_w).")
+    if bound_note(rows):
+        lines.append(bound_note(rows))
     return "\n".join(lines)
 
 
@@ -318,6 +339,96 @@ def plot(path: Path, results: Mapping[str, Sequence[Outcome]]) -> None:
     plt.close(fig)
 
 
+BOX_UNITS = {"engine_torque_error": "N·m", "clutch_torque_offset": "N·m",
+             "friction_error": "", "actuator_lag": "s", "speed_noise": "rad/s"}
+CASE_HEAD = ("case", *(f"{n} [{u}]" if u else n for n, u in BOX_UNITS.items()),
+             "t_lock [s]", "engine min [rad/s]", "stalled", "lurch [rad/s²]", "lurch ≤ bound",
+             "energy [J]", "plate peak [°C]")
+
+
+def _case_rows(outcomes: Sequence[Outcome]) -> list[list[str]]:
+    """Every case of one controller: its errors and its metrics, as text."""
+    rows = []
+    for o in outcomes:
+        m = o.metrics
+        rows.append([str(o.case.index), *(f"{getattr(o.case, n):.4g}" for n in BOX_UNITS),
+                     html_report.cell(m.t_lock), html_report.cell(m.engine_speed_min),
+                     html_report.cell(bool(m.stalled)), html_report.cell(m.lurch),
+                     html_report.cell(o.lurch_ok), f"{m.dissipated_energy:.0f}",
+                     f"{m.peak_plate_temperature:.1f}"])
+    return rows
+
+
+def _scatter(results: Mapping[str, Sequence[Outcome]], x_of, y_of, *, title: str,
+             x_title: str, y_title: str, line: float | None, log: bool = False):
+    """One plotly scatter of every controller's cases (hover: the case and its errors)."""
+    import plotly.graph_objects as go
+
+    fig = go.Figure()
+    drawn = []
+    for k, (name, outcomes) in enumerate(results.items()):
+        y = np.array([np.nan if y_of(o) is None else y_of(o) for o in outcomes], dtype=float)
+        drawn.append(y)
+        text = [f"case {o.case.index}<br>" + "<br>".join(
+            f"{n} {getattr(o.case, n):.3g}" for n in BOX_UNITS) for o in outcomes]
+        fig.add_trace(go.Scatter(
+            x=[x_of(o) for o in outcomes], y=y, mode="markers", name=name, text=text,
+            hovertemplate="%{text}<br>x %{x:.4g}, y %{y:.4g}<extra>" + name + "</extra>",
+            marker={"color": html_report.COLORS[k % len(html_report.COLORS)], "size": 6}))
+    if line is not None:
+        fig.add_hline(y=line, line={"color": "#d62728", "dash": "dash", "width": 1})
+    fig.update_layout(title=title, xaxis_title=x_title, yaxis_title=y_title, height=400,
+                      template="plotly_white", margin={"l": 60, "r": 20, "t": 50, "b": 45},
+                      legend={"orientation": "h", "y": -0.2})
+    if log:
+        fig.update_yaxes(type="log")
+    html_report.hold_flat_y(fig, np.concatenate(drawn), log=log)
+    return fig
+
+
+def html_section(title: str, results: Mapping[str, Sequence[Outcome]],
+                 figures: html_report.Figures, tag: str) -> list[str]:
+    """One set of cases on the page: the summary per controller, three plots of every
+    case, and every case's row per controller (``tag`` keeps plot ids apart)."""
+    rows = {name: summary(o) for name, o in results.items()}
+    count = len(next(iter(results.values())))
+    body = [f"<h2>{html.escape(title)} ({count} launches per controller)</h2>",
+            html_report.table([t for _, t, _ in COLUMNS],
+                              [summary_cells(n, r) for n, r in rows.items()])]
+    if bound_note(rows):
+        body.append(f"<p>{html.escape(bound_note(rows))}</p>")
+    bound = next((r["lurch_bound"] for r in rows.values() if r["lurch_bound"]), None)
+    plots = (
+        ("t_lock", _scatter(results, lambda o: o.case.clutch_torque_offset,
+                            lambda o: o.metrics.t_lock, title="Lock-up time",
+                            x_title="clutch torque offset [N·m]", y_title="t_lock [s]",
+                            line=LOCK_WITHIN)),
+        ("engine", _scatter(results, lambda o: o.case.engine_torque_error,
+                            lambda o: o.metrics.engine_speed_min, title="Engine minimum",
+                            x_title="engine torque error [N·m]",
+                            y_title="min engine speed [rad/s]", line=ENGINE_SPEED_BOUND)),
+        ("lurch", _scatter(results, lambda o: o.case.speed_noise, lambda o: o.metrics.lurch,
+                           title="Lurch at lock-up", x_title="speed noise σ [rad/s]",
+                           y_title="lurch Δ [rad/s²]", line=bound, log=True)),
+    )
+    body.append("<p>Dashed red: the target (lock-up within 3 s, engine at or above 90 rad/s, "
+                "lurch under its bound); a case not locked has no point on the first plot. "
+                "Hover a point for its case.</p>")
+    body += [figures.html(fig, f"plot-{tag}-{name}") for name, fig in plots]
+    for name, outcomes in results.items():
+        body.append(f"<details><summary>Every case of <b>{html.escape(name)}</b> "
+                    f"({len(outcomes)})</summary>")
+        body.append(html_report.table(CASE_HEAD, _case_rows(outcomes)))
+        body.append("</details>")
+    return body
+
+
+def write_page(path: Path, heading: str, body: Sequence[str]) -> Path:
+    """``robustness.html`` (or the mismatch page): self-contained, plotly inlined once."""
+    path.write_text(html_report.page(heading, body), encoding="utf-8")
+    return path
+
+
 def model_mismatch(vehicle: VehicleParams, omega: np.ndarray) -> dict[str, np.ndarray]:
     """|P(jw)/P_n(jw) - 1| of two clutch-side speeds against the rigid model the observers
     use, P_n = 1/(J_1 s): the measured disc speed, and the momentum speed
@@ -373,7 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a parameter on top of each case's own (as in clutch-sim), e.g. "
                              "clutch_plant:vehicle.mass=1800")
     parser.add_argument("--out", default="runs/robustness",
-                        help="folder for robustness.md, robustness.csv and robustness.png")
+                        help="folder for robustness.md, .csv, .png and .html")
     parser.add_argument("--duration", type=float, default=DURATION,
                         help="seconds simulated per launch (with --mismatch: per first-gear "
                              "launch)")
@@ -422,12 +533,14 @@ def _mismatch_main(options: argparse.Namespace, controllers: Mapping[str, Path |
     corners = corner_cases() if options.corners else []
     started = wall.perf_counter()
     results = {}
-    for name, path in controllers.items():
-        def runner(cases: Sequence[Any], duration: float, path: Path | None = path
-                   ) -> list[Outcome]:
-            return run_cases(cases, path, duration=duration, batch=len(cases),
-                             extra_files=extra_files, sets=sets)
-        results[name] = mismatch.run(runner, gears, corners, durations)
+    launches = len(controllers) * mismatch.case_count(gears, corners)
+    with progress.bar(total=launches, desc="clutch-robustness", unit="launch") as bar:
+        for name, path in controllers.items():
+            def runner(cases: Sequence[Any], duration: float, path: Path | None = path
+                       ) -> list[Outcome]:
+                return run_cases(cases, path, duration=duration, batch=len(cases),
+                                 extra_files=extra_files, sets=sets, done=bar.update)
+            results[name] = mismatch.run(runner, gears, corners, durations)
     text = mismatch.report(results, durations, command)
     print(text)
     out = Path(options.out)
@@ -435,7 +548,9 @@ def _mismatch_main(options: argparse.Namespace, controllers: Mapping[str, Path |
     (out / "robustness_mismatch.md").write_text(text, encoding="utf-8")
     mismatch.write_csv(out / "robustness_mismatch.csv", results, [n for n, _, _ in BOX])
     mismatch.plot(out / "robustness_mismatch.png", results, ENGINE_SPEED_BOUND)
-    print(f"written: {out}/robustness_mismatch.md, .csv, .png "
+    write_page(out / "robustness_mismatch.html", "clutch-robustness: model mismatch",
+               mismatch.html_body(results, durations, command, html_report.Figures()))
+    print(f"written: {out}/robustness_mismatch.md, .csv, .png, .html "
           f"({wall.perf_counter() - started:.0f} s)")
     return 0
 
@@ -462,23 +577,33 @@ def main(args: list[str] | None = None) -> int:
         sets_of_cases["corners"] = corner_cases(options.runs)
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
-    report = [f"# clutch-robustness: {options.runs} launches (seed {options.seed})", ""]
+    heading = f"clutch-robustness: {options.runs} launches (seed {options.seed})"
+    report = [f"# {heading}", ""]
+    figures = html_report.Figures()
+    page = [f"<p>Standard launch, {options.duration:g} s per launch; every case in "
+            "robustness.csv beside this page.</p>"]
     started = wall.perf_counter()
-    for title, cases in sets_of_cases.items():
-        try:
-            results = {name: run_cases(cases, path, duration=options.duration,
-                                       extra_files=extra_files, sets=sets)
-                       for name, path in controllers.items()}
-        except ConfigError as exc:
-            return _fail(f"configuration error: {exc}")
-        table = markdown_table({name: summary(o) for name, o in results.items()})
-        print(f"{title} ({len(cases)} launches per controller)\n{table}\n")
-        report += [f"## {title} ({len(cases)} launches per controller)", "", table, ""]
-        tag = "" if title == "Monte Carlo" else "_corners"
-        write_csv(out / f"robustness{tag}.csv", results)
-        plot(out / f"robustness{tag}.png", results)
+    launches = len(controllers) * sum(len(cases) for cases in sets_of_cases.values())
+    with progress.bar(total=launches, desc="clutch-robustness", unit="launch") as bar:
+        for title, cases in sets_of_cases.items():
+            try:
+                results = {name: run_cases(cases, path, duration=options.duration,
+                                           extra_files=extra_files, sets=sets,
+                                           done=bar.update)
+                           for name, path in controllers.items()}
+            except ConfigError as exc:
+                return _fail(f"configuration error: {exc}")
+            table = markdown_table({name: summary(o) for name, o in results.items()})
+            print(f"{title} ({len(cases)} launches per controller)\n{table}\n")
+            report += [f"## {title} ({len(cases)} launches per controller)", "", table, ""]
+            tag = "" if title == "Monte Carlo" else "_corners"
+            write_csv(out / f"robustness{tag}.csv", results)
+            plot(out / f"robustness{tag}.png", results)
+            page += html_section(title, results, figures, tag.strip("_") or "mc")
     (out / "robustness.md").write_text("\n".join(report) + "\n", encoding="utf-8")
-    print(f"written: {out}/robustness.md, .csv, .png ({wall.perf_counter() - started:.0f} s)")
+    write_page(out / "robustness.html", heading, page)
+    print(f"written: {out}/robustness.md, .csv, .png, .html "
+          f"({wall.perf_counter() - started:.0f} s)")
     return 0
 
 

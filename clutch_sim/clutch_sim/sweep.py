@@ -267,6 +267,8 @@ def write_outputs(axes: Sequence[Axis], points, metrics, out_dir: Path) -> list[
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from clutch_analysis.html_report import flat_range
+
     figures = []
     x_axis = axes[0]
     others = axes[1:]
@@ -282,6 +284,9 @@ def write_outputs(axes: Sequence[Axis], points, metrics, out_dir: Path) -> list[
             label = ", ".join(f"{n}={v:g}" if isinstance(v, float) else f"{n}={v}"
                               for n, v in tag) or None
             ax.plot(xs, ys, "o-", label=label, ms=4)
+        span = flat_range([np.nan if m[key] is None else m[key] for m in metrics])
+        if span is not None:  # a round-off spread: its value on a readable range
+            ax.set_ylim(*span)
         ax.set_xlabel(x_axis.name)
         ax.set_ylabel(key)
         ax.grid(True, alpha=0.3)
