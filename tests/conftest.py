@@ -1,12 +1,24 @@
-"""Shared test helpers: node processes on their own ROS domain, a test-side rclpy node.
+"""Shared test helpers: node processes on their own ROS domain, a test-side rclpy node, and
+a check that no test leaves a process behind.
 
 Every test that talks DDS gets its own ``ROS_DOMAIN_ID`` and discovery on localhost only, so
 parallel runs on one machine cannot cross-talk. Node processes are started the way
 ``ros2 run`` finds them (``<prefix>/lib/<pkg>/<exe>``) and always stopped with a deadline.
+
+No leftovers: the test process is a child subreaper (Linux ``PR_SET_CHILD_SUBREAPER``), so a
+process orphaned by a test (a rig's node whose rig was killed) stays its descendant instead
+of going to init; after each test, passed or failed, the autouse ``no_leftover_processes``
+gives the processes the test started ``LEFTOVER_GRACE`` s to end, then kills the rest by PID
+and fails the test naming them. Processes of longer-lived fixtures (started before the test,
+and whatever they start) are theirs, not the test's.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
+import gc
 import os
 import random
 import signal
@@ -159,3 +171,133 @@ def probe(procs):
 
 def python() -> str:
     return sys.executable
+
+
+PR_SET_CHILD_SUBREAPER = 36  # <linux/prctl.h>
+# s a test's processes have to end by themselves after it (a stopping recorder drains for up
+# to 2 s, then closes its bag); CLUTCH_LEFTOVER_GRACE sets another
+LEFTOVER_GRACE = float(os.environ.get("CLUTCH_LEFTOVER_GRACE", "5.0"))
+
+
+def _become_subreaper() -> bool:
+    """Orphans of this process's descendants come to it, not to init (Linux only)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+SUBREAPER = _become_subreaper()
+
+
+def _process_table() -> dict[int, tuple[int, int, str]]:
+    """PID -> (parent PID, start time in clock ticks, state letter) of every process."""
+    table = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as stat:
+                fields = stat.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # gone meanwhile
+        table[int(entry)] = (int(fields[1]), int(fields[19]), fields[0])
+    return table
+
+
+def descendants(root: int | None = None) -> dict[tuple[int, int], tuple[int, str]]:
+    """The processes below ``root`` (default: this one): (PID, start time) -> (parent, state).
+    The start time tells a reused PID from the process that had it."""
+    table = _process_table()
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _, _) in table.items():
+        children.setdefault(ppid, []).append(pid)
+    found, todo = {}, list(children.get(os.getpid() if root is None else root, []))
+    while todo:
+        pid = todo.pop()
+        ppid, start, state = table[pid]
+        found[(pid, start)] = (ppid, state)
+        todo += children.get(pid, [])
+    return found
+
+
+def _command_line(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as cmdline:
+            return cmdline.read().replace(b"\0", b" ").decode(errors="replace").strip()[:200]
+    except OSError:
+        return "?"
+
+
+def _reap_orphans(zombies: set[int]) -> None:
+    """Reap zombie children that no ``Popen`` owns (orphans handed to us as subreaper): a
+    ``Popen`` whose process someone else reaped would report exit code 0."""
+    owned = {o.pid for o in gc.get_objects() if isinstance(o, subprocess.Popen)}
+    for pid in zombies - owned:
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)
+
+
+def leftovers(before: set[tuple[int, int]]) -> dict[int, str]:
+    """The running processes below this one started since ``before`` and not below a process
+    of ``before``: PID -> command line. Zombies handed to us are reaped on the way."""
+    now = descendants()
+    pids_before = {pid for pid, _ in before}
+    mine = {key[0]: key for key in now if key not in before}
+    zombies = {pid for (pid, _), (ppid, state) in now.items()
+               if state == "Z" and ppid == os.getpid()}
+    if zombies:
+        _reap_orphans(zombies)
+    found = {}
+    for pid, key in mine.items():
+        ppid, state = now[key]
+        if state in "ZX":
+            continue
+        while ppid in mine:  # up to the first ancestor that is not new
+            ppid = now[mine[ppid]][0]
+        if ppid not in pids_before:  # below this process directly, or below a new one
+            found[pid] = _command_line(pid)
+    return found
+
+
+def end_leftovers(before: set[tuple[int, int]], grace: float = LEFTOVER_GRACE) -> dict[int, str]:
+    """Wait up to ``grace`` s for the processes a test left to end, then SIGKILL the rest by
+    PID (and what they start meanwhile); the ones that had to be killed, PID -> command."""
+    deadline = time.monotonic() + grace
+    left = leftovers(before)
+    while left and time.monotonic() < deadline:
+        time.sleep(0.05)
+        left = leftovers(before)
+    killed: dict[int, str] = {}
+    for _ in range(20):  # a killed process's children come to us: again until none
+        if not left:
+            break
+        for pid, command in left.items():
+            try:
+                os.kill(pid, signal.SIGKILL)
+                killed[pid] = command
+            except ProcessLookupError:
+                pass
+        time.sleep(0.05)
+        left = leftovers(before)
+    for pid in killed:  # our own children: reaped here unless a Popen owns them
+        _reap_orphans({pid})
+    return killed
+
+
+@pytest.fixture(autouse=True)
+def no_leftover_processes():
+    """Fail a test, passed or failed, that leaves a process running (killed by PID here)."""
+    if not sys.platform.startswith("linux"):
+        yield
+        return
+    before = set(descendants())
+    yield
+    killed = end_leftovers(before)
+    if killed:
+        names = "; ".join(f"{pid}: {command}" for pid, command in sorted(killed.items()))
+        pytest.fail(f"the test left {len(killed)} process(es) running "
+                    f"{LEFTOVER_GRACE:g} s after it ended, killed now: {names}", pytrace=False)

@@ -17,6 +17,7 @@ import sys
 import threading
 
 from clutch_msgs_config.console import quiet_on_closed_stdout
+from clutch_msgs_config.lifetime import die_with_parent
 
 
 def _load(loaded: dict) -> None:
@@ -32,6 +33,7 @@ def _load(loaded: dict) -> None:
 
 @quiet_on_closed_stdout
 def main(args: list[str] | None = None) -> int:
+    die_with_parent(enabled=args is None)
     args = sys.argv[1:] if args is None else args
     loaded: dict = {}
     loader = threading.Thread(target=_load, args=(loaded,), name="clutch-report-load",

@@ -28,6 +28,7 @@ import time as wall
 from clutch_bag.bag import BagError, BagReader
 from clutch_bag.recorder import DEFAULT_PRIORITY, message_class, raise_priority
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.lifetime import die_with_parent
 
 PLAYER_NODE = "clutch_player"
 
@@ -101,6 +102,7 @@ def _topics_of(path: str, wanted: list[str] | None) -> tuple[dict[str, str], dic
 
 
 def main(args: list[str] | None = None) -> int:
+    die_with_parent(enabled=args is None)
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if args is None else args)

@@ -58,6 +58,7 @@ from clutch_controller.decoupling import (
 )
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.lifetime import die_with_parent
 from clutch_msgs_config.realtime import collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.serialized import PackedMultiArray
@@ -499,6 +500,7 @@ class ControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    die_with_parent(enabled=args is None)
     return node_main(ControllerNode, itf.CONTROLLER_NODE, args)
 
 

@@ -26,6 +26,8 @@ import os
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from clutch_msgs_config.lifetime import watchdog_pid
+
 MCL_CURRENT, MCL_FUTURE = 1, 2
 CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 _pm_qos_requests: list = []  # the request holds while its file stays open (process lifetime)
@@ -53,11 +55,18 @@ def parse_cpus(text: str) -> set[int]:
 
 
 def set_fifo(priority: int) -> str:
-    """SCHED_FIFO ``priority`` for every thread, or for none (a refusal is said)."""
+    """SCHED_FIFO ``priority`` for every thread, or for none (a refusal is said). The stop
+    watchdog process (``lifetime``), if one runs, gets one priority more: a node's own busy
+    threads cannot hold back the end of a stop."""
     policy = os.SCHED_FIFO
+    watchdog = watchdog_pid()
     try:
         for tid in thread_ids():
             os.sched_setscheduler(tid, policy, os.sched_param(priority))
+        if watchdog is not None:
+            above = min(priority + 1, os.sched_get_priority_max(policy))
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(watchdog, policy, os.sched_param(above))
     except (PermissionError, OSError) as exc:
         for tid in thread_ids():  # never leave a half-real-time process behind
             with contextlib.suppress(OSError):

@@ -50,6 +50,7 @@ from std_msgs.msg import Bool, Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.lifetime import die_with_parent
 from clutch_msgs_config.realtime import LatencyStats, collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.serialized import PackedMultiArray, packed_clock, packed_float64
@@ -593,6 +594,7 @@ class PlantNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    die_with_parent(enabled=args is None)
     return node_main(PlantNode, itf.PLANT_NODE, args)
 
 

@@ -15,6 +15,11 @@ a launch argument. When the plant reaches ``duration`` it exits, and the launch 
 controller and the recorder (the bag is finalized) and ends. In lockstep the plant publishes
 /clock and the other nodes use sim time. Discovery stays on this host unless
 ROS_AUTOMATIC_DISCOVERY_RANGE says otherwise.
+
+The nodes are children of the launch process and end with it however it ends (SIGKILL too):
+each one's main asks Linux for SIGTERM when its parent goes
+(``clutch_msgs_config.lifetime.die_with_parent``), and this file names the launch process in
+their environment so that a node whose launch is gone before that call ends at once.
 """
 
 import os
@@ -36,6 +41,7 @@ from launch_ros.actions import Node
 
 from clutch_msgs_config.config import dds_environment
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+from clutch_msgs_config.lifetime import PARENT_ENV
 
 DDS_VARIABLES = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_DEFAULT_PROFILES_FILE",
                  "FASTRTPS_DEFAULT_PROFILES_FILE")
@@ -133,5 +139,7 @@ def generate_launch_description():
         *(SetEnvironmentVariable(name, value) for name, value in
           dds_environment({k: v for k, v in os.environ.items()
                            if k in DDS_VARIABLES}).items()),
+        # the nodes' parent is this process (ros2 launch): they end with it
+        SetEnvironmentVariable(PARENT_ENV, str(os.getpid())),
         OpaqueFunction(function=_rig),
     ])

@@ -19,6 +19,7 @@ from collections import deque
 from collections.abc import Callable
 
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+from clutch_msgs_config.lifetime import die_with_parent
 from clutch_msgs_config.ros_params import exit_now, run_nodes
 
 PROCESS_NAME = "one_process_rig"
@@ -77,6 +78,7 @@ def connect(nodes: list) -> InProcessLink:
 
 
 def main(args: list[str] | None = None) -> int:
+    die_with_parent(enabled=args is None)
     from clutch_controller.controller_node import ControllerNode
     from clutch_plant.plant_node import PlantNode
 

@@ -11,6 +11,12 @@ offline simulator's figures for the same scenario. Ctrl-C stops everything clean
 
 Discovery stays on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
 environment says otherwise; ``--domain-id`` isolates parallel rigs.
+
+Every process the rig starts ends with it, however the rig ends: SIGTERM and SIGHUP stop the
+rig as Ctrl-C does; each child is started with the parent-death signal set
+(``lifetime.child_preexec``: SIGTERM when the rig goes, even by SIGKILL) and in one process
+group of its own (``kill -TERM -- -PGID`` ends them all; Ctrl-C in the terminal reaches the
+rig only, which stops them in order).
 """
 
 from __future__ import annotations
@@ -42,6 +48,11 @@ from clutch_msgs_config.config import (
 )
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
+from clutch_msgs_config.lifetime import (
+    child_environment,
+    child_preexec,
+    set_parent_death_signal,
+)
 
 EXIT_CONFIG = 2
 EXIT_RUN_FAILED = 1
@@ -222,6 +233,21 @@ def write_launch_parameters(plan: RigPlan, directory: str | Path | None = None) 
     return write_params_file(Path(name), plan.node_parameters())
 
 
+def start_child(command: Sequence[str], *, group: int = 0, **popen: Any) -> subprocess.Popen:
+    """``Popen`` for a process of the rig: it gets SIGTERM when this process goes (set before
+    its exec), knows this process as its launcher (``lifetime.PARENT_ENV``) and joins process
+    group ``group`` (0: a new one; a group whose members have all ended: a new one)."""
+    popen["env"] = child_environment(popen.get("env") or os.environ)
+    try:
+        return subprocess.Popen(list(command), preexec_fn=child_preexec(), process_group=group,
+                                **popen)
+    except (OSError, subprocess.SubprocessError):
+        if not group:
+            raise
+        return subprocess.Popen(list(command), preexec_fn=child_preexec(), process_group=0,
+                                **popen)
+
+
 class Rig:
     """The processes of one run; ``stop()`` ends them in order, SIGINT first."""
 
@@ -229,6 +255,7 @@ class Rig:
         self.env = env
         self.log_dir = log_dir
         self.processes: dict[str, subprocess.Popen] = {}
+        self.group = 0  # the process group of the rig's children (0: not made yet)
 
     def start(self, name: str, command: Sequence[str], *,
               console_stderr: bool = False) -> subprocess.Popen:
@@ -236,9 +263,9 @@ class Rig:
         (its one-line fatal errors) stays on ours and its ROS log goes to the file."""
         log = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 - lives with the process
         env = {**self.env, "RCUTILS_LOGGING_USE_STDOUT": "1"} if console_stderr else self.env
-        process = subprocess.Popen(list(command), env=env, stdout=log,
-                                   stderr=None if console_stderr else subprocess.STDOUT,
-                                   start_new_session=True)
+        process = start_child(list(command), group=self.group, env=env, stdout=log,
+                              stderr=None if console_stderr else subprocess.STDOUT)
+        self.group = self.group or process.pid
         self.processes[name] = process
         return process
 
@@ -302,10 +329,9 @@ class _ReportProcess:
     bag is closed. Left without ``make()`` it exits without a report."""
 
     def __init__(self, bag_dir: Path, out_dir: Path) -> None:
-        self.process = subprocess.Popen(
+        self.process = start_child(  # its own group: Ctrl-C stops the rig, not the report
             [sys.executable, "-m", "clutch_analysis.report_worker", str(bag_dir), "-o",
-             str(out_dir)], stdin=subprocess.PIPE, text=True,
-            start_new_session=True)  # Ctrl-C stops the rig, not the report
+             str(out_dir)], stdin=subprocess.PIPE, text=True)
 
     def make(self) -> int:
         """Make the report now (its lines on our stdout); its exit code."""
@@ -337,7 +363,9 @@ class _Offline:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+        # the worker ends with the rig (it holds a copy of the report worker's input too)
+        self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
+                                        initializer=set_parent_death_signal)
         self.future = self.pool.submit(offline_report, plan.scenario, list(plan.files),
                                        plan.sets, plan.duration)
 
@@ -392,6 +420,10 @@ def main(args: list[str] | None = None) -> int:
     return code
 
 
+def _interrupt(signum: int, _frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file: Path,
          report: _ReportProcess) -> int:
     """The rig's processes, then the bag's report and the offline comparison."""
@@ -404,7 +436,10 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
     print(f"clutch-rig: {plan.describe()} -> {run_dir}", flush=True)
     interrupted = False
     offline: _Offline | None = None
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    # SIGTERM (a test runner's timeout, kill) and SIGHUP (the terminal closed) stop the rig
+    # in order as Ctrl-C does
+    previous = {sig: signal.signal(sig, _interrupt)
+                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     started = wall.monotonic()
     try:
         recorder = [*find_executable("clutch_bag", "recorder"), "-o", str(bag_dir)]
@@ -452,7 +487,8 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
         rig.stop("plant")
         rig.stop("controller", "recorder")
         rig.stop()  # the live view, if any
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     elapsed = wall.monotonic() - started
     for name, process in rig.processes.items():
         if process.returncode not in (0, -signal.SIGINT) and not interrupted:
