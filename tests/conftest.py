@@ -235,7 +235,13 @@ def _command_line(pid: int) -> str:
 def _reap_orphans(zombies: set[int]) -> None:
     """Reap zombie children that no ``Popen`` owns (orphans handed to us as subreaper): a
     ``Popen`` whose process someone else reaped would report exit code 0."""
-    owned = {o.pid for o in gc.get_objects() if isinstance(o, subprocess.Popen)}
+    owned = set()
+    for thing in gc.get_objects():
+        try:  # a dead weak proxy raises on any look at it
+            if isinstance(thing, subprocess.Popen):
+                owned.add(thing.pid)
+        except ReferenceError:
+            continue
     for pid in zombies - owned:
         with contextlib.suppress(ChildProcessError):
             os.waitpid(pid, os.WNOHANG)
