@@ -597,3 +597,181 @@ def test_parameters_of_one_node_set_together_are_checked_together(rig, client):
     finally:
         _set_parameter(probe, itf.CONTROLLER_NODE, low, defaults[low])
         _set_parameter(probe, itf.CONTROLLER_NODE, high, defaults[high])
+
+
+# ------------------------------------------------------------ keeping up, and saying so
+OLD_SUBPROTOCOL = "foxglove.websocket.v1"   # @foxglove/ws-protocol's default
+SERVICE_CALL_REQUEST = 0x02                  # client binary opcode
+SERVICE_CALL_RESPONSE = 0x03                 # server binary opcode
+LOST = re.compile(r"(\d+) of (\d+) /clutch_rig/state samples lost")
+
+
+def _busy_loops(count: int) -> list:
+    import subprocess
+    import sys
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+
+
+def _end(loops: list) -> None:
+    for loop in loops:
+        loop.kill()
+        loop.wait(5)
+
+
+def _state_seqs(client: FoxgloveClient, subscription: int) -> list[int]:
+    store = typestore()
+    return [int(store.deserialize_cdr(p, itf.FLOAT64_MULTI_ARRAY).data[0])
+            for s, _, p in client.data if s == subscription]
+
+
+def _lost_said(client: FoxgloveClient) -> int:
+    """The bridge's latest count of lost states, from its warning statuses (0: none)."""
+    said = [LOST.search(m["message"]) for m in client.op("status")]
+    return max((int(m[1]) for m in said if m), default=0)
+
+
+def test_the_live_view_keeps_up_under_load_and_counts_every_state_it_loses(procs):
+    """A 1 kHz plant and the bridge, each in its own process, with one busy loop per core:
+    >= 99 % of the states reach a client. Then the bridge is stopped for 2.5 s (longer than
+    the 1 s of history DDS keeps for it): the states lost are counted, and the count the
+    bridge shows the client (a warning status) equals the client's gaps in seq."""
+    import os
+    import signal
+
+    procs.start("plant", "clutch_plant", "plant_node")
+    url = _bridge_alone(procs)
+    client = FoxgloveClient(url)
+    loops: list = []
+    try:
+        assert client.receive(lambda: itf.STATE_TOPIC in client.channels, 30), _logs(procs)
+        client.subscribe({"id": 1, "channelId": client.channels[itf.STATE_TOPIC]["id"]})
+        assert client.receive(lambda: len(client.data) >= 200, 30), _logs(procs)
+        loops = _busy_loops(os.cpu_count() or 2)
+        client.data.clear()
+        client.receive(lambda: False, 4.0)
+        _end(loops)
+        loaded = _state_seqs(client, 1)
+        share = len(loaded) / (loaded[-1] - loaded[0] + 1)
+        assert share >= 0.99, (share, len(loaded))
+        bridge = procs.started["bridge"]
+        bridge.send_signal(signal.SIGSTOP)
+        time.sleep(2.5)
+        bridge.send_signal(signal.SIGCONT)
+        assert client.receive(lambda: _lost_said(client) > 0, 15), (
+            client.op("status"), procs.log("bridge"))
+        client.receive(lambda: False, 2.5)  # the next report covers what came after
+        seqs = _state_seqs(client, 1)
+        gaps = sum(b - a - 1 for a, b in itertools.pairwise(seqs) if b > a + 1)
+        assert gaps > 0  # the stop lost states beyond the history ...
+        assert _lost_said(client) == gaps, (client.op("status")[-3:], gaps)  # ... all counted
+    finally:
+        _end(loops)
+        client.close()
+    log = procs.log("bridge")
+    assert f"{gaps} of " in log and "samples lost" in log, log  # and in the bridge's log
+
+
+def test_the_bridge_reports_its_losses_on_diagnostics(rig, client):
+    store = typestore()
+    client.subscribe({"id": 5, "channelId": client.channels[itf.DIAGNOSTICS_TOPIC]["id"]})
+
+    def live_view() -> list:
+        found = []
+        for s, _, p in client.data:
+            if s == 5:
+                message = store.deserialize_cdr(p, "diagnostic_msgs/msg/DiagnosticArray")
+                found += [x for x in message.status if x.name == "clutch_foxglove: live view"]
+        return found
+
+    assert client.receive(lambda: live_view(), 10), _logs(rig[0])
+    client.send(op="unsubscribe", subscriptionIds=[5])
+    status = live_view()[-1]
+    values = {kv.key: kv.value for kv in status.values}
+    assert {"received", "lost", "gaps", "delivered_share"} <= set(values)
+    assert values["topic"] == itf.STATE_TOPIC
+    assert (status.level == 0) == (values["lost"] == "0")
+
+
+def test_the_old_subprotocol_is_refused_by_the_sdk_and_the_readme_says_so(rig):
+    """foxglove-sdk negotiates only foxglove.sdk.v1(.1): a client offering only the older
+    foxglove.websocket.v1 gets HTTP 400. The README says so (and says it again if the SDK
+    ever accepts it: then this test fails and the sentence goes)."""
+    from pathlib import Path
+
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    _, url, _ = rig
+    with pytest.raises(InvalidStatus) as refused:
+        connect(url, subprotocols=[OLD_SUBPROTOCOL], open_timeout=10).close()
+    assert refused.value.response.status_code == 400
+    with connect(url, subprotocols=[OLD_SUBPROTOCOL, SUBPROTOCOL], open_timeout=10) as ws:
+        assert ws.subprotocol == SUBPROTOCOL  # offering both works (Foxglove and Lichtblick)
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    said = [line for line in readme.splitlines() if OLD_SUBPROTOCOL in line]
+    assert said and "foxglove-sdk" in " ".join(said), "README: one sentence on the refusal"
+
+
+def _call_service(client: FoxgloveClient, service: dict, call_id: int, payload: bytes) -> None:
+    encoding = b"cdr"
+    client.ws.send(struct.pack("<BIII", SERVICE_CALL_REQUEST, service["id"], call_id,
+                               len(encoding)) + encoding + payload)
+
+
+def test_the_plants_reset_is_called_from_a_client(rig, client):
+    procs, _, _ = rig
+    assert "services" in client.op("serverInfo")[0]["capabilities"]
+    name = f"/{itf.PLANT_NODE}/{itf.PLANT_RESET_SERVICE}"
+
+    def advertised() -> dict | None:
+        return next((s for m in client.op("advertiseServices") for s in m["services"]
+                     if s["name"] == name), None)
+
+    assert client.receive(lambda: advertised() is not None, 30), client.op("advertiseServices")
+    service = advertised()
+    assert service["type"] == itf.TRIGGER
+    responses: list[bytes] = []
+    original = client.ws.recv
+
+    def recv(timeout=None):  # keep the service responses the client's loop skips
+        frame = original(timeout=timeout)
+        if isinstance(frame, bytes) and frame[0] == SERVICE_CALL_RESPONSE:
+            responses.append(frame)
+        return frame
+
+    client.ws.recv = recv
+    _call_service(client, service, 7, b"\x00\x01\x00\x00")  # an empty Trigger request
+    assert client.receive(lambda: responses or client.op("serviceCallFailure"), 15), (
+        client.op("serviceCallFailure"), procs.log("bridge"))
+    client.ws.recv = original
+    assert responses, client.op("serviceCallFailure")
+    _, service_id, call_id, length = struct.unpack_from("<BIII", responses[0])
+    assert (service_id, call_id) == (service["id"], 7)
+    assert responses[0][13:13 + length] == b"cdr"
+    payload = responses[0][13 + length:]  # std_srvs/Trigger_Response: bool, then a string
+    success = payload[4]
+    (size,) = struct.unpack_from("<I", payload, 8)
+    message = payload[12:12 + size - 1].decode()
+    assert success == 1 and message.startswith("restarted from the initial state"), message
+    assert procs.wait_for_log("plant", "reset: restarted from the initial state", 10)
+
+
+def test_help_prints_and_exits_without_serving(procs):
+    result = procs.run([*procs.command("clutch_foxglove", "clutch-foxglove"), "--help"],
+                       timeout=30)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert result.stdout.startswith("usage: clutch-foxglove")
+    assert "port" in result.stdout and "serving" not in result.stdout + result.stderr
+
+
+def test_a_parameter_subscription_gets_values_and_no_listener_error(rig, client):
+    procs, _, _ = rig
+    client.send(op="subscribeParameterUpdates", parameterNames=[GAIN])
+    assert client.receive(lambda: any(
+        p["name"] == GAIN for m in client.op("parameterValues") for p in m["parameters"]),
+        15), (client.json[-5:], procs.log("bridge")[-2000:])
+    client.send(op="unsubscribeParameterUpdates", parameterNames=[GAIN])
+    client.receive(lambda: False, 0.5)
+    log = procs.log("bridge")
+    assert "AttributeError" not in log and "Traceback" not in log, log[-3000:]

@@ -52,8 +52,11 @@ def test_every_topic_and_field_in_the_layout_exists_in_the_interface():
     assert addressed == {itf.STATE_TOPIC: {"slip_speed"},
                          itf.CONTROLLER_STATUS_TOPIC: {"slip_speed_ref"},
                          itf.COMMAND_TOPIC: {"engine_torque", "clutch_torque"}}
-    diagnostics = [c for p, c in LAYOUT["configById"].items() if p.startswith("Diagnostics")]
-    assert [c["topicToRender"] for c in diagnostics] == [itf.DIAGNOSTICS_TOPIC]
+    diagnostics = [c for p, c in LAYOUT["configById"].items() if p.startswith("Diagnostic")]
+    assert [c["topicToRender"] for c in diagnostics] == [itf.DIAGNOSTICS_TOPIC] * 2
+    tables = [c for p, c in LAYOUT["configById"].items() if p.startswith(("Table", "RawMess"))]
+    assert {c["topicPath"] for c in tables} == {f"{itf.DIAGNOSTICS_TOPIC}.status",
+                                                itf.PARAMETER_EVENTS_TOPIC}
 
 
 def test_layout_shows_speeds_torques_parameters_and_plate_temperature_when_published():
@@ -65,8 +68,65 @@ def test_layout_shows_speeds_torques_parameters_and_plate_temperature_when_publi
     assert any(p.startswith("Parameters!") for p in LAYOUT["configById"])
 
 
+# Lichtblick's panel registry (packages/suite-base/src/panels/index.ts of
+# lichtblick-suite/lichtblick, read 2026): the types it registers; Parameters is commented out
+LICHTBLICK_TYPES = {"3D", "DiagnosticStatusPanel", "DiagnosticSummary", "Image", "Indicator",
+                    "Gauge", "Teleop", "map", "Plot", "PieChart", "Publish", "CallService",
+                    "RawMessages", "RosOut", "StateTransitions", "Table", "TopicGraph",
+                    "SourceInfo", "GlobalVariableSliderPanel", "NodePlayground", "Tab",
+                    "PlaybackPerformance"}
+
+
+def _foxglove_types() -> set[str]:
+    """The panel types of foxglove-sdk's layout classes (the Foxglove app's names), and Tab."""
+    import foxglove.layouts as fl
+
+    types = {"Tab"}
+    for name in dir(fl):
+        if name.endswith("Panel") and name not in ("BasePanel", "Panel"):
+            types.add(json.loads(getattr(fl, name)().to_json())["panelType"])
+    return types
+
+
+def _panels_shown(node) -> list[str]:
+    """Every panel id of the layout, through the Tab panels' tabs."""
+    out = []
+    for leaf in _leaves(node):
+        out.append(leaf)
+        if leaf.startswith("Tab!"):
+            for tab in LAYOUT["configById"][leaf]["tabs"]:
+                out += _panels_shown(tab["layout"])
+    return out
+
+
 def test_layout_tree_and_panel_configs_match():
-    leaves = _leaves(LAYOUT["layout"])
-    assert sorted(leaves) == sorted(LAYOUT["configById"])
-    assert {p.split("!")[0] for p in leaves} == {"Plot", "Indicator", "Parameters",
-                                                  "DiagnosticsSummary"}
+    shown = _panels_shown(LAYOUT["layout"])
+    assert sorted(shown) == sorted(LAYOUT["configById"])
+    assert {p.split("!")[0] for p in _leaves(LAYOUT["layout"])} == {"Plot", "Indicator", "Tab"}
+
+
+def test_every_panel_outside_a_tab_and_each_tabs_first_panel_exists_in_both_apps():
+    both = LICHTBLICK_TYPES & _foxglove_types()
+    for leaf in _leaves(LAYOUT["layout"]):
+        assert leaf.split("!")[0] in both, leaf
+        if leaf.startswith("Tab!"):
+            first = LAYOUT["configById"][leaf]["tabs"][0]["layout"]
+            assert LAYOUT["configById"][leaf]["activeTabIdx"] == 0
+            assert first.split("!")[0] in both, (leaf, first)
+    assert both >= gen.SHARED_PANEL_TYPES
+
+
+def test_app_specific_panels_sit_in_a_tab_beside_a_shared_one():
+    both = LICHTBLICK_TYPES & _foxglove_types()
+    for leaf in _leaves(LAYOUT["layout"]):
+        if not leaf.startswith("Tab!"):
+            continue
+        inside = [t["layout"] for t in LAYOUT["configById"][leaf]["tabs"]]
+        assert any(p.split("!")[0] in both for p in inside), inside
+    shown = _panels_shown(LAYOUT["layout"])
+    # Lichtblick's Parameters panel is disabled, Foxglove's diagnostics summary is named
+    # otherwise: both are there, each with a fallback of a shared type
+    assert {"Parameters", "DiagnosticsSummary", "DiagnosticSummary"} <= {
+        p.split("!")[0] for p in shown}
+    assert any(p.startswith("Table!") for p in shown)
+    assert "Parameters" not in LICHTBLICK_TYPES and "DiagnosticsSummary" not in LICHTBLICK_TYPES

@@ -13,25 +13,40 @@ protocol (foxglove-sdk).
   values come from the nodes' parameter services and ``/parameter_events``; a set request goes
   to the node's ``set_parameters`` service exactly as ``ros2 param set`` sends it, so the node
   validates it; a refused value stays unchanged and the node's reason comes back as an error
-  status message.
+  status message;
+- the std_srvs services of those nodes (``/clutch_plant/reset``) as Foxglove services
+  (``services`` capability), called through the ROS service;
+- what it loses, never silently: the plant's state carries its ``seq``, the bridge counts the
+  gaps it sees and reports them to every client as a warning status and on ``/diagnostics``
+  (status ``clutch_foxglove: live view``, once a second).
+
+It keeps up by giving each served topic the publishers' history (1000 samples, 1 s of the
+1 kHz state) and each client a backlog of ``CLIENT_BACKLOG`` messages, and by stamping
+messages with the system clock (not rclpy's Clock object) unless under sim time.
 """
 
 from __future__ import annotations
 
 import importlib
 import queue
+import sys
 import threading
 import time as wall
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+from foxglove.websocket import ServerListener
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from clutch_foxglove.drops import GapCounter, labelled_seq
+from clutch_foxglove.services import CALLABLE_TYPES, ServiceBridge
+from clutch_foxglove.services import wait_for as _answer
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.config import ConfigError
+from clutch_msgs_config.lifetime import die_with_parent
 from clutch_msgs_config.params import FOXGLOVE
-from clutch_msgs_config.ros_params import declare_schema, node_main
+from clutch_msgs_config.ros_params import declare_schema, node_main, publish_diagnostics
 
 NODE_NAME = "clutch_foxglove"
 SERVER_NAME = "clutch_rig"
@@ -40,6 +55,13 @@ DISCOVERY_PERIOD = 1.0     # s between looks at the ROS graph (topics, nodes)
 REQUEST_PERIOD = 0.02      # s between handling the server's (un)subscribe requests
 TIME_PERIOD = 0.05         # s between time messages under sim time
 PARAM_SEPARATOR = "."      # /<node>.<parameter>, as the ROS 2 foxglove_bridge names them
+REPORT_PERIOD = 1.0        # s between drop reports (/diagnostics, a client status)
+# messages the SDK holds for one client before it drops the oldest: ~10 s of every rig
+# channel (~3,400 msg/s), so a client that stalls for seconds loses nothing (its default,
+# 1024, is 0.3 s of them)
+CLIENT_BACKLOG = 32768
+LIVE_VIEW_STATUS = "clutch_foxglove: live view"   # its /diagnostics status name
+DROPS_STATUS_ID = "clutch_foxglove.drops"         # its Foxglove status id (one, updated)
 
 
 def served(topic: str, patterns: Sequence[str]) -> bool:
@@ -87,21 +109,13 @@ def _to_ros_value(parameter) -> Any:
 
 
 
-def _answer(future, timeout: float) -> Any:
-    """A service's response, waited for ``timeout`` s on this (an SDK) thread while the
-    node's executor completes it; None when it did not come."""
-    deadline = wall.monotonic() + timeout
-    while not future.done() and wall.monotonic() < deadline:
-        wall.sleep(0.001)
-    return future.result() if future.done() else None
-
-
 def _full_name(name: str, namespace: str) -> str:
     """'/ns/name' of a node (the ROS graph gives the two apart)."""
     return ("/" + namespace.strip("/") + "/" + name).replace("//", "/")
 
-class _Listener:
-    """Server callbacks (run on the SDK's threads): hand work to the node, answer from it."""
+class _Listener(ServerListener):
+    """Server callbacks (run on the SDK's threads): hand work to the node, answer from it.
+    Every callback the SDK may call has a default in ``ServerListener``."""
 
     def __init__(self, bridge: FoxgloveBridge) -> None:
         self.bridge = bridge
@@ -117,6 +131,14 @@ class _Listener:
 
     def on_set_parameters(self, client, parameters: list, request_id=None) -> list:
         return self.bridge.set_parameters(parameters)
+
+    def on_parameters_subscribe(self, param_names: list[str]) -> None:
+        # the SDK sends later values to subscribers; the current ones go out from the node's
+        # thread (the SDK registers the subscription after this callback returns)
+        self.bridge.requests.put(("parameters", ",".join(param_names), 0))
+
+    def on_parameters_unsubscribe(self, param_names: list[str]) -> None:
+        return None
 
 
 class FoxgloveBridge(Node):
@@ -134,6 +156,7 @@ class FoxgloveBridge(Node):
                         if n.strip()]
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.set_timeout = float(values["set_timeout"])  # s a client's set waits for a node
+        # (verb, topic or comma-separated parameter names, channel id) from the SDK's threads
         self.requests: queue.Queue[tuple[str, str, int]] = queue.Queue()
         self.lock = threading.Lock()
         self.cache: dict[str, dict[str, Any]] = {}         # node -> {parameter: value}
@@ -145,21 +168,30 @@ class FoxgloveBridge(Node):
         self.watchers: dict[str, int] = {}                 # topic -> subscribed clients
         self.subscriptions_by_topic: dict[str, Any] = {}
         self.param_clients: dict[tuple[str, str], Any] = {}
+        self.counters: dict[str, GapCounter] = {}          # numbered topic -> its gaps
+        self.reported_lost = 0                             # lost states last reported
         self._make_clients()
         self.fg_context = foxglove.Context()
-        capabilities = [Capability.Parameters] + ([Capability.Time] if self.sim_time else [])
+        capabilities = [Capability.Parameters, Capability.Services] + (
+            [Capability.Time] if self.sim_time else [])
         try:
             self.server = foxglove.start_server(
                 name=SERVER_NAME, host=values["address"], port=values["port"],
                 capabilities=capabilities, server_listener=_Listener(self),
-                context=self.fg_context)
+                supported_encodings=["cdr"], context=self.fg_context,
+                message_backlog_size=CLIENT_BACKLOG)
         except Exception as exc:  # address in use, not an address of this host ...
             raise ConfigError(f"cannot serve on {values['address']}:{values['port']}: "
                               f"{exc}") from None
         self.url = f"ws://{values['address']}:{self.server.port}"
         print(f"{NODE_NAME}: serving {self.url} (Foxglove: open connection -> Foxglove "
               f"WebSocket -> {self.url})", flush=True)
+        self.service_bridge = ServiceBridge(self, self.server)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(REPORT_PERIOD, self._report, clock=steady)
         self.create_subscription(ParameterEvent, itf.PARAMETER_EVENTS_TOPIC,
                                  self._on_parameter_event, 100)
         self.create_timer(DISCOVERY_PERIOD, self._discover, clock=steady)
@@ -207,6 +239,22 @@ class FoxgloveBridge(Node):
             if node in present and node not in self.cache and (
                     wall.monotonic() - self.loading.get(node, -1e9) > SERVICE_TIMEOUT):
                 self._load(node)  # not read yet, or the last read got no answer
+        self._discover_services(present)
+
+    def _discover_services(self, present: set[str]) -> None:
+        """The std_srvs services of the served nodes, as Foxglove services."""
+        found: dict[str, str] = {}
+        for node in self.targets:
+            if node not in present:
+                continue
+            namespace, _, name = node.rpartition("/")
+            try:
+                services = self.get_service_names_and_types_by_node(name, namespace or "/")
+            except Exception:  # the node left between the two looks at the graph
+                continue
+            found.update({service: types[0] for service, types in services
+                          if types and types[0] in CALLABLE_TYPES})
+        self.service_bridge.update(found)
 
     def _advertise(self, topic: str, msgtype: str) -> None:
         import foxglove
@@ -230,6 +278,11 @@ class FoxgloveBridge(Node):
                 verb, topic, channel_id = self.requests.get_nowait()
             except queue.Empty:
                 return
+            if verb == "parameters":
+                values = self.parameters(topic.split(","))
+                if values:
+                    self.server.publish_parameter_values(values)
+                continue
             channel = self.channels.get(topic)
             if channel is None or channel.id() != channel_id:
                 continue  # a channel closed since (its topic came back with another type)
@@ -252,15 +305,66 @@ class FoxgloveBridge(Node):
         # a best-effort publisher (/clock) only reaches a best-effort subscription
         best_effort = any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
                           for p in publishers)
-        qos = QoSProfile(depth=itf.CONTROL_QOS.depth, reliability=(
+        # the publishers' history (the rig publishes with 1000): a bridge starved of CPU
+        # for up to a second catches up instead of losing the oldest samples
+        depth = max([itf.PUBLISH_QOS.depth, *(p.qos_profile.depth for p in publishers)])
+        qos = QoSProfile(depth=depth, reliability=(
             ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE))
-        clock = self.get_clock()
+        log = channel.log
+        if self.sim_time:
+            clock = self.get_clock()
 
-        def forward(data: bytes) -> None:
-            channel.log(data, log_time=clock.now().nanoseconds)
+            def stamp() -> int:
+                return clock.now().nanoseconds
+        else:  # ROS time is the system time: time.time_ns costs a tenth of Clock.now
+            stamp = wall.time_ns
+
+        if topic == itf.STATE_TOPIC:
+            counter = self.counters.setdefault(topic, GapCounter())
+            counter.rebase()
+            add = counter.add
+
+            def forward(data: bytes) -> None:
+                log(data, log_time=stamp())
+                add(labelled_seq(data))
+        else:
+            def forward(data: bytes) -> None:
+                log(data, log_time=stamp())
 
         self.subscriptions_by_topic[topic] = self.create_subscription(
             message_class(types[0]), topic, forward, qos, raw=True)
+
+    def _report(self) -> None:
+        """Once a second: the states received and lost on ``/diagnostics``, and to every
+        client a warning status when more were lost since the last report."""
+        import foxglove
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        counter = self.counters.get(itf.STATE_TOPIC, GapCounter())
+        status = DiagnosticStatus(name=LIVE_VIEW_STATUS, hardware_id=NODE_NAME)
+        status.level = DiagnosticStatus.WARN if counter.lost else DiagnosticStatus.OK
+        status.message = self.drops_message(counter)
+        publish_diagnostics(self, self.diag_pub, status, (
+            ("topic", itf.STATE_TOPIC), ("received", counter.received),
+            ("lost", counter.lost), ("gaps", counter.gaps),
+            ("delivered_share", f"{counter.share:.4f}"),
+            ("watched_topics", len(self.subscriptions_by_topic)),
+            ("client_backlog", CLIENT_BACKLOG)))
+        if counter.lost > self.reported_lost:
+            self.reported_lost = counter.lost
+            self.get_logger().warning(status.message)
+            self.server.publish_status(status.message, foxglove.StatusLevel.Warning,
+                                       id=DROPS_STATUS_ID)
+
+    @staticmethod
+    def drops_message(counter: GapCounter) -> str:
+        """What the live view lost, in words (the status and /diagnostics message)."""
+        if not counter.lost:
+            return f"live view: all {counter.received} {itf.STATE_TOPIC} samples delivered"
+        last = ", ".join(f"{n} before seq {seq}" for seq, n in counter.history[-3:])
+        return (f"live view: {counter.lost} of {counter.expected} {itf.STATE_TOPIC} samples "
+                f"lost before reaching the bridge, in {counter.gaps} gaps of seq (last: "
+                f"{last}); delivered {counter.share:.1%}")
 
     def _broadcast_time(self) -> None:
         now = self.get_clock().now().nanoseconds
@@ -456,7 +560,22 @@ class FoxgloveBridge(Node):
         self.server.stop()
 
 
+def usage() -> str:
+    """``clutch-foxglove --help``: what it serves and its parameters."""
+    rows = "\n".join(f"  {s.name:<12} default {s.default!r}: {s.description}"
+                     for s in FOXGLOVE)
+    return (f"usage: clutch-foxglove [--ros-args -p NAME:=VALUE ...]\n\n"
+            f"{__doc__.split(chr(10) + chr(10))[0]}\n\nParameters (docs/parameters.md):\n"
+            f"{rows}\n")
+
+
 def main(args: list[str] | None = None) -> int:
+    die_with_parent(enabled=args is None)
+    argv = list(sys.argv if args is None else args)
+    own = argv[1:argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    if "-h" in own or "--help" in own:
+        print(usage(), end="")
+        return 0
     return node_main(FoxgloveBridge, NODE_NAME, args)
 
 

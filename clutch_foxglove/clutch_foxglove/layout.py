@@ -4,9 +4,12 @@
 
 Panels: engine/clutch/wheel speed, slip against its reference, both torque commands with the
 transmitted clutch torque, plate temperature (when the interface has its topic), stuck and
-stalled indicators, the nodes' parameters and /diagnostics. Fields of the labelled
-Float64MultiArray topics are addressed by index in Foxglove's message paths; the indices come
-from the labels in ``clutch_msgs_config.interface`` here, so a test can keep the file current.
+stalled indicators, the nodes' parameters and /diagnostics (the bridge's own status says what
+the live view lost). It works in Foxglove and in Lichtblick: its top-level panels are of types
+both apps have (``SHARED_PANEL_TYPES``); the app-specific ones sit in tabs beside those.
+Fields of the labelled Float64MultiArray topics are addressed by index in message paths; the
+indices come from the labels in ``clutch_msgs_config.interface`` here, so a test can keep the
+file current.
 
 The file is in the layout format Foxglove exports and imports (``configById`` + ``layout``);
 each panel's configuration is built with foxglove-sdk's layout classes, which carry the
@@ -24,6 +27,11 @@ from clutch_msgs_config import interface as itf
 
 LAYOUT_FILE = Path(__file__).resolve().parents[1] / "layouts" / "clutch_rig.json"
 LIVE_WINDOW = 10.0  # s of data a live plot follows
+TAB = "Tab"         # the Tab panel: {"activeTabIdx", "tabs": [{"title", "layout"}]} in both apps
+LICHTBLICK_DIAGNOSTICS = "DiagnosticSummary"   # Lichtblick's type of the diagnostics summary
+# panel types both apps register (Lichtblick: packages/suite-base/src/panels/index.ts;
+# Foxglove: foxglove-sdk's layout classes, and Tab): the layout's top-level panels use these
+SHARED_PANEL_TYPES = frozenset({"Plot", "Indicator", "Table", "RawMessages", TAB})
 
 
 @dataclass(frozen=True)
@@ -92,6 +100,11 @@ def panel_id(panel_class, name: str) -> str:
     return f"{_config(panel_class())['panelType']}!{name}"
 
 
+def tabs(items: list[tuple[str, str]]) -> dict[str, Any]:
+    """A Tab panel's configuration: (title, panel id) per tab, the first one shown."""
+    return {"activeTabIdx": 0, "tabs": [{"title": t, "layout": p} for t, p in items]}
+
+
 def layout() -> dict[str, Any]:
     """The layout as a dict (Foxglove's import format)."""
     import foxglove.layouts as fl
@@ -117,12 +130,32 @@ def layout() -> dict[str, Any]:
                                     label=true_label)],
             fallback_color="#7f7f7f", fallback_label=false_label)),
             "foxglove.panelTitle": title}
-    parameters = panel_id(fl.ParametersPanel, "rig")
-    config[parameters] = {"foxglove.panelTitle": "Parameters (set live)"}
-    diagnostics = panel_id(fl.DiagnosticsSummaryPanel, "rig")
-    config[diagnostics] = {**_config(fl.DiagnosticsSummaryConfig(
+    # Parameters and the diagnostics summaries differ between the apps (Lichtblick disables
+    # its Parameters panel and names its summary DiagnosticSummary, Foxglove DiagnosticsSummary):
+    # each sits in a Tab panel beside a tab of panels both apps have (SHARED_PANEL_TYPES)
+    parameters, changes = panel_id(fl.ParametersPanel, "rig"), panel_id(
+        fl.RawMessagesPanel, "parameter_events")
+    config[parameters] = {"foxglove.panelTitle": "Parameters (set live; Foxglove)"}
+    config[changes] = {**_config(fl.RawMessagesConfig(topic_path=itf.PARAMETER_EVENTS_TOPIC)),
+                       "foxglove.panelTitle": "Parameter changes"}
+    table = panel_id(fl.TablePanel, "diagnostics")
+    config[table] = {**_config(fl.TableConfig(topic_path=f"{itf.DIAGNOSTICS_TOPIC}.status")),
+                     "foxglove.panelTitle": "Diagnostics (live view drops: clutch_foxglove)"}
+    summary = panel_id(fl.DiagnosticsSummaryPanel, "rig")
+    config[summary] = {**_config(fl.DiagnosticsSummaryConfig(
         topic_to_render=itf.DIAGNOSTICS_TOPIC, min_level=0, sort_by_level=True,
         pinned_ids=[], hardware_id_filter="")), "foxglove.panelTitle": "Diagnostics"}
+    lichtblick_summary = f"{LICHTBLICK_DIAGNOSTICS}!rig"
+    config[lichtblick_summary] = {"topicToRender": itf.DIAGNOSTICS_TOPIC, "minLevel": 0,
+                                  "sortByLevel": True, "pinnedIds": [],
+                                  "hardwareIdFilter": "",
+                                  "foxglove.panelTitle": "Diagnostics"}
+    parameter_tabs, diagnostic_tabs = f"{TAB}!parameters", f"{TAB}!diagnostics"
+    config[parameter_tabs] = tabs([("Parameter changes", changes),
+                                   ("Parameters (Foxglove: set live)", parameters)])
+    config[diagnostic_tabs] = tabs([("Diagnostics", table),
+                                    ("Summary (Foxglove)", summary),
+                                    ("Summary (Lichtblick)", lichtblick_summary)])
 
     def column(panels: list[str]) -> Any:
         """Panels stacked top to bottom, equal heights."""
@@ -133,8 +166,8 @@ def layout() -> dict[str, Any]:
 
     flags = {"direction": "row", "first": flag_ids[0], "second": flag_ids[1]}
     side = {"direction": "column", "first": flags,
-            "second": {"direction": "column", "first": parameters, "second": diagnostics,
-                       "splitPercentage": 60.0},
+            "second": {"direction": "column", "first": parameter_tabs,
+                       "second": diagnostic_tabs, "splitPercentage": 55.0},
             "splitPercentage": 12.0}
     return {
         "configById": config,
