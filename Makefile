@@ -2,7 +2,7 @@
 # report) and `make test` (the whole suite). Both create the environment when it is missing.
 PYTHON ?= python3
 VENV ?= .venv
-PACKAGES := clutch_msgs_config clutch_plant clutch_controller clutch_bag clutch_analysis clutch_sim clutch_foxglove launch_scripts
+PACKAGES := clutch_msgs_config clutch_plant clutch_controller clutch_bag clutch_analysis clutch_sim clutch_foxglove clutch_can launch_scripts
 BIN := $(VENV)/lib/launch_scripts
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 

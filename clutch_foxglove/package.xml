@@ -12,6 +12,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>clutch_msgs_config</exec_depend>
   <exec_depend>clutch_bag</exec_depend>
   <!-- foxglove-sdk (PyPI) has no rosdep key: installed from requirements.txt -->

@@ -59,3 +59,33 @@ python3-foxglove-sdk-pip:   # the Foxglove live view (clutch_foxglove); no Debia
   osx:
     pip:
       packages: [foxglove-sdk]
+python3-can-pip:            # CAN buses (clutch_can): python-can; Debian's python3-can is older
+  debian:
+    pip:
+      packages: [python-can]
+  ubuntu:
+    pip:
+      packages: [python-can]
+  osx:
+    pip:
+      packages: [python-can]
+python3-cantools-pip:       # the rig's DBC and AUTOSAR E2E (clutch_can)
+  debian:
+    pip:
+      packages: [cantools]
+  ubuntu:
+    pip:
+      packages: [cantools]
+  osx:
+    pip:
+      packages: [cantools]
+python3-asammdf-pip:        # MDF4 export and import (clutch_can); no Debian/Ubuntu package
+  debian:
+    pip:
+      packages: [asammdf]
+  ubuntu:
+    pip:
+      packages: [asammdf]
+  osx:
+    pip:
+      packages: [asammdf]

@@ -19,8 +19,9 @@ ALLOWED = {
     "clutch_analysis": {"clutch_msgs_config", "clutch_bag"},
     "clutch_sim": {"clutch_msgs_config", "clutch_plant", "clutch_controller", "clutch_analysis"},
     "clutch_foxglove": {"clutch_msgs_config", "clutch_bag"},
+    "clutch_can": {"clutch_msgs_config", "clutch_plant", "clutch_bag"},
     "launch_scripts": {"clutch_msgs_config", "clutch_plant", "clutch_controller", "clutch_bag",
-                       "clutch_analysis", "clutch_sim", "clutch_foxglove"},
+                       "clutch_analysis", "clutch_sim", "clutch_foxglove", "clutch_can"},
 }
 MAX_MODULE_LINES = 800
 # plotting, HTML and distributed computing belong to analysis and simulation, not recording

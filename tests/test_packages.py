@@ -12,7 +12,7 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("clutch_msgs_config", "clutch_plant", "clutch_controller", "clutch_bag",
-            "clutch_analysis", "clutch_sim", "launch_scripts", "clutch_foxglove")
+            "clutch_analysis", "clutch_sim", "launch_scripts", "clutch_foxglove", "clutch_can")
 
 # import name -> the key in package.xml (ROS packages by name, Python modules by rosdep key)
 IMPORT_KEYS = {
@@ -27,6 +27,7 @@ IMPORT_KEYS = {
     "dask": "python3-dask", "distributed": "python3-distributed",
     "plotly": "python3-plotly-pip", "tqdm": "python3-tqdm", "foxglove": "python3-foxglove-sdk-pip",
     "websockets": "python3-websockets",
+    "can": "python3-can-pip", "cantools": "python3-cantools-pip", "asammdf": "python3-asammdf-pip",
     **{name: name for name in PACKAGES},
 }
 # rosdep keys that ros/rosdistro defines (rosdep/python.yaml, checked by hand at commit
