@@ -182,9 +182,11 @@ def test_stall_guard_backs_the_clutch_off_when_the_engine_would_fall_below_its_m
         acted.append(bool(guarded.stall_guard[0]))
     assert not free.stall_guard[0]
     first = acted.index(True)
-    # from the first warning (the engine 0.1 s ahead below 90 rad/s) the capacity falls
+    # from the first warning (the engine 0.1 s ahead below 90 rad/s) the capacity is down:
+    # the measured supervisor, looking the believed actuator lag further, may cut it first
+    peak = max(torque[:first + 1])
     assert 100 <= first <= 110 and all(acted[first:])
-    assert torque[-1] < 0.5 * torque[first] and unguarded > torque[first]
+    assert torque[-1] < 0.5 * peak and unguarded > max(torque[first:])
 
 
 def test_live_gain_change_acts_at_the_next_sample_and_keeps_the_integral():

@@ -24,14 +24,19 @@ SIGNALS = ("time", "engine_speed", "engine_stalled", "locked")
 LAWS = {"disturbance_observer": [], "decoupling": paper_files()}  # parameter files on top
 
 
-def _batch(files: list, cases: list[tuple[dict, dict]], duration: float) -> dict:
-    """Closed-loop runs of the standard launch: (plant overrides, controller overrides)."""
-    scenario = load_scenario("standard_launch")
+def _batch(files: list, cases: list[tuple[dict, dict]], duration: float,
+           scenarios: list[str] | None = None) -> dict:
+    """Closed-loop runs of the standard launch (or of each case's scenario in
+    ``scenarios``): (plant overrides, controller overrides)."""
     every = [*default_param_files(), *files]
-    plant = [scenario.params(PLANT_NODE, every, p) for p, _ in cases]
+    names = scenarios or ["standard_launch"] * len(cases)
+    loaded = {name: load_scenario(name) for name in set(names)}
+    runs = list(zip(names, cases, strict=True))
+    plant = [loaded[name].params(PLANT_NODE, every, p) for name, (p, _) in runs]
     # the vehicle is both nodes' (the belief's error is model_error.*), the faults the plant's
-    control = [scenario.params(CONTROLLER_NODE, every, {
-        **{k: v for k, v in p.items() if k.startswith("vehicle.")}, **c}) for p, c in cases]
+    control = [loaded[name].params(CONTROLLER_NODE, every, {
+        **{k: v for k, v in p.items() if k.startswith("vehicle.")}, **c})
+        for name, (p, c) in runs]
     return simulate_batch(plant, control, duration, signals=SIGNALS)
 
 
@@ -67,6 +72,33 @@ def test_no_model_error_of_the_grid_takes_the_engine_below_its_minimum(law):
     lowest = trace["engine_speed"].min(axis=1)
     worst = int(np.argmin(lowest))
     assert lowest[worst] >= ENGINE_SPEED_MIN, cases[worst]
+    assert not trace["engine_stalled"].any()
+
+
+# beliefs that took the engine below its minimum on lagged corners of the box (both actuators
+# 50 ms late) before the supervisor allowed for the lag: (scenario, plant gear, belief)
+LAGGED_RESCUES = (
+    ("realistic", 2, {"model_error.engine_inertia": -0.3}),
+    ("realistic", 3, {"model_error.gear": 1}),
+    ("hill_start", 1, {"model_error.mass": 0.5}),
+    ("hill_start", 2, {"model_error.engine_inertia": -0.3}),
+    ("hill_start", 3, {"model_error.engine_inertia": -0.3}),
+    ("standard_launch", 3, {"model_error.gear": 1}),
+)
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_late_actuators_on_the_box_corners_do_not_take_the_engine_below_its_minimum(law):
+    lagged = [corner for corner in corner_cases() if corner.actuator_lag > 0.0]
+    cases, scenarios = [], []
+    for scenario, gear, belief in LAGGED_RESCUES:
+        for corner in lagged:
+            cases.append(({**corner.plant_overrides(), "vehicle.gear": gear}, belief))
+            scenarios.append(scenario)
+    trace = _batch(LAWS[law], cases, 10.0, scenarios)
+    lowest = trace["engine_speed"].min(axis=1)
+    worst = int(np.argmin(lowest))
+    assert lowest[worst] >= ENGINE_SPEED_MIN, (scenarios[worst], cases[worst], lowest[worst])
     assert not trace["engine_stalled"].any()
 
 

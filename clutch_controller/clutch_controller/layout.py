@@ -104,6 +104,7 @@ X = kernel_layout("ControlState", (
     "guard_ceiling",            # N*m, its ceiling on the clutch capacity
     "guard_demand",             # N*m, the law's clutch capacity before the ceiling
     "guard_engine_floor",       # N*m, its floor under the engine torque (fades on release)
+    "guard_applied",            # N*m, the clutch capacity applied, as the believed lag has it
 ))
 
 # the command row: the command's torques and the controller-status signals the step computes

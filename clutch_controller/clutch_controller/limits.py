@@ -87,35 +87,44 @@ def guard_deficit(c, x, engine_speed, enabled):
 
 
 @kernel
-def measured_guard(c, x, engine_speed, dt, enabled):
+def measured_guard(c, x, engine_speed, sent, dt, enabled):
     """The no-kill supervisor on the measured engine speed (rad/s) after ``dt`` s, whatever
-    the law's model believes: the speed low-passed, its rate, the prediction one
-    stall_guard_horizon ahead against the guard level engine_speed_min + stall_guard.margin.
-    Below it the supervisor takes over: the engine torque floor goes to engine_torque_max,
-    the clutch capacity goes under a ceiling that a PI on the predicted speed error moves
-    (velocity form, from the capacity held when it took over; a locked clutch from what the
-    engine can carry at full torque, opened at clamp_rate while the engine still falls). It
-    lets go once the engine is above the level and the
-    ceiling above the law's own demand; the floor then fades (GUARD_RELEASE)."""
+    the law's model believes (``sent``: the clutch capacity command of the last step, N*m):
+    the speed low-passed, its rate, the prediction stall_guard_horizon plus the believed
+    clutch lag ahead against the guard level engine_speed_min + stall_guard.margin. Below it
+    the supervisor takes over: the engine torque floor goes to engine_torque_max, the clutch
+    capacity goes under a ceiling that starts from the capacity the clutch applies (the sent
+    command through the believed lag: what is still on its way is not let through) less the
+    torque the measured deceleration says the engine lacks (J_e a), and that a PI on the
+    predicted speed error moves (velocity form; a locked clutch from what the engine can carry
+    at full torque, opened at clamp_rate while the engine still falls). It lets go once the
+    engine is above the level and the ceiling above the law's own demand; the floor then
+    fades (GUARD_RELEASE)."""
+    lag = c[C.observer_clutch_lag]
     if dt > 0.0:
         before = x[X.guard_speed]
         x[X.guard_speed] = before + dt / (c[C.stall_guard_filter] + dt) * (
             engine_speed - before)
         x[X.guard_rate] += dt / (ENGINE_RATE_FILTER + dt) * (
             (x[X.guard_speed] - before) / dt - x[X.guard_rate])
+        x[X.guard_applied] = lagged(x[X.guard_applied], sent, lag, dt)
     else:
         x[X.guard_speed] = engine_speed
         x[X.guard_rate] = 0.0
+        x[X.guard_applied] = sent
     horizon = c[C.stall_guard_horizon]
     torque_max = c[C.engine_torque_max]
     level = c[C.engine_speed_min] + c[C.stall_guard_margin]
-    error = level - (x[X.guard_speed] + horizon * x[X.guard_rate])
+    rate = x[X.guard_rate]
+    error = level - (x[X.guard_speed] + (horizon + lag) * rate)
     acting = x[X.guard_active] > 0.5
     if not (enabled and horizon > 0.0):
         acting = False
     elif not acting and error > 0.0:
-        acting = True  # take over from the clutch as it is (no step of the capacity)
-        x[X.guard_ceiling] = x[X.capacity]
+        acting = True
+        # from the clutch as it is applied, less the torque the engine's fall says it lacks
+        x[X.guard_ceiling] = max(min(x[X.capacity], x[X.guard_applied])
+                                 - c[C.engine_inertia] * max(-rate, 0.0), 0.0)
         if x[X.phase] == LOCKED:  # stuck: at most what the engine carries at full torque
             x[X.guard_ceiling] = min(x[X.capacity], max(
                 torque_max - c[C.engine_damping] * x[X.guard_speed], 0.0))
@@ -123,7 +132,7 @@ def measured_guard(c, x, engine_speed, dt, enabled):
     if acting:
         x[X.guard_ceiling] -= c[C.stall_guard_p] * (error - x[X.guard_error]) + \
             c[C.stall_guard_i] * error * dt
-        if x[X.phase] == LOCKED and error > 0.0 and x[X.guard_rate] < 0.0:
+        if x[X.phase] == LOCKED and error > 0.0 and rate < 0.0:
             # a stuck clutch carries less than its capacity: the ceiling acts only once it
             # slips, so while the engine still falls it opens at the clamp rate
             x[X.guard_ceiling] -= c[C.clamp_rate] * dt

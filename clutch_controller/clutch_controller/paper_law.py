@@ -10,6 +10,7 @@ from clutch_controller.layout import (
     SLIP_GAINS,
     SLIP_PID,
     C,
+    U,
 )
 from clutch_controller.limits import (
     clutch_limits,
@@ -46,7 +47,7 @@ def paper_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     j1 = c[C.reflected_inertia]
 
     deficit = stall_guard(c, x, engine_speed, dt, enabled)
-    measured_guard(c, x, engine_speed, dt, enabled)
+    measured_guard(c, x, engine_speed, u[U.clutch_torque], dt, enabled)
     clutch = clutch_limits(c, x, load + j1 * (v1 - v2), v1, drag, deficit, dt, enabled)
     torque, v1_applied = engine_torque(c, x, clutch, load, v1, drag)
 

@@ -298,11 +298,12 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "far ahead, falls below engine_speed_min, the clutch torque is cut so the engine "
           "can recover (0: off)", "s", min=0.0, max=2.0),
     _spec("stall_guard.margin", 2.0, "no-kill supervisor on the measured engine speed: it "
-          "acts once the low-passed measured speed, extrapolated stall_guard_horizon ahead, "
-          "falls below engine_speed_min + this (engine torque to engine_torque_max, the clutch "
-          "capacity under a PI ceiling on that speed; also a locked clutch)", "rad/s",
+          "acts once the low-passed measured speed, extrapolated stall_guard_horizon + "
+          "observer.clutch_lag (the believed actuator lag) ahead, falls below "
+          "engine_speed_min + this (engine torque to engine_torque_max, the clutch capacity "
+          "under a PI ceiling on that speed; also a locked clutch)", "rad/s",
           min=0.0, max=50.0),
-    _spec("stall_guard.p", 3.0, "no-kill supervisor: proportional gain of its clutch "
+    _spec("stall_guard.p", 15.0, "no-kill supervisor: proportional gain of its clutch "
           "capacity ceiling on the predicted engine speed below the guard level",
           "N*m*s/rad", min=0.0, max=100.0),
     _spec("stall_guard.i", 20.0, "no-kill supervisor: integral gain of its clutch capacity "
