@@ -3,8 +3,8 @@
 Each parameter is a ``schema.ParamSpec`` (name, default, description, unit, range, choices,
 read-only) in one table per block: ``VEHICLE``; the plant's ``TWO_PLATE``,
 ``SENSOR_FAULTS``, ``ACTUATOR_FAULTS`` and ``CLUTCH_ENGINE`` inside ``PLANT``; ``CONTROLLER``;
-``PROCESS``; ``FOXGLOVE``. From these tables come the nodes' ROS descriptors and checks
-(``ros_params``), the typed values (``vehicle.VehicleParams`` / ``PlantParams``,
+``CAN_BRIDGE``; ``PROCESS``; ``FOXGLOVE``. From these tables come the nodes' ROS descriptors
+and checks (``ros_params``), the typed values (``vehicle.VehicleParams`` / ``PlantParams``,
 ``clutch_plant.faults.FaultSettings``, ``clutch_plant.two_plate.TwoPlateParams``), the plant
 kernel's parameter layout (``vehicle.KERNEL_LAYOUT``), docs/parameters.md and the shipped
 parameter files (``python -m clutch_msgs_config.params [yaml DIR]``).
@@ -420,9 +420,39 @@ FOXGLOVE: tuple[ParamSpec, ...] = (
           min=0.01, max=60.0, read_only=True),
 )
 
+# --------------------------------------------------------------------------- CAN bridge node
+# The bridge between the rig's topics and a bench on CAN (clutch_can.bridge_node, docs/can.md);
+# its vehicle.* values are the bench's vehicle it publishes on /clutch_rig/vehicle.
+CAN_BRIDGE: tuple[ParamSpec, ...] = (
+    _spec("can.interface", "socketcan", "python-can interface of the bench's bus (socketcan, "
+          "pcan, vector, kvaser, virtual, ...: any of python-can's known interfaces, checked "
+          "at start)", read_only=True),
+    _spec("can.channel", "can0", "python-can channel on that interface (socketcan: the "
+          "network device; virtual: any name shared by the processes' buses)", read_only=True),
+    _spec("can.bitrate", 1000000, "bit rate the bus is opened with (the rig's DBC: 1 Mbit/s; "
+          "socketcan takes its rate from `ip link` instead)", "bit/s", min=10000,
+          max=1000000, read_only=True),
+    _spec("can.dbc", "", "DBC file of the bench's frames (empty: the shipped clutch_rig.dbc; "
+          "`clutch-can-dbc` prints its path)", read_only=True),
+    _spec("bench_period", 0.001, "the bench's sample period: a state's time is its unwrapped "
+          "SampleIndex times this, and the safe command goes out at this cycle", "s",
+          min=1e-4, max=1.0, read_only=True),
+    _spec("command_timeout", 0.1, "no valid command for this long makes the bridge send the "
+          "safe command (mode safe, torques 0) at the bench cycle until commands come back "
+          "(0: off)", "s", min=0.0, max=10.0),
+    _spec("feedback_timeout", 0.1, "no bench frame for this long: /diagnostics WARN bench "
+          "silent (the bridge publishes no state it did not receive; 0: off)", "s", min=0.0,
+          max=10.0),
+    _spec("enabled", True, "false: the bridge sends the safe command at the bench cycle "
+          "instead of the controller's commands"),
+    _spec("publish_clock", False, "publish /clock (the state's time) just before each state, "
+          "for use_sim_time nodes of a lockstep run (the recorder)", read_only=True),
+)
+
 SCHEMAS: dict[str, tuple[ParamSpec, ...]] = {
     "clutch_plant": VEHICLE + PLANT + PROCESS,
     "clutch_controller": VEHICLE + CONTROLLER + PROCESS,
+    "clutch_can_bridge": VEHICLE + CAN_BRIDGE + PROCESS,
 }
 
 
@@ -519,9 +549,12 @@ def markdown_reference() -> str:
              "Generated from `clutch_msgs_config/params.py` by "
              "`python -m clutch_msgs_config.params > docs/parameters.md`; a test keeps it current.",
              "Read-only parameters can only be set at start (parameter file or `-p`).", ""]
-    groups = (("Vehicle (both nodes, read-only)", VEHICLE), ("Plant node `clutch_plant`", PLANT),
+    groups = (("Vehicle (every rig node, read-only)", VEHICLE),
+              ("Plant node `clutch_plant`", PLANT),
               ("Controller node `clutch_controller`", CONTROLLER),
-              ("Node process, both nodes (real time)", PROCESS),
+              ("CAN bridge node `clutch_can_bridge` (with the vehicle and process blocks)",
+               CAN_BRIDGE),
+              ("Node process, every rig node (real time)", PROCESS),
               ("Foxglove live view `clutch_foxglove`", FOXGLOVE))
     for title, specs in groups:
         lines += [f"## {title}", "", "| name | default | unit | range | live | description |",
