@@ -111,7 +111,7 @@ class LaunchMetrics:
     stick_events: int                # times the clutch stuck (the last is lock-up when locked)
     worst_lurch: float | None        # rad/s^2, the largest Δ over every stick, with its time:
     worst_lurch_time: float | None   # s (a stick-slip engagement sticks and breaks free again)
-    dissipated_energy: float         # J, integral of T_cl * slip
+    dissipated_energy: float | None  # J, integral of T_cl * slip (None: start not known)
     peak_slip_power: float           # W
     peak_plate_temperature: float | None  # degC, when the trace has plate_temperature
     jerk_at_lock: float | None       # m/s^3, largest |vehicle jerk| within ±50 ms of t_lock
@@ -224,20 +224,24 @@ def _judder(time: np.ndarray, wheel_accel: np.ndarray, start: int, stop: int, dt
 
 
 def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | None = None,
-                   *, engine_speed_min: float = 90.0) -> LaunchMetrics:
+                   *, engine_speed_min: float = 90.0,
+                   time_origin: float | None = None) -> LaunchMetrics:
     """Judge one engagement. ``vehicle`` gives J_e, J_1, i, r_w, J_w and the road load
-    (defaults: the shipped vehicle); ``engine_speed_min`` (rad/s) is the no-kill bound."""
+    (defaults: the shipped vehicle); ``engine_speed_min`` (rad/s) is the no-kill bound.
+    Times (t_lock, ...) count from ``time_origin`` (s of the trace's ``time``: the run's
+    start; default its first sample, which a recording that missed the start lacks)."""
     vehicle = vehicle or VehicleParams()
     time = np.asarray(trace["time"], dtype=float)
     if len(time) < 2:
         raise ValueError("a trace needs at least two samples")
+    t0 = float(time[0]) if time_origin is None else float(time_origin)
     dt = float(np.median(np.diff(time)))
     engine = np.asarray(trace["engine_speed"], dtype=float)
     slip = engine - np.asarray(trace["clutch_speed"], dtype=float)
     torque = np.asarray(trace["clutch_torque"], dtype=float)
 
     k_lock = lock_index(trace, vehicle.stick_band)
-    t_lock = float(time[k_lock] - time[0]) if k_lock is not None else None
+    t_lock = float(time[k_lock] - t0) if k_lock is not None else None
     engaging = slice(0, (k_lock + 1) if k_lock is not None else len(time))
     engine_min = float(np.min(engine[engaging]))
     stalled = bool(np.any(np.asarray(trace.get("engine_stalled", [0.0])) > 0.5))
@@ -257,7 +261,7 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
     for k in onsets:
         rate, _ = slip_rate_at_lock(trace, int(k), vehicle.stick_band)
         if rate is not None and (worst is None or delta(rate) > worst):
-            worst, worst_time = delta(rate), float(time[k] - time[0])
+            worst, worst_time = delta(rate), float(time[k] - t0)
     if slip_rate is not None:
         lurch = delta(slip_rate)
         bound = PERCEPTION_ACCELERATION * vehicle.ratio / vehicle.wheel_radius
@@ -294,7 +298,7 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
         worst_lurch_time=worst_time, dissipated_energy=energy,
         peak_slip_power=float(np.max(power)), peak_plate_temperature=plate_max,
         jerk_at_lock=jerk_lock, peak_jerk=float(jerk[k_peak]),
-        peak_jerk_time=float(time[k_peak] - time[0]), accel_peak_to_peak=p2p,
+        peak_jerk_time=float(time[k_peak] - t0), accel_peak_to_peak=p2p,
         judder_frequency=freq, judder_amplitude=amp, judder_acceleration=amp_accel,
     )
 

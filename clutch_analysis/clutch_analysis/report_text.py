@@ -24,7 +24,15 @@ def format_report(report: RunReport) -> str:
         if key.startswith("samples_lost:") and isinstance(value, int) and value:
             lines.append(f"  LOST {value:,} {key.partition(':')[2]} samples before the "
                          "recorder (gaps in DDS publication sequence numbers)")
-    lines.append(format_metrics(report.metrics, "  launch metrics"))
+    lines.append(format_metrics(report.metrics, "  launch metrics" + (
+        f" (times from the plant's seq 0 at t = {report.time_origin:.3f} s)"
+        if report.edges is not None and report.edges.start is not None else "")))
+    grouped: dict[str, list[str]] = {}
+    for name, why in report.partial.items():
+        grouped.setdefault(why, []).append(name)
+    for why, names in grouped.items():
+        verdict, _, reason = why.partition(": ")
+        lines.append(f"  {verdict.upper()}: {', '.join(names)} ({reason})")
     if report.gains:
         lines.append("  gains in force at start")
         for prefix in ("engine_pid", "slip_pid"):

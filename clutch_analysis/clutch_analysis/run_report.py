@@ -11,6 +11,7 @@ run. The views (``report_text``, ``report_plots``, ``html_report``) only read a
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 from collections import Counter
 from collections.abc import Iterable, Mapping
@@ -24,6 +25,7 @@ from clutch_analysis import progress
 from clutch_analysis.metrics import LaunchMetrics, index_runs, launch_metrics
 from clutch_analysis.run_trace import LabelledTable, ReportError, SampleGaps, trace_from_tables
 from clutch_bag.bag import BagError, BagMessage, BagReader, parameters_of, typestore
+from clutch_bag.edges import BagEdges, edges_of_rows
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.vehicle import VehicleParams
 
@@ -163,6 +165,10 @@ class RunReport:
     safe_reactions: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     # messages of the rig's topics no rig node publishes: topic -> reason -> count
     left_out: dict[str, dict[str, int]] = field(default_factory=dict)
+    # the run's states the bag misses at its start, middle and end (plant seq and time)
+    edges: BagEdges | None = None
+    time_origin: float = 0.0      # plant time (s) of seq 0: where the metrics' times count
+    partial: dict[str, str] = field(default_factory=dict)   # metric -> why it is partial
 
     def as_dict(self) -> dict[str, Any]:
         return {"bag": str(self.bag), "truncated": self.truncated, "problems": self.problems,
@@ -170,6 +176,8 @@ class RunReport:
                 "lost_samples": {k: v.as_dict() for k, v in self.lost.items()},
                 "recorder": self.recorder, "safe_reactions": self.safe_reactions,
                 "left_out": self.left_out,
+                "edges": self.edges.as_dict() if self.edges is not None else None,
+                "time_origin": self.time_origin, "partial_metrics": self.partial,
                 "metrics": self.metrics.as_dict(),
                 "gains": self.gains, "parameter_changes": self.changes}
 
@@ -254,13 +262,19 @@ def analyse(path: str | Path) -> RunReport:
         reactions, lockstep=plant.get("time_mode") == "lockstep")
     controller = next((v for k, v in params.items() if k.endswith(itf.CONTROLLER_NODE)), {})
     vehicle = VehicleParams.from_values(plant or controller)
+    state_log = tables[itf.STATE_TOPIC].result()[0]
+    edges = _edges(trace, state_log, reader)
+    origin = edges.origin if edges is not None else float(trace["time"][0])
     try:
         with np.errstate(all="ignore"):
             metrics = launch_metrics(trace, vehicle, engine_speed_min=float(
-                controller.get("engine_speed_min", 90.0)))
+                controller.get("engine_speed_min", 90.0)), time_origin=origin)
     except (ValueError, ArithmeticError) as exc:
         why = "; ".join(warnings) or str(exc)
         raise ReportError(f"{reader.path}: cannot judge the run: {why}") from None
+    metrics, partial = partial_metrics(metrics, edges, trace)
+    if edges is not None:
+        warnings[:0] = edges.lines()
     below = no_kill_note(trace, metrics)
     if below:
         warnings.append(below)
@@ -280,7 +294,67 @@ def analyse(path: str | Path) -> RunReport:
                      changes=[c for c in changes
                               if c["node"].endswith(itf.CONTROLLER_NODE)], trace=trace,
                      lost=lost, warnings=warnings, recorder=recorder,
-                     safe_reactions=reactions, left_out=left_out)
+                     safe_reactions=reactions, left_out=left_out, edges=edges,
+                     time_origin=origin, partial=partial)
+
+
+def _edges(trace: dict[str, np.ndarray], state_log: np.ndarray,
+           reader: BagReader) -> BagEdges | None:
+    """What the bag misses of the run, from the trace's seq and plant time."""
+    seq, time = trace.get("seq"), trace.get("time")
+    if seq is None or time is None or len(seq) != len(state_log) or not len(seq):
+        return None
+    return edges_of_rows(list(zip(seq.tolist(), time.tolist(), state_log.tolist(),
+                                  strict=True)), reader)
+
+
+START_METRICS = ("engine_speed_min", "stall_margin", "peak_slip_power", "stick_events",
+                 "worst_lurch", "peak_jerk", "judder_frequency", "judder_amplitude")
+
+
+def partial_metrics(metrics: LaunchMetrics, edges: BagEdges | None,
+                    trace: Mapping[str, np.ndarray]) -> tuple[LaunchMetrics, dict[str, str]]:
+    """The metrics without the values the bag cannot give (None: the energy when the start
+    is missing, t_lock when the clutch was stuck from the first sample in the bag) and,
+    by name, those computed over part of the run with why."""
+    if edges is None:
+        return metrics, {}
+    partial: dict[str, str] = {}
+    changes: dict[str, Any] = {}
+    t_lock = metrics.t_lock
+    if edges.start is not None:
+        why = (f"the first {edges.start.samples:,} samples (t = {edges.start.first_time:.3f}-"
+               f"{edges.start.last_time:.3f} s) are not in the bag")
+        changes["dissipated_energy"] = None
+        partial["dissipated_energy"] = f"n/a: {why}"
+        for name in START_METRICS:
+            partial[name] = f"partial: {why}"
+        if t_lock is not None and t_lock <= edges.first_time - edges.origin + 1e-9:
+            changes["t_lock"] = None
+            partial["t_lock"] = f"n/a: stuck from the first sample in the bag; {why}"
+    if edges.middle is not None and t_lock is not None and "seq" in trace:
+        time, seq = trace["time"], trace["seq"]
+        k = int(np.searchsorted(time, edges.origin + t_lock - 1e-9))
+        if 0 < k < len(seq) and seq[k] - seq[k - 1] > 1:
+            partial["t_lock"] = (f"partial: the lock-up lies in a gap of seq (t = "
+                                 f"{time[k - 1]:.3f}-{time[k]:.3f} s): at or before this")
+    if edges.middle is not None:
+        why = (f"{edges.middle.samples:,} samples missing in {edges.middle.gaps:,} gaps "
+               f"(t = {edges.middle.first_time:.3f}-{edges.middle.last_time:.3f} s)")
+        if t_lock is None or edges.middle.first_time <= t_lock:
+            partial.setdefault("dissipated_energy", f"partial (gaps bridged): {why}")
+        for name in ("peak_slip_power", "peak_jerk"):
+            partial.setdefault(name, f"partial: {why}")
+    if edges.end is not None or not edges.end_known:
+        why = (f"the bag ends at t = {edges.last_time:.3f} s" + (
+            f", {edges.end.samples:,} samples before the run's end (t = "
+            f"{edges.end.last_time:.3f} s)" if edges.end is not None else
+            ", the run's end is unknown"))
+        for name in ("t_lock", "locked", "accel_peak_to_peak", "peak_jerk"):
+            partial.setdefault(name, f"partial: {why}")
+        if t_lock is None:
+            partial.setdefault("dissipated_energy", f"partial: {why}")
+    return (dataclasses.replace(metrics, **changes) if changes else metrics), partial
 
 
 def _undecodable(reader: BagReader, exc: Exception) -> ReportError:

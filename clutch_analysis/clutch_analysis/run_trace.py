@@ -268,7 +268,9 @@ def seq_gaps(seq: np.ndarray, time: np.ndarray | None = None) -> SampleGaps:
 
 def _answer_gaps(answer_seq: np.ndarray, state_seq: np.ndarray | None,
                  state_time: np.ndarray | None) -> SampleGaps:
-    """Gaps in the seq of the answers (commands); spans in plant time via the states."""
+    """Gaps in the seq of the answers (commands; a safe command's -1 answers no state);
+    spans in plant time via the states."""
+    answer_seq = answer_seq[answer_seq >= 0]
     gaps = seq_gaps(answer_seq)
     if not gaps.gaps or state_seq is None or state_time is None or not len(state_seq):
         return gaps

@@ -16,6 +16,10 @@ each publisher's DDS publication sequence numbers (rmw message info, per publish
 samples the transport dropped (best effort), a reliable writer gave up (its history
 overwritten) and samples pushed out of our own reader queue all show there. The counts are
 on ``/diagnostics`` (1 Hz) and in the bag (metadata record ``clutch_rig/recorder``). The
+plant numbers its states from 0: the first state's seq is the number of states the recorder
+missed because it started after the plant; it is logged, in the end-of-run line, on
+``/diagnostics`` and in the record ``clutch_rig/recorder_start``, written into the bag at
+the first state (so a recorder killed later leaves it too). The
 rmw "message lost" event (``SubscriptionEventCallbacks(message_lost=...)``) is not used:
 with the EventsExecutor, rmw_fastrtps 9.3.3 (the Kilted wheel) deadlocks between its
 ``take_event`` and the reader's ``on_sample_lost`` (ros2/rmw_fastrtps#890).
@@ -73,12 +77,14 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from clutch_bag.bag import INFINITE, BagError, BagWriteError, BagWriter, qos_dict
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.lifetime import die_with_parent
 from clutch_msgs_config.realtime import set_fifo, thread_ids
 from clutch_msgs_config.ros_params import exit_now, publish_diagnostics, run_node
 from clutch_msgs_config.serialized import multiarray_data_offset
 
 RECORDER_NODE = "clutch_recorder"
 RECORDER_METADATA = "clutch_rig/recorder"
+RECORDER_START_METADATA = "clutch_rig/recorder_start"   # its first state, written at once
 DEFAULT_TOPICS = (*itf.rig_topics(), itf.CLOCK_TOPIC, itf.DIAGNOSTICS_TOPIC,
                   itf.PARAMETER_EVENTS_TOPIC)
 KNOWN_TOPICS = {
@@ -210,6 +216,10 @@ class RecorderNode(Node):
         self._seq_written: dict[str, float] = {}
         self._states_unreported = 0
         self._seq_peek: dict[str, tuple[int, int]] = {}  # topic -> (raw length, offset)
+        # the first and last state seq written: the plant counts from 0, so a first seq k
+        # says the recorder missed states 0..k-1 (started after the plant)
+        self.first_state: tuple[int, float] | None = None     # seq, plant time (s)
+        self.last_state_seq: int | None = None
         self._answers_unmatched_since: float | None = None
         self.create_timer(0.1, self._discover, clock=steady)
         self.create_timer(1.0, self._diagnostics, clock=steady)
@@ -296,10 +306,41 @@ class RecorderNode(Node):
         seq = self._seq_of(topic, data)
         if seq is not None and seq >= 0:  # a safe command's -1 does not count
             self._seq_written[topic] = seq
+        if topic == itf.STATE_TOPIC and seq is not None and seq >= 0:
+            if self.first_state is None:
+                self._on_first_state(int(seq), data)
+            self.last_state_seq = int(seq)
         if topic == itf.STATE_TOPIC:
             self._states_unreported += 1
             if self._states_unreported >= itf.RECORDER_PROGRESS_EVERY:
                 self._report_progress()
+
+    def _on_first_state(self, seq: int, raw: bytes) -> None:
+        """The first state written: a seq above 0 means the plant ran before the recorder
+        got its states (started late); said in the log and, at once, in the bag (the
+        record survives a recorder killed later)."""
+        msg = deserialize_message(raw, Float64MultiArray)
+        labels = itf.labels_of(msg.layout.dim[0].label) if msg.layout.dim else ()
+        time = float(msg.data[labels.index("time")]) if "time" in labels else math.nan
+        self.first_state = (seq, time)
+        record = {"first_seq": str(seq), "first_time": repr(time),
+                  "missed_at_start": str(seq)}
+        try:
+            self.writer.add_metadata(RECORDER_START_METADATA, record)
+        except BagWriteError as exc:
+            self._stop(exc)
+            return
+        if seq > 0:
+            self.get_logger().warning(f"started late: {self.missed_at_start()}")
+
+    def missed_at_start(self) -> str:
+        """'1,006 state samples (seq 0-1005, t < 1.006 s) published before the first it
+        got' (empty when it got the first)."""
+        if self.first_state is None or self.first_state[0] == 0:
+            return ""
+        seq, time = self.first_state
+        return (f"{seq:,} state sample{'s' if seq != 1 else ''} (seq 0-{seq - 1}, t < "
+                f"{time:.3f} s) published before the first it got; the bag lacks them")
 
     def _seq_of(self, topic: str, raw: bytes) -> float | None:
         """The ``seq`` of a serialized labelled Float64MultiArray, found by its label. The
@@ -430,8 +471,10 @@ class RecorderNode(Node):
         lost = sum(self.lost.values())
         if self.stopped:
             status.level, status.message = DiagnosticStatus.ERROR, self.stopped
-        elif lost:
-            status.level, status.message = DiagnosticStatus.WARN, f"{lost} samples lost"
+        elif lost or self.missed_at_start():
+            status.level = DiagnosticStatus.WARN
+            status.message = f"{lost} samples lost" + (
+                f"; started late: {self.missed_at_start()}" if self.missed_at_start() else "")
         else:
             status.level, status.message = DiagnosticStatus.OK, "recording"
         publish_diagnostics(self, self._diag_pub, status, (
@@ -453,6 +496,11 @@ class RecorderNode(Node):
             out = {f"samples_lost:{t}": str(n) for t, n in sorted(self.lost.items())}
             out.update(messages_received=str(self.writer.message_count),
                        priority=self.priority)
+            if self.first_state is not None:
+                out.update({f"first_seq:{itf.STATE_TOPIC}": str(self.first_state[0]),
+                            f"samples_missed_at_start:{itf.STATE_TOPIC}":
+                            str(self.first_state[0]),
+                            f"last_seq:{itf.STATE_TOPIC}": str(self.last_state_seq)})
             lost = self.writer.lost_counts()
             if lost or stopped:
                 out["messages_lost_writing"] = str(sum(lost.values()))
@@ -497,9 +545,11 @@ class RecorderNode(Node):
         counts = self.writer.counts_on_disk()
         summary = ", ".join(f"{t}: {n}" for t, n in counts.items())
         lost = sum(self.lost.values())
+        late = self.missed_at_start()
         self.get_logger().info(
             f"wrote {sum(counts.values())} messages to {self.writer.path} ({summary}); "
-            f"{lost} samples lost before they reached it")
+            f"{lost} samples lost before they reached it"
+            + (f"; started late: {late}" if late else ""))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -539,6 +589,7 @@ def _at_least(kind: type, low: float):
 
 
 def main(args: list[str] | None = None) -> int:
+    die_with_parent(stop_within=DRAIN_LIMIT + 3.0, enabled=args is None)  # bag closed first
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if args is None else args)

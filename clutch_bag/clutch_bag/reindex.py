@@ -4,9 +4,12 @@ Reads every readable message of the bag's ``.mcap`` files once (a file without i
 record by record up to its last whole chunk; a damaged chunk is skipped and the chunks after
 it are read), writes them into a new bag folder with its index, summary and
 ``metadata.yaml`` (every topic kept, also those without messages), and says what it saved
-and what was lost. ``--in-place`` puts the repaired bag under the original name and keeps
-the original files as ``BAG_damaged``. A failed write (disk full) removes what it began and
-says so in one line; the original is never touched then.
+and what was lost: the damaged parts, and the run's states missing at the start, in the
+middle and at the end (in the plant's seq and time, against metadata.yaml, the files'
+summaries and the plant's stop_time; ``clutch_bag.edges``). ``--in-place`` puts the
+repaired bag under the original name and keeps the original files as ``BAG_damaged``. A
+failed write (disk full) removes what it began and says so in one line; the original is
+never touched then. A recovered bag's folder keeps no disk-space reserve file.
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import sys
 from pathlib import Path
 
 from clutch_bag.bag import BagError, BagWriteError, repair
+from clutch_bag.edges import StateSeq, bag_edges
+from clutch_bag.storage.reserve import RESERVE_FILE
 
 EXIT_BAD_BAG = 2
 EXIT_WRITE_FAILED = 1
@@ -49,8 +54,10 @@ def main(args: list[str] | None = None) -> int:
         output = Path(options.output) if options.output else \
             source.with_name(source.name + "_repaired")
     try:
+        states = StateSeq()
         target, reader = repair(source, output=output,
-                                file_stem=source.name if options.in_place else None)
+                                file_stem=source.name if options.in_place else None,
+                                observe=states.add)
     except BagWriteError as exc:
         print(f"clutch-bag-reindex: cannot write the repaired bag: {exc}; nothing was "
               f"changed", file=sys.stderr)
@@ -75,6 +82,15 @@ def main(args: list[str] | None = None) -> int:
     lost = reader.damage_summary()
     if lost:
         print(f"  lost: {lost}")
+    for problem in reader.problems:
+        if problem.startswith(("metadata.yaml", RESERVE_FILE)):
+            print(f"  note: {problem}")
+    edges = bag_edges(states, reader)
+    if edges is not None:
+        print(f"  states seq {edges.first_seq}-{edges.last_seq}, t = {edges.first_time:.3f}-"
+              f"{edges.last_time:.3f} s (plant time)")
+        for line in edges.lines():
+            print(f"  {line}")
     if options.in_place:
         print(f"  the original files are in {kept}")
     return 0

@@ -107,8 +107,13 @@ class TopicInfo:
     def parse(cls, node: Any) -> TopicInfo:
         """KeyError, TypeError, ValueError or OverflowError when ``node`` does not read."""
         meta = node["topic_metadata"]
+        try:
+            count = int(node["message_count"])
+        except (ValueError, OverflowError):
+            raise ValueError(f"message_count {node['message_count']!r} is not a whole "
+                             "number") from None
         return cls(meta["name"], meta["type"], parse_qos(meta.get("offered_qos_profiles")),
-                   meta.get("type_description_hash") or "", int(node["message_count"]),
+                   meta.get("type_description_hash") or "", count,
                    meta.get("serialization_format", "cdr"))
 
 
@@ -144,6 +149,7 @@ class BagInfo:
     storage_identifier: str = "mcap"
     compression_format: str = ""
     compression_mode: str = ""
+    defects: list[str] = field(default_factory=list)   # parts that did not read (parse)
 
     @classmethod
     def of(cls, topics: list[TopicInfo], files: list[FileInfo], *,
@@ -185,43 +191,101 @@ class BagInfo:
 
     @classmethod
     def parse(cls, text: str) -> BagInfo:
-        """The metadata in the text of a ``metadata.yaml`` (MetadataError: not rosbag2's)."""
+        """The metadata in the text of a ``metadata.yaml``. MetadataError says what is wrong
+        when it is no rosbag2 metadata (not YAML: where; no information map or file list:
+        which key); a part it cannot read is left at its default and named in ``defects``."""
         try:
-            info = load_metadata_yaml(text)[INFO_KEY]
-            paths = info.get("relative_file_paths", [])
-        except (yaml.YAMLError, TypeError, KeyError, AttributeError):
-            raise MetadataError("not a rosbag2 metadata file") from None
+            doc = load_metadata_yaml(text)
+        except yaml.YAMLError as exc:
+            raise MetadataError(f"not valid YAML ({yaml_error_place(exc)})") from None
+        if doc is None:
+            raise MetadataError("empty (no YAML document)")
+        if not isinstance(doc, dict) or INFO_KEY not in doc:
+            raise MetadataError(f"no {INFO_KEY!r} map at its top (top level: "
+                                f"{_kind(doc)})")
+        info = doc[INFO_KEY]
+        if not isinstance(info, dict):
+            raise MetadataError(f"{INFO_KEY!r} is {_kind(info)}, not a map")
+        paths = info.get("relative_file_paths", [])
         if not isinstance(paths, list) or not all(isinstance(p, str) for p in paths):
             raise MetadataError("relative_file_paths is not a list of file names")
+        defects: list[str] = []
         out = cls(topics=None, relative_file_paths=paths,
-                  files=_lenient(lambda: [_file_info(f) for f in info.get("files") or []], []),
+                  files=_lenient(lambda: [_file_info(f) for f in info.get("files") or []], [],
+                                 "files", defects),
                   custom_data=_lenient(lambda: {str(k): str(v) for k, v in
-                                                info.get("custom_data", {}).items()}, {}),
+                                                info.get("custom_data", {}).items()}, {},
+                                       "custom_data", defects),
                   ros_distro=info.get("ros_distro") if isinstance(info.get("ros_distro"), str)
                   else "",
-                  version=_lenient(lambda: int(info["version"]), 0),
+                  version=_lenient(lambda: int(info["version"]), 0, "version", defects),
                   storage_identifier=str(info.get("storage_identifier", "")),
                   compression_format=str(info.get("compression_format", "")),
                   compression_mode=str(info.get("compression_mode", "")),
-                  duration_ns=_lenient(lambda: int(info["duration"]["nanoseconds"]), 0))
+                  duration_ns=_lenient(lambda: int(info["duration"]["nanoseconds"]), 0,
+                                       "duration.nanoseconds", defects))
+        out.defects = defects
+        topics = []
+        for i, node in enumerate(info.get("topics_with_message_count") or []):
+            try:
+                topics.append(TopicInfo.parse(node))
+            except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
+                defects.append(f"topics_with_message_count[{i}]{_topic_name(node)}: "
+                               f"{_why(exc)}")
+                return out
         try:
-            topics = [TopicInfo.parse(t) for t in info.get("topics_with_message_count") or []]
             count = info.get("message_count")
             out.message_count = int(count) if count else 0
-            if out.message_count:
+        except (TypeError, ValueError, OverflowError) as exc:
+            defects.append(f"message_count: {_why(exc)}")
+            return out
+        if out.message_count:
+            try:
                 out.starting_time_ns = int(info.get("starting_time", {})
                                            .get("nanoseconds_since_epoch"))
-        except (KeyError, TypeError, ValueError, AttributeError, OverflowError):
-            return out
+            except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
+                defects.append(f"starting_time.nanoseconds_since_epoch: {_why(exc)}")
+                return out
         out.topics = topics
         return out
 
 
-def _lenient(read, default):
-    """``read()``, or ``default`` when the part of the map it reads is malformed."""
+def yaml_error_place(exc: yaml.YAMLError) -> str:
+    """'line 3, column 7: could not find expected ':'' of a YAML error (lines from 1)."""
+    mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc)
+    if mark is None:
+        return str(problem)
+    return f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
+
+
+def _kind(value: Any) -> str:
+    return {dict: "a map", list: "a list", str: "a string", type(None): "empty"}.get(
+        type(value), f"a {type(value).__name__}")
+
+
+def _topic_name(node: Any) -> str:
+    try:
+        return f" ({node['topic_metadata']['name']})"
+    except (KeyError, TypeError):
+        return ""
+
+
+def _why(exc: BaseException) -> str:
+    """What a lookup or conversion error says of the value it met."""
+    if isinstance(exc, KeyError):
+        return f"no key {exc.args[0]!r}"
+    return str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
+
+
+def _lenient(read, default, key: str = "", defects: list[str] | None = None):
+    """``read()``, or ``default`` when the part of the map it reads is malformed (then
+    named with what is wrong in ``defects``)."""
     try:
         return read()
-    except (KeyError, TypeError, ValueError, AttributeError, OverflowError):
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
+        if defects is not None and key:
+            defects.append(f"{key}: {_why(exc)}")
         return default
 
 

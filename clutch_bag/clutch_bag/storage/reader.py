@@ -37,6 +37,7 @@ from clutch_bag.storage.records import (
     parse_record,
     parse_summary,
 )
+from clutch_bag.storage.reserve import RESERVE_FILE
 
 
 @dataclass(slots=True)
@@ -72,6 +73,7 @@ class _FileState:
     unknown: int = 0             # messages on channels no record declares
     no_summary: bool = False     # no footer at the end: the writer did not finish
     open_gap: Damage | None = None         # skipped bytes waiting for the next good chunk
+    data_start: int = 8          # where the records begin (after a damaged start: later)
 
 
 def _in_log_time_order(batches: Iterable[tuple[int, list[BagMessage]]]
@@ -105,29 +107,38 @@ def _log_time(message: BagMessage) -> int:
     return message.log_time_ns
 
 
-def bag_files(path: Path) -> tuple[list[Path], BagInfo | None, list[str]]:
+def bag_files(path: Path) -> tuple[list[Path], BagInfo | None, list[str], str]:
     """The .mcap files of a bag folder (or the one file), its metadata.yaml (None when
-    missing or unreadable) and problems found on the way."""
+    missing or unreadable), problems found on the way and the state of metadata.yaml:
+    'read', 'not found', 'unreadable' (not text, not YAML, not rosbag2's) or '' (a file)."""
     if not path.exists():
         raise BagError(f"{path}: no such bag folder")
     if path.is_file():
         if path.suffix != ".mcap":
             raise BagError(f"{path}: not a bag (expected a folder with metadata.yaml and "
                            ".mcap files, or an .mcap file)")
-        return [path], None, []
+        return [path], None, [], ""
     meta = path / "metadata.yaml"
     info = None
     problems: list[str] = []
     files: list[Path] = []
+    state = "not found"
     if meta.is_file():
+        state = "unreadable"
         try:
             info = BagInfo.parse(meta.read_text())
         except OSError as exc:
             raise BagError(f"{meta}: cannot read it ({exc.strerror})") from None
-        except (MetadataError, UnicodeDecodeError):
-            problems.append("metadata.yaml is not a rosbag2 metadata file: read the .mcap "
-                            "files found in the folder")
+        except UnicodeDecodeError as exc:
+            problems.append(f"metadata.yaml is not a rosbag2 metadata file: not UTF-8 text "
+                            f"(byte {exc.start:,}): the .mcap files in the folder were read "
+                            "without it")
+        except MetadataError as exc:
+            problems.append(f"metadata.yaml is not a rosbag2 metadata file: {exc}: the "
+                            ".mcap files in the folder were read without it")
         else:
+            state = "read"
+            problems += [f"metadata.yaml: {d}: not used" for d in info.defects]
             listed = [path / p for p in info.relative_file_paths]
             files = list(dict.fromkeys(listed))  # a file listed twice is read once
             if len(files) < len(listed):
@@ -139,7 +150,7 @@ def bag_files(path: Path) -> tuple[list[Path], BagInfo | None, list[str]]:
     missing = [f for f in files if not f.is_file()]
     if missing:
         raise BagError(f"{missing[0]}: listed in metadata.yaml but missing")
-    return files, info, problems
+    return files, info, problems, state
 
 
 def _file_number(file: Path) -> tuple[int, str]:
@@ -156,7 +167,7 @@ class BagReader:
 
     def __init__(self, path: str | Path, *, topics: Iterable[str] | None = None) -> None:
         self.path = Path(path)
-        self.files, self.info, self.problems = bag_files(self.path)
+        self.files, self.info, self.problems, self.metadata_yaml = bag_files(self.path)
         self.keep = frozenset(topics) if topics is not None else None
         self.topics: dict[str, str] = {}                       # name -> type
         self.qos: dict[str, list[dict[str, Any]]] = {}
@@ -168,6 +179,13 @@ class BagReader:
         self.start_ns: int | None = None                       # first log time of the bag
         self.end_ns: int | None = None
         self._density: list[int] = [0, 0]                      # messages, compressed bytes
+        # what the files' own summaries (statistics) say they hold, where they are whole
+        self.record_counts: dict[str, int] = {}
+        self.record_end_ns: int | None = None
+        self.unfinished_files: list[str] = []    # files without their summary
+        self.skipped_head: list[str] = []        # files whose start (magic) was damaged
+        reserve = self.path / RESERVE_FILE
+        self.reserve_bytes = reserve.stat().st_size if reserve.is_file() else 0
         if self.info is not None:
             if self.info.topics is None:
                 self.problems.append("metadata.yaml lists its topics wrongly: ignored")
@@ -177,9 +195,11 @@ class BagReader:
                     self._topic(t.name, t.msgtype, t.qos)
                 if self.info.message_count:
                     self.start_ns = self.info.starting_time_ns
-        elif self.path.is_dir():
-            self.truncated = True
-            self.problems.append("metadata.yaml missing: the recorder did not stop cleanly")
+        if self.reserve_bytes:
+            self.problems.append(
+                f"{RESERVE_FILE} ({self.reserve_bytes / 1024:,.0f} KiB) is left in the folder: "
+                "disk space the recorder held back for the bag's end, so the recorder did "
+                "not close the bag; it holds no bag data (clutch-bag-reindex removes it)")
 
     # ------------------------------------------------------------------ results
     @property
@@ -243,14 +263,34 @@ class BagReader:
         self._finish()
 
     def _finish(self) -> None:
+        if self.metadata_yaml == "not found":
+            self.problems.append(
+                "metadata.yaml not found and " + ", ".join(self.unfinished_files)
+                + " without its summary: the recorder did not close the bag (killed or "
+                "crashed)" if self.unfinished_files else
+                "metadata.yaml not found, but the .mcap files are whole (their summaries "
+                "check): it was removed, or the recorder stopped right before writing it")
         summary = self.damage_summary()
         if summary:
             self.problems.append(summary + " (chunks before and after were read)")
-        if self.metadata_counts is not None and not self.damage and not self.truncated:
-            for topic, n in self.metadata_counts.items():
-                if self.counts.get(topic, 0) != n:
-                    self.problems.append(f"metadata.yaml says {n} messages on {topic}, the "
-                                         f"files hold {self.counts.get(topic, 0)}")
+        if self.metadata_counts is not None:
+            where = (" (the rest was in the damaged or cut part of the files)"
+                     if self.damage or self.truncated else "")
+            differ = sorted(((topic, n) for topic, n in self.metadata_counts.items()
+                             if self.counts.get(topic, 0) != n), key=lambda item: -item[1])
+            if differ:
+                topic, n = differ[0]
+                others = ", ".join(f"{t} {m:,} vs {self.counts.get(t, 0):,}"
+                                   for t, m in differ[1:4])
+                more = (f"; so on {len(differ) - 1} more topic{'s' if len(differ) > 2 else ''}"
+                        f" ({others}{', ...' if len(differ) > 4 else ''})"
+                        if len(differ) > 1 else "")
+                held = self.counts.get(topic, 0)
+                agree = (f" (the file's own summary counts {held} too: metadata.yaml is "
+                         "wrong)" if self.record_counts.get(topic) == held and not where
+                         else "")
+                self.problems.append(f"metadata.yaml says {n} messages on {topic}, the "
+                                     f"files hold {held}{more}{where}{agree}")
         if not self.counts and (self.truncated or self.damage):
             raise BagError(f"{self.path}: no whole message could be read (corrupt or "
                            "truncated)")
@@ -292,12 +332,16 @@ class BagReader:
             raise BagError(f"{file}: cannot read it ({exc.strerror})") from None
         try:
             size = os.fstat(stream.fileno()).st_size
-            if not looks_like_magic(stream.read(8)):
-                raise BagError(f"{file}: not an MCAP file")
             st = _FileState(file.name, size)
+            if not looks_like_magic(stream.read(8)):
+                self._damaged_head(stream, st, file)
             summary = self._summary(stream, st)
             # the index when it covers the messages: chunk indexes, or statistics of none
             # (an unchunked file without statistics has messages no index lists)
+            if summary is None:
+                self.unfinished_files.append(st.name)
+            else:
+                self._note_statistics(summary)
             if summary is not None and (summary.chunks or (
                     summary.statistics is not None
                     and summary.statistics.message_count == 0)):
@@ -311,6 +355,24 @@ class BagReader:
             raise BagError(f"{file}: cannot read it ({exc.strerror})") from None
         finally:
             stream.close()
+
+    def _damaged_head(self, stream: BinaryIO, st: _FileState, file: Path) -> None:
+        """A file whose magic is damaged: an MCAP file still when its header record follows
+        at byte 8 or a whole chunk follows anywhere (the bytes before are counted as
+        damage); BagError otherwise."""
+        stream.seek(8)
+        head = stream.read(9)
+        header_ok = (len(head) == 9 and head[0] == Opcode.HEADER
+                     and HEADER.unpack_from(head, 0)[1] < 4096)
+        at = 8 if header_ok else next_whole_record(stream, st.size, 0)
+        if at is None:
+            raise BagError(f"{file}: not an MCAP file (no magic, and no whole record in it)")
+        self.damage.append(Damage(st.name, 0, at, None, None, 0, True,
+                                  "damaged magic (file start)", "record"))
+        self.skipped_head.append(st.name)
+        st.data_start = at
+        self.problems.append(f"{st.name}: its first {at:,} bytes are damaged (no MCAP magic): "
+                             "read from the first whole record after them")
 
     def _summary(self, stream: BinaryIO, st: _FileState) -> Summary | None:
         """The file's summary section when whole (footer, magic and CRC check)."""
@@ -341,6 +403,20 @@ class BagReader:
             self.problems.append(f"{st.name}: summary unreadable ({exc}): read record by "
                                  "record")
             return None
+
+    def _note_statistics(self, summary: Summary) -> None:
+        """What a whole summary's statistics say the file holds (``record_counts``)."""
+        stats = summary.statistics
+        if stats is None:
+            return
+        for channel_id, n in stats.channel_message_counts.items():
+            channel = summary.channels.get(channel_id)
+            if channel is not None:
+                self.record_counts[channel.topic] = self.record_counts.get(channel.topic, 0) + n
+        if stats.message_count:
+            end = stats.message_end_time
+            self.record_end_ns = end if self.record_end_ns is None else max(
+                self.record_end_ns, end)
 
     def _truncated(self, st: _FileState, where: int | None) -> None:
         self.truncated = True
@@ -482,7 +558,7 @@ class BagReader:
               ) -> Iterator[tuple[int, list[BagMessage]]]:
         """Read the data section record by record; step over damage to the next record
         that checks whole (a chunk, a metadata record or the data end)."""
-        p = 8
+        p = st.data_start
         counting: Damage | None = None    # a damaged chunk whose message indexes follow
         while p + 9 <= st.size:
             stream.seek(p)
