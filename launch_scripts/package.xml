@@ -19,6 +19,7 @@
   <exec_depend>clutch_analysis</exec_depend>
   <exec_depend>clutch_sim</exec_depend>
   <exec_depend>clutch_foxglove</exec_depend>
+  <exec_depend>clutch_can</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

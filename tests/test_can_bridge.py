@@ -18,11 +18,11 @@ import can
 import cantools
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
+from ros_helpers import labelled_array, set_param
+
 from clutch_can.bench_state import BusHealth, SampleClock
 from clutch_can.codec import BenchSample, RigCodec, Thermal
 from clutch_can.dbc import shipped_dbc_path
-from ros_helpers import labelled_array, set_param
-
 from clutch_msgs_config import interface as itf
 
 pytestmark = pytest.mark.ros
@@ -49,11 +49,12 @@ class Rig:
 
     def __init__(self, probe, **overrides) -> None:
         import rclpy
-        from clutch_can.bridge_node import BridgeNode
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
         from std_msgs.msg import Float64MultiArray, String
+
+        from clutch_can.bridge_node import BridgeNode
 
         channel = f"g-{uuid.uuid4().hex[:8]}"
         self.bench = can.Bus(interface="virtual", channel=channel)

@@ -12,6 +12,8 @@ import can
 import cantools
 import numpy as np
 import pytest
+from crccheck.crc import Crc8Autosar
+
 from clutch_can.codec import (
     BenchSample,
     Command,
@@ -22,7 +24,6 @@ from clutch_can.codec import (
 )
 from clutch_can.dbc import SHIPPED_DBC, bus_load, load_rig_dbc, shipped_dbc_path
 from clutch_can.dbc import main as dbc_main
-from crccheck.crc import Crc8Autosar
 
 DBC_TEXT = SHIPPED_DBC.read_text()
 DB = cantools.database.load_file(str(SHIPPED_DBC))  # cantools alone, for independent checks

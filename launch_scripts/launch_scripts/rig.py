@@ -12,6 +12,11 @@ offline simulator's figures for the same scenario. Ctrl-C stops everything clean
 Discovery stays on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
 environment says otherwise; ``--domain-id`` isolates parallel rigs.
 
+``clutch-rig --can virtual`` runs the same launch with CAN between plant and ROS: the
+``clutch-can-bench`` process (``clutch_can.can_bench``: the CAN bridge node and the rig
+emulator on python-can's virtual bus, the emulator simulating the plant's parameters) takes
+the plant node's place; the run is recorded and reported like any other.
+
 Every process the rig starts ends with it, however the rig ends: SIGTERM and SIGHUP stop the
 rig as Ctrl-C does; each child is started with the parent-death signal set
 (``lifetime.child_preexec``: SIGTERM when the rig goes, even by SIGKILL) and in one process
@@ -43,7 +48,9 @@ from clutch_msgs_config.config import (
     Scenario,
     dds_environment,
     default_param_files,
+    is_vehicle,
     load_scenario,
+    node_params,
     parse_sets,
 )
 from clutch_msgs_config.console import quiet_on_closed_stdout
@@ -57,6 +64,9 @@ from clutch_msgs_config.lifetime import (
 EXIT_CONFIG = 2
 EXIT_RUN_FAILED = 1
 RECORDER_FIFO = 70  # realtime: the recorder's SCHED_FIFO priority (clutch-record --priority)
+CAN_INTERFACES = ("virtual",)  # clutch-rig --can: the emulated bench on python-can's virtual bus
+CAN_BRIDGE_NODE = "clutch_can_bridge"  # clutch_can.bridge_node.BRIDGE_NODE
+CAN_CHANNEL = "clutch_rig"  # the virtual bus of the can-bench process
 REALTIME_PROCESS = {"process.sched_priority": 80, "process.lock_memory": True,
                     "process.gc": "freeze", "process.cpu_dma_latency": 0}
 
@@ -74,7 +84,8 @@ def find_executable(package: str, executable: str) -> list[str]:
               "recorder": "clutch_bag.recorder", "player": "clutch_bag.player",
               "report": "clutch_analysis.report",
               "one_process_rig": "launch_scripts.one_process",
-              "foxglove_node": "clutch_foxglove.bridge"}[executable]
+              "foxglove_node": "clutch_foxglove.bridge",
+              "clutch-can-bench": "clutch_can.can_bench"}[executable]
     return [sys.executable, "-m", module]
 
 
@@ -127,6 +138,8 @@ class RigPlan:
     one_process: bool = False  # plant and controller in one process, one executor
     foxglove: bool = False     # also serve the run live to Foxglove
     foxglove_port: int = 8765
+    can: str = ""              # "virtual": the plant behind CAN (clutch-can-bench)
+    bridge: dict[str, Any] | None = None  # the CAN bridge node's values (with ``can``)
 
     @property
     def sim_time(self) -> bool:
@@ -135,19 +148,23 @@ class RigPlan:
 
     def node_parameters(self) -> dict[str, dict[str, Any]]:
         """Node name -> every parameter it starts with (a node-specific section each)."""
-        return {PLANT_NODE: dict(self.plant),
-                CONTROLLER_NODE: {**self.controller, "use_sim_time": self.sim_time}}
+        nodes = {PLANT_NODE: dict(self.plant),
+                 CONTROLLER_NODE: {**self.controller, "use_sim_time": self.sim_time}}
+        if self.bridge is not None:
+            nodes[CAN_BRIDGE_NODE] = dict(self.bridge)
+        return nodes
 
     def describe(self) -> str:
         length = f"{self.duration:g} s" if self.duration > 0 else "until stopped"
-        where = ", one process" if self.one_process else ""
+        where = ", one process" if self.one_process else (
+            f", plant on CAN ({self.can})" if self.can else "")
         return f"{self.scenario.name}, {self.mode}{where}, {length}"
 
 
 def plan_rig(scenario: str | Path = "standard_launch", *, mode: str = "lockstep",
              duration: float | None = None, params_files: Sequence[str | Path] = (),
              sets: Sequence[str] = (), record: bool = True, one_process: bool = False,
-             foxglove: bool = False, foxglove_port: int = 8765) -> RigPlan:
+             foxglove: bool = False, foxglove_port: int = 8765, can: str = "") -> RigPlan:
     """Resolve and check a run's parameters before anything starts (ConfigError: why not).
 
     ``duration`` is simulated seconds (None: the scenario's, 0: no end); ``sets`` are
@@ -155,10 +172,18 @@ def plan_rig(scenario: str | Path = "standard_launch", *, mode: str = "lockstep"
     nodes: docs/offline.md, "One name, one meaning"); the launch arguments win over every
     file. With ``record``
     the plant waits for the recorder (every topic matched) and, in lockstep, stays at most
-    ``record_lead_max`` samples ahead of what the recorder has written.
+    ``record_lead_max`` samples ahead of what the recorder has written. ``can``
+    ("virtual") puts the plant behind CAN: the ``clutch_can_bridge`` node's values (the
+    plant's vehicle, control period, watchdog and process settings) join the plan.
     """
     if mode not in ("lockstep", "realtime"):
         raise ConfigError(f"mode {mode!r}: expected lockstep or realtime")
+    if can and can not in CAN_INTERFACES:
+        raise ConfigError(f"--can {can}: expected {' or '.join(CAN_INTERFACES)} (a real bench: "
+                          "run the clutch_can_bridge node, docs/can.md)")
+    if can and one_process:
+        raise ConfigError("--can and --one-process exclude each other (the bench's process "
+                          "holds the bridge and the emulator)")
     if not 0 <= foxglove_port <= 65535:
         raise ConfigError(f"foxglove port {foxglove_port}: expected 0..65535")
     files = (*default_param_files(), *map(Path, params_files))
@@ -184,9 +209,26 @@ def plan_rig(scenario: str | Path = "standard_launch", *, mode: str = "lockstep"
         controller.update({"open_loop.enabled": True,
                            "open_loop.engine_torque": loaded.open_loop["engine_torque"],
                            "open_loop.clutch_torque": loaded.open_loop["clutch_torque"]})
+    if can and plant["model"] != "driveline":
+        raise ConfigError("--can: the rig emulator runs the driveline model, not "
+                          f"{plant['model']!r}")
+    bridge = can_bridge_values(plant, mode) if can else None
     return RigPlan(scenario=loaded, mode=mode, duration=float(duration), record=record,
                    files=files, sets=by_node, plant=plant, controller=controller,
-                   one_process=one_process, foxglove=foxglove, foxglove_port=foxglove_port)
+                   one_process=one_process, foxglove=foxglove, foxglove_port=foxglove_port,
+                   can=can, bridge=bridge)
+
+
+def can_bridge_values(plant: Mapping[str, Any], mode: str) -> dict[str, Any]:
+    """The CAN bridge node's values for an emulated bench simulating ``plant``: the same
+    vehicle, the plant's control period as the bench period and its command watchdog, the
+    plant's process settings, /clock in lockstep (validated: ConfigError)."""
+    values = {k: v for k, v in plant.items() if is_vehicle(k) or k.startswith("process.")}
+    values.update({"can.interface": "virtual", "can.channel": CAN_CHANNEL,
+                   "bench_period": 1.0 / float(plant["control_rate"]),
+                   "command_timeout": plant["command_timeout"],
+                   "publish_clock": mode == "lockstep"})
+    return dict(node_params(CAN_BRIDGE_NODE, [], values))
 
 
 def _flag(name: str, text: str) -> bool:
@@ -317,6 +359,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also serve the run live to Foxglove (clutch-foxglove)")
     parser.add_argument("--foxglove-port", type=int, default=8765,
                         help="port of the Foxglove WebSocket server (default 8765)")
+    parser.add_argument("--can", choices=CAN_INTERFACES, default="",
+                        help="the plant behind CAN: virtual runs the rig emulator and the CAN "
+                        "bridge on python-can's virtual bus (clutch-can-bench) in the plant "
+                        "node's place (docs/can.md)")
     parser.add_argument("--timeout", type=float, default=120.0,
                         help="wall seconds to wait for the plant before giving up")
     return parser
@@ -401,13 +447,14 @@ def main(args: list[str] | None = None) -> int:
                         params_files=options.params_file, sets=options.set,
                         record=True,  # the report reads the bag: the recorder always runs
                         one_process=options.one_process, foxglove=options.foxglove,
-                        foxglove_port=options.foxglove_port)
+                        foxglove_port=options.foxglove_port, can=options.can)
     except ConfigError as exc:
         print(f"clutch-rig: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     scenario = plan.scenario
     stamp = wall.strftime("%Y%m%d-%H%M%S")
-    run_dir = Path(options.runs_dir) / f"{stamp}_{scenario.name}_{options.mode}"
+    can = f"_can-{plan.can}" if plan.can else ""
+    run_dir = Path(options.runs_dir) / f"{stamp}_{scenario.name}_{options.mode}{can}"
     if options.no_record:
         run_dir = Path(tempfile.mkdtemp(prefix="clutch-rig-"))
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -455,6 +502,11 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
         if plan.one_process:  # its log is plant.log: the plant's lines and the controller's
             plant_process = rig.start("plant", [
                 *find_executable("launch_scripts", "one_process_rig"), *ros_args])
+        elif plan.can:  # the plant behind CAN: bridge and emulator, its log plant.log too
+            rig.start("controller", [*find_executable("clutch_controller", "controller_node"),
+                                     *ros_args])
+            plant_process = rig.start("plant", [
+                *find_executable("clutch_can", "clutch-can-bench"), *ros_args])
         else:
             rig.start("controller", [*find_executable("clutch_controller", "controller_node"),
                                      *ros_args])
@@ -466,8 +518,17 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
                 rig.stop("controller")      # the plant's watchdog opens the clutch
                 wall.sleep(0.5)
                 rig.stop("plant")
-                print("clutch-rig: the recorder stopped (its line above says why); the "
-                      "engagement was ended: controller, then plant stopped", file=sys.stderr)
+                from clutch_bag.recorder import EXIT_RECORDING_STOPPED
+
+                code = recorder_process.returncode
+                why = ("its line above says why" if code == EXIT_RECORDING_STOPPED
+                       else f"killed by signal {-code}" if code < 0 else f"exit code {code}")
+                print(f"clutch-rig: the recorder stopped ({why}; its log: "
+                      f"{run_dir / 'recorder.log'}); the engagement was ended: controller, "
+                      "then plant stopped" + ("" if code == EXIT_RECORDING_STOPPED else
+                                              "; the bag has no clean end: run "
+                                              f"clutch-bag-reindex {run_dir / 'bag'}"),
+                      file=sys.stderr)
                 return EXIT_RUN_FAILED
             if wall.monotonic() > deadline:
                 print(f"clutch-rig: the plant did not finish within "
