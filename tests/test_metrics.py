@@ -466,3 +466,29 @@ def test_one_stick_is_lock_up_and_its_lurch_is_the_worst():
     t = times(12.0)
     m = launch_metrics(make_trace(t, linear_slip(t, 11.0, slip0=10.0)))
     assert m.stick_events == 1 and m.worst_lurch == m.lurch and m.no_lurch is True
+
+
+def _quantised_run(step: float) -> dict:
+    """The standard launch's trace without the plant's slip-rate column, its speeds rounded
+    to ``step`` rad/s as a bus carries them."""
+    trace = dict(simulate("standard_launch").trace)
+    trace.pop("slip_rate_at_lock")
+    for name in ("engine_speed", "clutch_speed"):
+        trace[name] = np.round(trace[name] / step) * step
+    return trace
+
+
+def test_a_slip_rate_the_speeds_steps_cannot_resolve_is_no_estimate():
+    # 0.02 rad/s (the rig's DBC) resolves 20 rad/s^2 over one sample, the slip closes at ~5
+    m = launch_metrics(_quantised_run(0.02))
+    assert m.t_lock == pytest.approx(1.782)
+    assert m.slip_rate_at_lock is None and m.lurch is None and m.no_lurch is None
+    assert "steps of 0.02 rad/s" in m.slip_rate_source
+    assert "not resolved" in format_metrics(m)
+
+
+def test_a_slip_rate_fine_steps_resolve_is_measured():
+    exact = launch_metrics(_quantised_run(1e-12)).slip_rate_at_lock
+    fine = launch_metrics(_quantised_run(1e-4))
+    assert fine.slip_rate_source == SLIP_RATE_FROM_SAMPLES
+    assert fine.slip_rate_at_lock == pytest.approx(exact, rel=0.1)

@@ -12,7 +12,10 @@ backward difference over the last sample interval whose both ends slip, [t_k-2, 
 the lock-up sample
 (source ``"sample interval"``): exact for a slip that closes at a constant rate, the mean
 rate over that interval otherwise, blind to a command step inside the final, partial
-interval.
+interval. A quantised slip (speeds through a bus: 0.02 rad/s steps on the rig's DBC, a slip
+whose changes over the last 50 samples are whole numbers of one step) resolves one sample's rate
+only in steps of step/dt (20 rad/s^2 at 1 kHz): below ten such steps it is no estimate, and
+the rate, the lurch and the no-lurch verdict are n/a with the source saying why.
 
 Every stick, not only lock-up: a friction coefficient that falls with slip makes the disc
 stick and break free again (stick-slip); each stick is a lock-up a driver feels.
@@ -90,6 +93,10 @@ JUDDER_MIN_SLIP = 0.3      # s of slip (after the skip) needed for a spectrum: ~
 JUDDER_FLOOR = PERCEPTION_ACCELERATION  # m/s^2 vehicle-acceleration amplitude
 SLIP_RATE_FROM_PLANT = "plant"
 SLIP_RATE_FROM_SAMPLES = "sample interval"
+QUANTISED_RATE_MARGIN = 10.0  # a quantised one-sample rate counts above this many steps
+STILL = 1e-9  # rad/s: a slip change this small is none (the round-off of decoded speeds)
+QUANTISED_STEP_MIN = 1e-6  # rad/s: the finest speed step taken for a bus's quantisation
+QUANTISED_WINDOW = 50  # samples before lock-up in which the slip is judged quantised or not
 
 
 @dataclass(frozen=True)
@@ -157,7 +164,33 @@ def slip_rate_at_lock(trace: Mapping[str, np.ndarray], k_lock: int | None,
     slip = np.asarray(trace["engine_speed"], dtype=float) \
         - np.asarray(trace["clutch_speed"], dtype=float)
     a, b = k_lock - 2, k_lock - 1
-    return float((slip[b] - slip[a]) / (time[b] - time[a])), SLIP_RATE_FROM_SAMPLES
+    rate = float((slip[b] - slip[a]) / (time[b] - time[a]))
+    step = slip_step(slip[max(0, k_lock - QUANTISED_WINDOW):k_lock])
+    resolution = step / (time[b] - time[a])
+    if step > 0.0 and abs(rate) < QUANTISED_RATE_MARGIN * resolution:
+        return None, (f"not resolved: the slip comes in steps of {step:.3g} rad/s, "
+                      f"{resolution:.3g} rad/s^2 over one sample")
+    return rate, SLIP_RATE_FROM_SAMPLES
+
+
+def slip_step(slip: np.ndarray) -> float:
+    """The step (rad/s) of a quantised slip: speeds that come through a bus (0.02 rad/s on
+    the rig's DBC) make a slip whose sample-to-sample changes are whole numbers of one step,
+    of at least two sizes (often none and one); 0 when the slip is not quantised (a
+    simulation, smooth data, a straight line)."""
+    change = np.abs(np.diff(np.asarray(slip, dtype=float)))
+    change = change[np.isfinite(change)]
+    moved = change[change > STILL]
+    if change.size < 10 or moved.size == 0:
+        return 0.0
+    # the largest step every change is a whole number of, on a grid of STILL
+    units = np.round(moved / STILL).astype(np.int64)
+    step = float(np.gcd.reduce(units)) * STILL
+    if step < QUANTISED_STEP_MIN:
+        return 0.0  # changes of no common step: not quantised
+    steps = np.round(np.where(change > STILL, change, 0.0) / step)
+    # a slip closing in whole steps of one size (0 and 1, 1 and 2, ...), not one straight line
+    return step if len(np.unique(steps)) >= 2 else 0.0
 
 
 def _derivative(values: np.ndarray, time: np.ndarray) -> np.ndarray:
@@ -339,8 +372,9 @@ def format_metrics(metrics: LaunchMetrics, title: str = "") -> str:
     values = metrics.as_dict()
     notes = {
         "stall_margin": "" if values["stall_margin"] >= 0 else "(below the no-kill bound)",
-        "slip_rate_at_lock": f"(from {values['slip_rate_source']})"
-        if values["slip_rate_source"] else "",
+        "slip_rate_at_lock": "" if not values["slip_rate_source"] else
+        f"(from {values['slip_rate_source']})" if values["slip_rate_at_lock"] is not None
+        else f"({values['slip_rate_source']})",
         "no_lurch": "" if values["no_lurch"] is None else
         f"(rigid-driveline vehicle step "
         f"{PERCEPTION_ACCELERATION * values['lurch'] / values['lurch_bound']:.2g} m/s^2 "
