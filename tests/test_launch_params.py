@@ -13,7 +13,7 @@ import pytest
 from ros_helpers import get_param
 
 from clutch_msgs_config.config import ConfigError
-from launch_scripts.rig import plan_from_launch_arguments, write_launch_parameters
+from launch_scripts.rig import plan_from_launch_arguments, plan_rig, write_launch_parameters
 
 
 def _launch_file(tmp_path, *, mode="lockstep", duration="", record="true", params_file="",
@@ -92,6 +92,16 @@ def test_launch_arguments_one_process_and_foxglove_resolve_through_plan_rig():
     # real time: both nodes ask for SCHED_FIFO, locked memory and a frozen collector
     for values in (default.plant, default.controller):
         assert values["process.sched_priority"] == 80 and values["process.lock_memory"]
+
+
+def test_the_launch_argument_can_resolves_as_clutch_rig_can_does():
+    launch = plan_from_launch_arguments(scenario="", mode="lockstep", duration="2",
+                                        record="true", can="virtual")
+    rig = plan_rig("standard_launch", mode="lockstep", duration=2.0, can="virtual")
+    assert launch.can == "virtual" and launch.node_parameters() == rig.node_parameters()
+    with pytest.raises(ConfigError, match="--can socketcan"):
+        plan_from_launch_arguments(scenario="", mode="lockstep", duration="2", record="true",
+                                   can="socketcan")
 
 
 @pytest.mark.parametrize("arguments, words", [

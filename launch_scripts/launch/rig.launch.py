@@ -4,6 +4,7 @@
         [mode:=lockstep|realtime] [duration:=3.0] [record:=true|false] [bag:=runs/launch]
         [params_file:=gains.yaml[,more.yaml]] [set:="clutch_controller:slip_pid.p=2.0 ..."]
         [one_process:=false|true] [foxglove:=false|true] [foxglove_port:=8765]
+        [can:=virtual]
 
 ``ros2 launch launch_scripts rig.launch.py --show-args`` describes every argument.
 The parameters are resolved by the project's own code (``launch_scripts.rig.plan_rig``, the
@@ -73,6 +74,9 @@ ARGUMENTS = (
     ("foxglove", "false", ["true", "false"], "serve the run live to Foxglove "
      "(clutch_foxglove foxglove_node, ws://127.0.0.1:foxglove_port)"),
     ("foxglove_port", "8765", None, "port of the Foxglove WebSocket server"),
+    ("can", "", None, "virtual: the plant behind CAN, the CAN bridge and the rig emulator on "
+     "python-can's virtual bus in one process (clutch_can clutch-can-bench, as clutch-rig "
+     "--can virtual; docs/can.md); empty: the plant node"),
 )
 
 
@@ -88,7 +92,7 @@ def _rig(context):
         scenario=value["scenario"], mode=value["mode"], duration=value["duration"],
         record=value["record"], params_file=value["params_file"], sets=value["set"],
         one_process=value["one_process"], foxglove=value["foxglove"],
-        foxglove_port=value["foxglove_port"])
+        foxglove_port=value["foxglove_port"], can=value["can"])
     parameters = write_launch_parameters(plan)
     sim_time = str(plan.sim_time).lower()
     actions = [LogInfo(msg=f"clutch rig: {plan.describe()}; parameters in {parameters}")]
@@ -96,6 +100,12 @@ def _rig(context):
         plant = Node(package="launch_scripts", executable="one_process_rig",
                      parameters=[parameters], output="screen")
         actions.append(plant)
+    elif plan.can:  # no name=: the process holds the bridge node (and reads the plant's values)
+        plant = Node(package="clutch_can", executable="clutch-can-bench",
+                     parameters=[parameters], output="screen")
+        actions += [plant, Node(package="clutch_controller", executable="controller_node",
+                                name=CONTROLLER_NODE, parameters=[parameters],
+                                output="screen")]
     else:
         plant = Node(package="clutch_plant", executable="plant_node", name=PLANT_NODE,
                      parameters=[parameters], output="screen")

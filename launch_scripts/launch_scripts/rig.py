@@ -241,12 +241,12 @@ def _flag(name: str, text: str) -> bool:
 def plan_from_launch_arguments(*, scenario: str, mode: str, duration: str, record: str,
                                params_file: str = "", sets: str = "",
                                one_process: str = "false", foxglove: str = "false",
-                               foxglove_port: str = "8765") -> RigPlan:
+                               foxglove_port: str = "8765", can: str = "") -> RigPlan:
     """``plan_rig`` from the strings ``ros2 launch`` gives (``rig.launch.py``'s arguments):
     ``duration`` '' (the scenario's) or seconds, ``record``, ``one_process`` and ``foxglove``
     true|false, ``foxglove_port`` a port number, ``params_file`` one path or several
     separated by commas, ``sets`` (the ``set`` argument) [NODE:]NAME=VALUE items separated by
-    spaces."""
+    spaces, ``can`` '' (the plant node) or virtual (as ``clutch-rig --can``)."""
     text = duration.strip()
     try:
         seconds = float(text) if text else None
@@ -263,7 +263,8 @@ def plan_from_launch_arguments(*, scenario: str, mode: str, duration: str, recor
     return plan_rig(scenario.strip() or "standard_launch", mode=mode.strip(), duration=seconds,
                     params_files=files, sets=shlex.split(sets),
                     record=_flag("record", record), one_process=_flag("one_process", one_process),
-                    foxglove=_flag("foxglove", foxglove), foxglove_port=port)
+                    foxglove=_flag("foxglove", foxglove), foxglove_port=port,
+                    can=can.strip())
 
 
 def write_launch_parameters(plan: RigPlan, directory: str | Path | None = None) -> Path:
