@@ -513,3 +513,18 @@ def test_a_full_disk_leaves_a_whole_bag(full_disk_run):
     for name in ("rosbags", "mcap", "mcap_stream"):
         assert got[name] == got["ours"], name
     assert [m[:2] for m in got["mcap_ros2"]] == [m[:2] for m in got["ours"]]
+
+
+def test_topics_given_one_qos_profile_write_a_metadata_file_without_aliases(tmp_path):
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64
+
+    path = tmp_path / "shared_qos"
+    profile = [qos_dict(depth=5)]
+    with BagWriter(path) as writer:
+        for topic in ("/a", "/b"):
+            writer.add_topic(topic, "std_msgs/msg/Float64", profile)
+            writer.write(topic, 1_000_000, serialize_message(Float64(data=1.0)))
+    assert "&id" not in (path / "metadata.yaml").read_text()
+    bag = read_bag(path)
+    assert not bag.truncated and bag.counts == {"/a": 1, "/b": 1}

@@ -25,6 +25,7 @@ tests/test_bag_faults.py).
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import os
 import shutil
@@ -312,7 +313,9 @@ class BagWriter:
         except Exception as exc:  # an unknown type: refuse it clearly
             raise BagError(f"{name}: message type {msgtype!r} unknown to the type store "
                            f"({exc})") from None
-        topic = _Topic(name, msgtype, [dict(q) for q in qos] or [qos_dict()], type_hash)
+        # a copy of its own: a profile shared between topics would be written as a YAML alias
+        topic = _Topic(name, msgtype, [copy.deepcopy(dict(q)) for q in qos] or [qos_dict()],
+                       type_hash)
         self.topics[name] = topic
         self._guard(self._register, topic)
         self._reserve_chunks = -1
