@@ -221,8 +221,17 @@ def measure(quick: bool) -> dict:
                                  lambda: bench_bag.report_streaming([1.0 if quick else 10.0])[0],
                                  {"read_rate": NAN, "raw_rate": NAN, "peak_ratio": NAN,
                                   "above_interpreter_ratio": NAN, "minutes": NAN})
+    figures["can"] = _measure("CAN export/import", lambda: can_rows(quick), {})
     figures["load"]["end"] = os.getloadavg()[0]
     return figures
+
+
+def can_rows(quick: bool) -> dict[str, float]:
+    """clutch-export / clutch-import rates on a long offline run (``bench_can``)."""
+    import bench_can
+
+    with tempfile.TemporaryDirectory(prefix="bench_can_") as tmp:
+        return bench_can.measure(1.0 if quick else 10.0, Path(tmp))
 
 
 def _ratio(a: float, b: float) -> float:
@@ -257,6 +266,10 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
                 f"{trips(d)} trips, p99 {d.get('p99_us')} us, max {d.get('max_us')} us")
 
     minutes = report.get("minutes", NAN)
+    can_ = figures.get("can", {})
+
+    def rates(kind: str) -> str:
+        return " / ".join(f"{can_.get(f'{kind}.{s}', NAN):,.0f}" for s in ("mf4", "asc", "blf"))
     return [
         ("offline closed loop, one run, one core",
          f"{off.get('one_run_x', NAN):,.0f}x real time",
@@ -291,6 +304,10 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
          f"({report.get('above_interpreter_ratio', NAN):.1f}x above the interpreter)",
          f"rosbags raw read {report.get('raw_rate', NAN):,.0f}",
          f"{_ratio(report.get('read_rate', NAN), report.get('raw_rate', NAN)):.2f}x"),
+        (f"clutch-export, {can_.get('minutes', NAN):.0f} min run (.mf4 / .asc / .blf)",
+         f"{rates('export')} msg/s", "", ""),
+        (f"clutch-import, {can_.get('minutes', NAN):.0f} min run (.mf4 / .asc / .blf)",
+         f"{rates('import')} msg/s", "", ""),
     ]
 
 
@@ -325,6 +342,10 @@ ABOUT_ROWS = """\
 - **report**: `clutch-report` reading and judging a synthetic, rig-shaped long bag (state,
   command, status and /clock at 1 kHz, 7 signals at 100 Hz) against rosbags' raw read of the
   same bag, and its peak resident memory against the bag's size (`bench_bag.report_streaming`).
+- **clutch-export / clutch-import**: bag messages per second exporting an offline run (10 min
+  at 1 kHz, 1.8 M messages; `--quick`: 1 min) to .mf4 (all three labelled topics), .asc and
+  .blf (states and commands as 3.1 CAN frames per sample), and importing each back into a bag
+  (`benchmarks/bench_can.py`).
 
 ## What bounds the figures
 

@@ -22,6 +22,13 @@ setup(
                 "export and import.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "clutch-can-dbc = clutch_can.dbc:main",
+            "can_bridge = clutch_can.bridge_node:main",
+            "clutch-can-bridge = clutch_can.bridge_node:main",
+            "clutch-can-bench = clutch_can.can_bench:main",
+            "clutch-export = clutch_can.export:main",
+            "clutch-import = clutch_can.importer:main",
+        ],
     },
 )

@@ -20,6 +20,8 @@ PACKAGES = {
     "clutch_sim": ["clutch-sim", "clutch-sweep", "clutch-robustness"],
     "clutch_foxglove": ["foxglove_node", "clutch-foxglove"],
     "launch_scripts": ["rig"],
+    "clutch_can": ["clutch-can-dbc", "can_bridge", "clutch-can-bridge", "clutch-export",
+                   "clutch-import", "clutch-can-bench"],
 }
 
 
