@@ -231,7 +231,9 @@ def can_rows(quick: bool) -> dict[str, float]:
     import bench_can
 
     with tempfile.TemporaryDirectory(prefix="bench_can_") as tmp:
-        return bench_can.measure(1.0 if quick else 10.0, Path(tmp))
+        rows = bench_can.measure(1.0 if quick else 10.0, Path(tmp))
+    rows["bridge"] = bench_can.bridge_latency(1000 if quick else 3000)
+    return rows
 
 
 def _ratio(a: float, b: float) -> float:
@@ -267,6 +269,7 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
 
     minutes = report.get("minutes", NAN)
     can_ = figures.get("can", {})
+    bridge = can_.get("bridge", {})
 
     def rates(kind: str) -> str:
         return " / ".join(f"{can_.get(f'{kind}.{s}', NAN):,.0f}" for s in ("mf4", "asc", "blf"))
@@ -308,6 +311,14 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
          f"{rates('export')} msg/s", "", ""),
         (f"clutch-import, {can_.get('minutes', NAN):.0f} min run (.mf4 / .asc / .blf)",
          f"{rates('import')} msg/s", "", ""),
+        ("CAN bridge at 1 kHz: bench frames → state, command → frame (median / p99)",
+         f"{bridge.get('bench_to_state_median', NAN) * 1e3:.2f} / "
+         f"{bridge.get('bench_to_state_p99', NAN) * 1e3:.2f} ms, "
+         f"{bridge.get('command_to_frame_median', NAN) * 1e3:.2f} / "
+         f"{bridge.get('command_to_frame_p99', NAN) * 1e3:.2f} ms",
+         "the 1 ms period",
+         f"round trip {bridge.get('round_trip_median', NAN) * 1e3:.2f} ms, reader CPU "
+         f"{bridge.get('reader_cpu_per_frame', NAN) * 1e6:.0f} µs/frame"),
     ]
 
 
@@ -346,6 +357,10 @@ ABOUT_ROWS = """\
   at 1 kHz, 1.8 M messages; `--quick`: 1 min) to .mf4 (all three labelled topics), .asc and
   .blf (states and commands as 3.1 CAN frames per sample), and importing each back into a bag
   (`benchmarks/bench_can.py`).
+- **CAN bridge**: the bridge node on python-can's virtual bus with the benchmark as the bench
+  (a sample's two frames every ms) and a stand-in controller answering each state at once, in
+  one process: bench frames → /clutch_rig/state, /clutch_rig/command → RigCommand, the round
+  trip, and the bridge reader thread's CPU per frame (`bench_can.bridge_latency`).
 
 ## What bounds the figures
 

@@ -28,6 +28,13 @@ FIGURES = {
     "recorder_ceiling": {"recorder": 30000.0, "bare": 40000.0},
     "report": {"read_rate": float("nan"), "raw_rate": 300000.0, "peak_ratio": 2.5,
                "above_interpreter_ratio": 2.0, "minutes": 10.0},
+    "can": {"minutes": 10.0, "export.mf4": 110000.0, "export.asc": 6000.0,
+            "export.blf": 13000.0, "import.mf4": 150000.0, "import.asc": 9700.0,
+            "import.blf": 13500.0,
+            "bridge": {"bench_to_state_median": 0.00041, "bench_to_state_p99": 0.00064,
+                       "command_to_frame_median": 0.00029, "command_to_frame_p99": 0.00046,
+                       "round_trip_median": 0.0007, "round_trip_p99": 0.0011,
+                       "reader_cpu_per_frame": 0.0001}},
 }
 
 
@@ -64,7 +71,11 @@ def test_the_page_holds_the_table_and_the_machine_it_ran_on(tmp_path):
                and r.endswith("| quiet | p99 3.0x |") for r in rows)
     report = next(r for r in rows if r.startswith("| report, 10 min run"))
     assert "nan msg/s" in report  # a row that failed says so instead of a number
-    assert len(rows) == 1 + 12
+    assert "| clutch-export, 10 min run (.mf4 / .asc / .blf) | 110,000 / 6,000 / 13,000 msg/s " \
+        "|  |  |" in rows
+    assert any(r.startswith("| CAN bridge at 1 kHz") and "0.41 / 0.64 ms, 0.29 / 0.46 ms" in r
+               and "reader CPU 100 µs/frame" in r for r in rows)
+    assert len(rows) == 1 + 15
 
 
 def test_a_quick_run_is_marked_not_final(tmp_path):
