@@ -177,6 +177,9 @@ PR_SET_CHILD_SUBREAPER = 36  # <linux/prctl.h>
 # s a test's processes have to end by themselves after it (a stopping recorder drains for up
 # to 2 s, then closes its bag); CLUTCH_LEFTOVER_GRACE sets another
 LEFTOVER_GRACE = float(os.environ.get("CLUTCH_LEFTOVER_GRACE", "5.0"))
+# helpers the test process keeps for itself once started (one per interpreter, ending with
+# it): multiprocessing's resource tracker, started by the first process pool (Dask, sweeps)
+INTERPRETER_HELPERS = ("multiprocessing.resource_tracker",)
 
 
 def _become_subreaper() -> bool:
@@ -265,7 +268,9 @@ def leftovers(before: set[tuple[int, int]]) -> dict[int, str]:
         while ppid in mine:  # up to the first ancestor that is not new
             ppid = now[mine[ppid]][0]
         if ppid not in pids_before:  # below this process directly, or below a new one
-            found[pid] = _command_line(pid)
+            command = _command_line(pid)
+            if not any(keeper in command for keeper in INTERPRETER_HELPERS):
+                found[pid] = command
     return found
 
 

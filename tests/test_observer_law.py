@@ -90,7 +90,7 @@ def test_engine_torque_offset_minus_10_drops_the_papers_engine_but_not_the_defau
     unguarded = simulate("standard_launch", files=PAPER, duration=4.0, plant_overrides=offset,
                          controller_overrides={"stall_guard_horizon": 0.0})
     assert unguarded.metrics.engine_speed_min < 90.0  # 68 rad/s with both guards off
-    # the no-kill supervisor on the measured speed holds the paper's engine (95.4 rad/s)
+    # the no-kill supervisor on the measured speed holds the paper's engine (96.2 rad/s)
     assert paper.metrics.engine_speed_min >= 90.0 and not paper.metrics.stalled
     assert default.metrics.engine_speed_min >= 98.0 and default.metrics.locked
 

@@ -52,13 +52,15 @@ def test_standard_launch_survives_each_fault_at_its_level(name):
 @pytest.mark.parametrize("faults", [{"faults.actuator_offset.engine": 2.0},
                                     {"faults.actuator_offset.clutch": -2.0},
                                     {"faults.actuator_offset.engine": -10.0}])
-def test_past_its_level_an_offset_stops_the_papers_engagement_but_stays_safe(faults):
+def test_past_its_level_an_offset_stops_or_delays_the_papers_engagement_but_stays_safe(faults):
     # with the paper's controller: an engine stronger (or a clutch weaker) than commanded
     # leaves a standing slip that the paper's integral gains (0.012, 0.0085) take far longer
-    # than the run to remove; a weaker engine makes the no-kill guard hold the clutch back.
-    # Either way: no stall. (The default controller locks in these cases: test_observer_law.py.)
+    # than the run to remove; a weaker engine makes the no-kill supervisor hold the clutch
+    # back, and it locks after the 3 s target. Either way: no stall, the engine above its
+    # minimum. (The default controller locks in these cases: test_observer_law.py.)
     m = run_offline(faults, duration=4.0, files=paper_files())
-    assert not m.locked and not m.stalled
+    assert not m.stalled and m.engine_speed_min >= 90.0
+    assert not m.locked or m.t_lock > 3.0
 
 
 def test_stall_guard_saves_an_engine_weaker_than_the_model():
