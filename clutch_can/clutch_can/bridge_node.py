@@ -60,11 +60,11 @@ from clutch_msgs_config.lifetime import die_with_parent
 from clutch_msgs_config.realtime import collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.serialized import PackedMultiArray, packed_clock
+from clutch_msgs_config.throttled_log import ThrottledLog
 from clutch_msgs_config.vehicle import VehicleParams
 
 BRIDGE_NODE = "clutch_can_bridge"
 MODE_SAFE, MODE_RUN = 0, 1
-LOG_EVERY = 2.0     # s between two log lines of one kind (the lines between are counted)
 POLL_EVERY = 0.05   # s between two polls of python-can's bus state
 JOIN_WAIT = 1.0     # s the node waits for its reader thread at close
 FRAME_COUNTERS = {"crc": "e2e_crc", "counter_repeated": "e2e_counter_repeated",
@@ -105,8 +105,8 @@ class BridgeNode(Node):
                          "receive_errors": 0, "bench_silent_events": 0, "stale_events": 0,
                          "sample_restarts": 0, "log_lines_suppressed": 0}
         self._lock = threading.Lock()       # counters and the send path (codec's counter)
-        self._last_log: dict[str, float] = {}
-        self._unlogged: dict[str, int] = {}
+        self._log = ThrottledLog(self.get_logger(), self.counters,
+                                 lambda: self._count("log_lines_suppressed"))
         self.process_status: dict[str, str] = {}  # real-time settings (run_node fills it)
         now = wall.monotonic()
         self.started = now
@@ -159,25 +159,6 @@ class BridgeNode(Node):
     def _count(self, kind: str, n: int = 1) -> None:
         with self._lock:
             self.counters[kind] += n
-
-    def _log(self, kind: str, text: str, *, warn: bool = True) -> None:
-        """``text`` as one WARNING (INFO: not ``warn``) line, at most one per ``LOG_EVERY``
-        of each ``kind``; the lines left out are counted and the next one says how many."""
-        now = wall.monotonic()
-        if now - self._last_log.get(kind, -math.inf) < LOG_EVERY:
-            self._unlogged[kind] = self._unlogged.get(kind, 0) + 1
-            self._count("log_lines_suppressed")
-            return
-        self._last_log[kind] = now
-        unlogged = self._unlogged.pop(kind, 0)
-        count = self.counters.get(kind)
-        notes = ([f"{count} so far"] if count is not None else []) + (
-            [f"{unlogged} such lines not logged since the last"] if unlogged else [])
-        line = f"{text} ({'; '.join(notes)})" if notes else text
-        if warn:
-            self.get_logger().warning(line)
-        else:
-            self.get_logger().info(line)
 
     def _on_params(self, changed: dict) -> None:
         if changed.get("enabled") is False:

@@ -29,7 +29,6 @@ process ends once the recorder has the last state (``STOP_WAIT`` s at most). Its
 
 from __future__ import annotations
 
-import math
 import sys
 import time as wall
 
@@ -85,7 +84,7 @@ class BenchNode(Node):
             raise
         self.recorder_seq = -1.0
         self.recorder_signals = -1.0
-        self.recorder_masks: tuple[int, int] | None = None
+        self.recorder: itf.RecorderProgress | None = None  # its last report
         self.controller_seen = False
         self.stopping: float | None = None
         self.run_started: float | None = None
@@ -114,11 +113,8 @@ class BenchNode(Node):
 
     def _recorder_ready(self) -> bool:
         """Every bridge topic the recorder records is matched at both ends."""
-        if self.recorder_masks is None:
-            return False
-        recorded, matched = self.recorder_masks
-        return all(matched >> i & 1 and pub.get_subscription_count() > 0
-                   for i, pub in self._bridge_publishers().items() if recorded >> i & 1)
+        return self.recorder is not None and self.recorder.all_matched(
+            {i: pub.get_subscription_count() for i, pub in self._bridge_publishers().items()})
 
     def _ready(self) -> bool:
         wanted = self.values["wait_for_subscribers"]
@@ -132,15 +128,12 @@ class BenchNode(Node):
         self.controller_seen = True
 
     def _on_recorder_progress(self, msg: Float64MultiArray) -> None:
-        if len(msg.data) < len(itf.RECORDER_PROGRESS_LABELS):
-            return
-        seq, matched, subscribed = msg.data[0], msg.data[1], msg.data[2]
-        if not (math.isfinite(seq) and all(math.isfinite(v) and 0.0 <= v < 2.0**53
-                                           for v in (matched, subscribed))):
+        progress = itf.read_recorder_progress(msg.data)
+        if progress is None:
             return  # not a recorder's report
-        self.recorder_seq = seq
-        self.recorder_signals = msg.data[3]
-        self.recorder_masks = (int(matched), int(subscribed))
+        self.recorder_seq = progress.sample_seq
+        self.recorder_signals = progress.signals_written
+        self.recorder = progress
 
     def _hold(self, index: int) -> bool:
         """Lockstep: sample ``index`` would lead the recorder by too much (emulator thread)."""

@@ -19,9 +19,9 @@ Every gain, limit and reference is a parameter; changes through the parameter se
 - a sample more than ``MAX_SAMPLE_GAP`` (1 s) of plant time after the last one starts a new
   engagement from the measured slip whatever ``feedback_timeout`` is (the work per sample
   stays bounded), as a sample back in time does (a plant restart).
-Each kind of log line is written at most once per ``LOG_EVERY`` (2 s); the lines left out
-are counted on /diagnostics (``log_lines_suppressed``) and the next line of the kind says how
-many there were.
+Each kind of log line is written at most once per ``throttled_log.LOG_EVERY`` (2 s); the
+lines left out are counted on /diagnostics (``log_lines_suppressed``) and the next line of
+the kind says how many there were.
 With ``open_loop.enabled`` the node answers every sample with fixed torques instead (the
 paper's open-loop Karnopp runs), keeping the lockstep handshake.
 
@@ -62,9 +62,9 @@ from clutch_msgs_config.lifetime import die_with_parent
 from clutch_msgs_config.realtime import collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.serialized import PackedMultiArray
+from clutch_msgs_config.throttled_log import ThrottledLog
 from clutch_msgs_config.vehicle import VehicleParams
 
-LOG_EVERY = 2.0  # s between two log lines of one kind (the lines between are counted)
 SAFE_COMMAND_PERIOD = 0.01  # s between safe commands while feedback is stale
 MAX_SAMPLE_TIME = 1e9       # s: a sample time beyond is a glitch (ROS time ends in 2262)
 VEHICLE_WAIT = 1.0  # s the greeting waits for the plant's vehicle once its state writer is found
@@ -98,8 +98,8 @@ class ControllerNode(Node):
         self._last_speeds: tuple[float, float, float] | None = None
         self._speeds_changed = 0.0  # sample time (s) the speeds last changed
         self._frozen_reported = False
-        self._last_log: dict[str, float] = {}   # kind -> monotonic time of its last line
-        self._unlogged: dict[str, int] = {}     # kind -> lines left out since its last line
+        # a flood of bad input cannot flood the log (the lines left out are counted)
+        self._log = ThrottledLog(self.get_logger(), self.counters, self._log_suppressed)
         self._index: dict[str, int] | None = None
         self._index_label = ""
         self.last_seq: float | None = None
@@ -144,25 +144,8 @@ class ControllerNode(Node):
             f"controller up: J_1 = {self.vehicle.reflected_inertia:.3f} kg m^2 (gear "
             f"{self.vehicle.gear}), slip gamma = {values['slip_reference.gamma']} 1/s")
 
-    def _log(self, kind: str, text: str, *, warn: bool = True) -> None:
-        """``text`` as a WARNING (INFO: not ``warn``) line, at most one per ``LOG_EVERY`` of
-        each ``kind``: a flood of bad input cannot flood the log. The lines left out are
-        counted (``log_lines_suppressed``); the next line of the kind says how many."""
-        now = wall.monotonic()
-        if now - self._last_log.get(kind, -math.inf) < LOG_EVERY:
-            self._unlogged[kind] = self._unlogged.get(kind, 0) + 1
-            self.counters["log_lines_suppressed"] += 1
-            return
-        self._last_log[kind] = now
-        unlogged = self._unlogged.pop(kind, 0)
-        count = self.counters.get(kind)
-        notes = ([f"{count} so far"] if count is not None else []) + (
-            [f"{unlogged} such lines not logged since the last"] if unlogged else [])
-        line = f"{text} ({'; '.join(notes)})" if notes else text
-        if warn:  # one call site per severity: rclpy refuses to change it at one
-            self.get_logger().warning(line)
-        else:
-            self.get_logger().info(line)
+    def _log_suppressed(self) -> None:
+        self.counters["log_lines_suppressed"] += 1
 
     # ------------------------------------------------------------------ parameters
     def _on_params(self, changed: dict) -> None:

@@ -580,6 +580,23 @@ def split_setting(text: str) -> tuple[str | None, str, str]:
     return (node.strip() if node is not None else None), name, raw
 
 
+def add_setting_arguments(parser: Any, *, sets: bool = True, files_note: str = "",
+                          sets_note: str = "") -> None:
+    """The options every tool reads settings with, declared once: ``--params-file``
+    (repeatable; files over the shipped ones) and, with ``sets``, ``--set [NODE:]NAME=VALUE``
+    (``parse_sets``); a note per tool says where its own settings come in."""
+    parser.add_argument("--params-file", action="append", default=[], metavar="FILE",
+                        help="extra ROS 2 parameter file(s), applied over the shipped ones"
+                        + (f"; {files_note}" if files_note else ""))
+    if sets:
+        parser.add_argument("--set", action="append", default=[],
+                            metavar="[NODE:]NAME=VALUE",
+                            help="one parameter, e.g. clutch_controller:slip_pid.p=2.0 or "
+                            "vehicle.gear=2; vehicle.* is one value for both nodes however "
+                            "written (docs/offline.md, \"One name, one meaning\")"
+                            + (f"; {sets_note}" if sets_note else ""))
+
+
 def parse_sets(items: Sequence[str], option: str = "--set") -> dict[str, dict[str, Any]]:
     """``[NODE:]NAME=VALUE`` items (``--set``, ``set:=``) as {node: {name: value}} for both
     rig nodes, values read as YAML, with the one meaning every tool gives them

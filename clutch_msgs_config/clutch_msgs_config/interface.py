@@ -159,6 +159,34 @@ RECORDER_PROGRESS_LABELS: tuple[str, ...] = (
 )
 RECORDER_PROGRESS_EVERY = 50
 
+
+class RecorderProgress(NamedTuple):
+    """One recorder progress report (``RECORDER_PROGRESS_LABELS``)."""
+
+    sample_seq: float       # every sample up to it is in the bag (-1: none yet)
+    recorded: int           # bit i: the recorder records PLANT_TOPICS[i]
+    matched: int            # bit i: its subscription to PLANT_TOPICS[i] has a publisher
+    signals_written: float  # least messages written over the signal topics (-1: none)
+
+    def all_matched(self, subscribers: Mapping[int, int]) -> bool:
+        """Every plant topic it records is matched at both ends: its subscription has found
+        the publisher (``matched``) and the publisher, ``subscribers[i]`` for PLANT_TOPICS[i]
+        (the topics the caller publishes), has found a subscriber."""
+        return all(self.matched >> i & 1 and count > 0
+                   for i, count in subscribers.items() if self.recorded >> i & 1)
+
+
+def read_recorder_progress(data) -> RecorderProgress | None:
+    """A recorder's progress report from a message's data; None when it is not one (too
+    short, a non-finite seq, masks that are no whole numbers a double holds)."""
+    if len(data) < len(RECORDER_PROGRESS_LABELS):
+        return None
+    seq, recorded, matched, signals = data[0], data[1], data[2], data[3]
+    if not (math.isfinite(seq) and all(math.isfinite(v) and 0.0 <= v < 2.0**53
+                                       for v in (recorded, matched))):
+        return None
+    return RecorderProgress(seq, int(recorded), int(matched), signals)
+
 # --- the plant's vehicle (std_msgs/String, JSON), published once at start, latched
 # (VEHICLE_QOS: transient_local, so a controller started later still gets it): what a
 # controller's model must agree with. ``vehicle_message`` writes it, ``read_vehicle_message``

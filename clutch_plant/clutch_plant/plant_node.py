@@ -145,7 +145,7 @@ class PlantNode(Node):
         self.recorder_seq = -1.0
         self.recorder_signals = -1.0  # messages the recorder wrote per signal topic (-1: none)
         self.signals_published = 0    # samples whose signal topics this plant published
-        self.recorder_masks: tuple[int, int] | None = None
+        self.recorder: itf.RecorderProgress | None = None  # its last report
         self.held = False  # lockstep: answered, but waiting for the recorder to catch up
         self.controller_seen = False  # a command arrived before the start
         # one process (launch_scripts.one_process): states also go straight to the controller
@@ -200,24 +200,20 @@ class PlantNode(Node):
         """Every topic this plant publishes and the recorder records is matched at both
         ends: the recorder's subscription has found this publisher (its report) and this
         publisher has found a subscriber."""
-        if self.recorder_masks is None:
-            return False
-        recorded, matched = self.recorder_masks
-        return all(matched >> i & 1 and pub.get_subscription_count() > 0
-                   for i, pub in self._sample_publishers().items() if recorded >> i & 1)
+        return self.recorder is not None and self.recorder.all_matched(
+            {i: pub.get_subscription_count() for i, pub in self._sample_publishers().items()})
 
     def _on_recorder_progress(self, msg: Float64MultiArray) -> None:
-        if len(msg.data) < len(itf.RECORDER_PROGRESS_LABELS):
-            return
-        seq, matched, subscribed = msg.data[0], msg.data[1], msg.data[2]
-        if not (math.isfinite(seq) and all(math.isfinite(v) and 0.0 <= v < 2.0**53
-                                           for v in (matched, subscribed))):
+        progress = itf.read_recorder_progress(msg.data)
+        if progress is None:
+            if len(msg.data) < len(itf.RECORDER_PROGRESS_LABELS):
+                return
             self.counters["rejected"] += 1  # not a recorder's report: waits go on as before
             self._warn("rejected", f"refused a recorder progress report {list(msg.data)!r}")
             return
-        self.recorder_seq = seq
-        self.recorder_signals = msg.data[3]
-        self.recorder_masks = (int(matched), int(subscribed))
+        self.recorder_seq = progress.sample_seq
+        self.recorder_signals = progress.signals_written
+        self.recorder = progress
         if self.stopping is not None:
             self._finish()
         elif not self.running:

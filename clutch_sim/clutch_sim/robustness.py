@@ -54,6 +54,7 @@ from clutch_controller.decoupling import clutch_side_model
 from clutch_msgs_config.config import (
     ConfigError,
     Scenario,
+    add_setting_arguments,
     config_dir,
     default_param_files,
     load_scenario,
@@ -477,12 +478,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--controller", action="append", metavar="NAME[=FILE]",
                         help="a controller: default, a preset (paper) or name=parameter "
                              "file on top of the defaults (default: default and paper)")
-    parser.add_argument("--params-file", action="append", default=[], metavar="FILE",
-                        help="a parameter file applied after each controller's (as in "
-                             "clutch-sim)")
-    parser.add_argument("--set", action="append", default=[], metavar="[NODE:]NAME=VALUE",
-                        help="a parameter on top of each case's own (as in clutch-sim), e.g. "
-                             "clutch_plant:vehicle.mass=1800")
+    add_setting_arguments(parser, files_note="after each controller's own file",
+                          sets_note="on top of each case's own values")
     parser.add_argument("--out", default="runs/robustness",
                         help="folder for robustness.md, .csv, .png and .html")
     parser.add_argument("--duration", type=float, default=DURATION,

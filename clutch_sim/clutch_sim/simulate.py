@@ -15,7 +15,13 @@ import sys
 from pathlib import Path
 
 from clutch_analysis.metrics import format_metrics
-from clutch_msgs_config.config import ConfigError, default_param_files, parse_sets, scenario_names
+from clutch_msgs_config.config import (
+    ConfigError,
+    add_setting_arguments,
+    default_param_files,
+    parse_sets,
+    scenario_names,
+)
 from clutch_msgs_config.console import quiet_on_closed_stdout
 from clutch_sim.closed_loop import node_only_notes, repeated_launches, simulate
 
@@ -28,12 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scenario", default="standard_launch",
                         help=f"name ({', '.join(scenario_names())}) or YAML path")
     parser.add_argument("--duration", type=float, help="seconds of simulated time")
-    parser.add_argument("--params-file", action="append", default=[],
-                        help="extra ROS 2 parameter file(s), applied over the shipped ones")
-    parser.add_argument("--set", action="append", default=[], metavar="[NODE:]NAME=VALUE",
-                        help="e.g. clutch_controller:slip_pid.p=2.0 or vehicle.gear=2; "
-                        "vehicle.* is one value for both nodes however written "
-                        "(docs/offline.md, \"One name, one meaning\")")
+    add_setting_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     parser.add_argument("--csv", help="write the trace to this CSV file")
     parser.add_argument("--repeat", type=int, default=1, metavar="N",

@@ -42,6 +42,7 @@ from clutch_msgs_config.config import (
     ConfigError,
     Scenario,
     Setting,
+    add_setting_arguments,
     collect_settings,
     default_param_files,
     load_scenario,
@@ -325,9 +326,7 @@ def main(args: list[str] | None = None) -> int:
                         help="an axis; a name means what it means in clutch-sim --set: vehicle.* "
                         "is one value for both nodes however written (docs/offline.md, \"One "
                         "name, one meaning\")")
-    parser.add_argument("--params-file", action="append", default=[],
-                        help="extra ROS 2 parameter file(s), applied over the shipped ones; "
-                        "the axes win over them")
+    add_setting_arguments(parser, sets=False, files_note="the axes win over them")
     parser.add_argument("--scenario", default="standard_launch")
     parser.add_argument("--duration", type=float)
     parser.add_argument("--zip", action="store_true", help="pair the value lists, no grid")

@@ -46,6 +46,7 @@ import yaml
 from clutch_msgs_config.config import (
     ConfigError,
     Scenario,
+    add_setting_arguments,
     dds_environment,
     default_param_files,
     is_vehicle,
@@ -344,12 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="lockstep: deterministic, faster than real time (default); "
                         "realtime: the plant steps on the wall clock")
     parser.add_argument("--duration", type=float, help="seconds of simulated time")
-    parser.add_argument("--params-file", action="append", default=[],
-                        help="extra ROS 2 parameter file(s), applied over the defaults")
-    parser.add_argument("--set", action="append", default=[], metavar="[NODE:]NAME=VALUE",
-                        help="one parameter, e.g. clutch_controller:slip_pid.p=2.0; vehicle.* "
-                        "is one value for both nodes however written (docs/offline.md, "
-                        "\"One name, one meaning\")")
+    add_setting_arguments(parser)
     parser.add_argument("--runs-dir", default="runs", help="where run folders go")
     parser.add_argument("--no-record", action="store_true", help="do not keep a bag")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for this rig")
