@@ -155,7 +155,8 @@ def _limits() -> tuple[float, float, float]:
     return vehicle.engine_torque_min, vehicle.engine_torque_max, vehicle.clutch_torque_max
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck))
 @given(batch=st.lists(st.one_of(hostile_state(), hostile_command()), min_size=1, max_size=12))
 def test_property_hostile_states_and_commands_leave_the_rig_running(rig, procs, probe, batch):
     engine_min, engine_max, clutch_max = _limits()

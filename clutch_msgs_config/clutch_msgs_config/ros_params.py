@@ -8,6 +8,10 @@
   change (``ros2 param load`` sends a whole file in one request). Whatever a request holds
   (a type code that is no ParameterType, a name twice), it gets an answer and the node keeps
   running: rclpy's own service would raise in the spin loop and end the node.
+- ``GateParameterService`` bounds the work of any parameter request: more than
+  ``MAX_REQUEST_NAMES`` names (or prefixes), or a name longer than ``MAX_NAME_CHARS``, is
+  refused without looking the names up (looking up 10^5 names holds the node's only thread
+  for seconds), and a reason quotes at most ``MAX_QUOTE_CHARS`` of what the request said.
 - ``run_node`` checks the start values first with the project's own rules (``--params-file``
   YAML, ``-p`` names), so a bad start ends with one line naming the file or argument and key,
   exit code 2, never a traceback.
@@ -16,8 +20,10 @@
 from __future__ import annotations
 
 import array
+import math
 import signal
 import sys
+import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -29,6 +35,7 @@ from rclpy.parameter_service import ParameterService
 from clutch_msgs_config.config import ConfigError, node_params
 from clutch_msgs_config.params import check_consistency
 from clutch_msgs_config.schema import ParamSpec, check_value, coerce, kind_fits
+from clutch_msgs_config.throttled_log import LOG_EVERY
 
 EXIT_CONFIG_ERROR = 2
 
@@ -62,6 +69,16 @@ def _descriptor(spec: ParamSpec):
 
 _TYPE_CODES = tuple(t.value for t in Parameter.Type)  # what a ParameterValue.type may say
 
+MAX_REQUEST_NAMES = 256
+"""Names (or list prefixes) one parameter request may hold: ~2.5 times the largest schema
+(the controller's 91 + rclpy's 2), so ``ros2 param load`` of a whole dump fits."""
+MAX_NAME_CHARS = 256
+"""Characters of one requested name or prefix (the schema's longest has ~40)."""
+MAX_QUOTE_CHARS = 120
+"""Characters of a requested name or value a reason quotes (the rest is counted)."""
+MAX_REASON_CHARS = 600
+"""Characters of one reason a set request gets (the rest is counted)."""
+
 RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
 """Parameters every rclpy node declares itself (not in the project schema)."""
 
@@ -71,6 +88,13 @@ _KIND_WORDS = {bool: "true or false", int: "an integer", float: "a number",
 
 def _plain(value: Any) -> Any:
     return list(value) if isinstance(value, tuple | array.array) else value
+
+
+def quoted(text: str, limit: int = MAX_QUOTE_CHARS) -> str:
+    """``text`` as a reason quotes it: its first ``limit`` characters, the rest counted."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text):,} characters)"
 
 
 def _value_words(value: Any) -> str:
@@ -83,9 +107,11 @@ def _value_words(value: Any) -> str:
     if isinstance(value, float):
         return f"the number {value!r}"
     if isinstance(value, str):
-        return f"the string {value!r}"
+        return f"the string {quoted(repr(value))}"
     if isinstance(value, list):
-        return f"the list {value!r}"
+        if len(value) <= 8:
+            return f"the list {quoted(repr(value))}"
+        return f"the list {quoted(repr(value[:8])[:-1] + ', ...]')} ({len(value):,} values)"
     return f"a {type(value).__name__}"
 
 
@@ -222,7 +248,8 @@ class ParameterGate:
         value = _plain(param.value)
         spec = self.specs.get(name)
         if spec is None and not self.node.has_parameter(name):
-            return "refuse", (f"unknown parameter {name!r}: {self.node.get_name()} has no "
+            return "refuse", (f"unknown parameter {quoted(repr(name))}: "
+                              f"{self.node.get_name()} has no "
                               f"such parameter (ros2 param list "
                               f"{self.node.get_fully_qualified_name()})")
         if param.type_ == Parameter.Type.NOT_SET:
@@ -265,12 +292,12 @@ class ParameterGate:
                 parameters.append(Parameter.from_parameter_msg(message))
             except ValueError:  # rclpy: "99 is not a valid Parameter.Type"
                 parameters.append(None)
-                refusals[index] = (f"{message.name}: type {message.value.type} is not a "
+                refusals[index] = (f"{quoted(message.name)}: type {message.value.type} is not a "
                                    f"parameter type (rcl_interfaces/ParameterType "
                                    f"{min(_TYPE_CODES)}-{max(_TYPE_CODES)})")
                 continue
             if counts[message.name] > 1:
-                refusals[index] = (f"{message.name} is named twice in one request "
+                refusals[index] = (f"{quoted(message.name)} is named twice in one request "
                                    f"({counts[message.name]} times): which value would "
                                    "count? None of them is applied")
         return self.set_request(parameters, atomic=atomic, refusals=refusals)
@@ -290,6 +317,7 @@ class ParameterGate:
         for index, param in enumerate(parameters):
             verdict, reason = (("refuse", refusals[index]) if index in refusals
                                else self._check(param))
+            reason = quoted(reason, MAX_REASON_CHARS)  # a schema reason may quote a value
             if verdict == "refuse":
                 self.refused += 1
                 results[index] = SetParametersResult(successful=False, reason=reason)
@@ -318,28 +346,80 @@ class ParameterGate:
 
 class GateParameterService(ParameterService):
     """rclpy's parameter services, with ``set_parameters`` and ``set_parameters_atomically``
-    answered by the gate one whole request at a time (rclpy's own sets them one by one)."""
+    answered by the gate one whole request at a time (rclpy's own sets them one by one), and
+    every request bounded: one beyond ``MAX_REQUEST_NAMES`` names or with a name beyond
+    ``MAX_NAME_CHARS`` is answered as refused (a set: every parameter with the reason; a
+    get, describe, type or list request: the empty answer rclpy gives a name it does not
+    know) without its names being looked up, counted (``oversized``) and logged at most once
+    per ``LOG_EVERY`` s."""
 
     def __init__(self, node, gate: ParameterGate) -> None:
         self._gate = gate
+        self.oversized = 0  # requests refused for their size
+        self._last_log = -math.inf  # monotonic s of the last "oversized" log line
         super().__init__(node)
 
+    def _too_big(self, service: str, names: Sequence[str]) -> str | None:
+        """Why a request of ``names`` is not looked up (None: it is)."""
+        if len(names) > MAX_REQUEST_NAMES:
+            reason = (f"the request holds {len(names):,} names; at most "
+                      f"{MAX_REQUEST_NAMES} per request (ros2 param list shows the node's)")
+        else:
+            longest = max(map(len, names), default=0)
+            if longest <= MAX_NAME_CHARS:
+                return None
+            reason = (f"the request has a name of {longest:,} characters; no parameter's "
+                      f"name is longer than {MAX_NAME_CHARS}")
+        self.oversized += 1
+        now = time.monotonic()
+        if now - self._last_log >= LOG_EVERY:
+            self._last_log = now
+            self._gate.node.get_logger().warning(
+                f"refused a {service} request: {reason} ({self.oversized} so far)")
+        return reason
+
+    def _describe_parameters_callback(self, request, response):
+        if self._too_big("describe_parameters", request.names):
+            return response
+        return super()._describe_parameters_callback(request, response)
+
+    def _get_parameters_callback(self, request, response):
+        if self._too_big("get_parameters", request.names):
+            return response
+        return super()._get_parameters_callback(request, response)
+
+    def _get_parameter_types_callback(self, request, response):
+        if self._too_big("get_parameter_types", request.names):
+            return response
+        return super()._get_parameter_types_callback(request, response)
+
+    def _list_parameters_callback(self, request, response):
+        if self._too_big("list_parameters", request.prefixes):
+            return response
+        return super()._list_parameters_callback(request, response)
+
     def _set_parameters_callback(self, request, response):
-        response.results = self._answer(request.parameters, atomic=False)
+        response.results = self._answer("set_parameters", request.parameters, atomic=False)
         return response
 
     def _set_parameters_atomically_callback(self, request, response):
-        results = self._answer(request.parameters, atomic=True)
+        from rcl_interfaces.msg import SetParametersResult
+
+        results = self._answer("set_parameters_atomically", request.parameters, atomic=True)
         failed = next((r for r in results if not r.successful), None)
-        if failed is not None or results:
-            response.result = failed or results[0]
+        response.result = failed or (results[0] if results else SetParametersResult(
+            successful=True, reason="the request names no parameter: nothing changed"))
         return response
 
-    def _answer(self, messages, *, atomic: bool) -> list:
+    def _answer(self, service: str, messages, *, atomic: bool) -> list:
         """The gate's results; an exception there must not leave the spin loop (it would end
         the node): it is logged and every parameter of the request is answered with it."""
         from rcl_interfaces.msg import SetParametersResult
 
+        too_big = self._too_big(service, [m.name for m in messages])
+        if too_big:
+            self._gate.refused += 1
+            return [SetParametersResult(successful=False, reason=too_big)] * len(messages)
         try:
             return self._gate.answer(messages, atomic=atomic)
         except Exception as exc:
@@ -502,8 +582,6 @@ def _spin_to_deadline(executor, periodic: Sequence[Any], *, idle: bool = True) -
     ``next_deadline()`` (steady clock) of the periodic nodes, then call ``on_deadline()`` of
     each node that is due. A periodic loop that sleeps to its next deadline, as the ROS 2
     real-time demos do, inside the executor's own wait."""
-    import time
-
     deadlines = [(n, n.next_deadline()) for n in periodic]
     due = [d for _, d in deadlines if d is not None]
     timeout = IDLE_SPIN if not due else min(IDLE_SPIN, max(0.0, min(due) - time.monotonic()))
