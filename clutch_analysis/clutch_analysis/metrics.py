@@ -78,7 +78,7 @@ and the amplitude is then only an upper bound.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -130,7 +130,11 @@ class LaunchMetrics:
     judder_acceleration: float | None  # m/s^2, the same as vehicle acceleration
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """{field: value}, in field order (every field a number, bool, str or None)."""
+        return {name: getattr(self, name) for name in METRIC_FIELDS}
+
+
+METRIC_FIELDS = tuple(f.name for f in fields(LaunchMetrics))
 
 
 def _stuck(trace: Mapping[str, np.ndarray], stick_band: float) -> np.ndarray:
@@ -262,7 +266,9 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
     """Judge one engagement. ``vehicle`` gives J_e, J_1, i, r_w, J_w and the road load
     (defaults: the shipped vehicle); ``engine_speed_min`` (rad/s) is the no-kill bound.
     Times (t_lock, ...) count from ``time_origin`` (s of the trace's ``time``: the run's
-    start; default its first sample, which a recording that missed the start lacks)."""
+    start; default its first sample, which a recording that missed the start lacks).
+    A batch of runs (a sweep, the Monte Carlo) is judged by ``batch_metrics.batch_launch_metrics``
+    in one call, bit for bit these figures (tests/test_batch_metrics.py)."""
     vehicle = vehicle or VehicleParams()
     time = np.asarray(trace["time"], dtype=float)
     if len(time) < 2:

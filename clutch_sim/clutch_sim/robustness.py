@@ -49,7 +49,8 @@ from typing import Any
 import numpy as np
 
 from clutch_analysis import html_report, progress
-from clutch_analysis.metrics import LaunchMetrics, launch_metrics
+from clutch_analysis.batch_metrics import batch_launch_metrics
+from clutch_analysis.metrics import LaunchMetrics
 from clutch_controller.decoupling import clutch_side_model
 from clutch_msgs_config.config import (
     ConfigError,
@@ -196,12 +197,10 @@ def run_cases(cases: Sequence[Any], params_file: Path | None = None, *,
         plant_values = [p for p, _ in values]
         controller_values = [c for _, c in values]
         trace = simulate_batch(plant_values, controller_values, duration, signals=SIGNALS)
-        for r, case in enumerate(chunk):
-            rig = {k: (v if v.ndim == 1 else v[r]) for k, v in trace.items()}
-            metrics = launch_metrics(rig, VehicleParams.from_values(plant_values[r]),
-                                     engine_speed_min=float(
-                                         controller_values[r]["engine_speed_min"]))
-            outcomes.append(Outcome(case, metrics))
+        metrics = batch_launch_metrics(
+            trace, [VehicleParams.from_values(v) for v in plant_values],
+            [float(v["engine_speed_min"]) for v in controller_values])
+        outcomes += [Outcome(case, m) for case, m in zip(chunk, metrics, strict=True)]
         if done is not None:
             done(len(chunk))
     return outcomes

@@ -16,8 +16,9 @@ runs.
 
 Runs go in batches through the compiled simulator (``simulate_batch``: each batch one compiled
 call, its runs spread over numba's threads); the next batch simulates while the last one is
-judged (``launch_metrics``). With ``--dask`` the batches become Dask tasks. Output: a table
-on stdout, ``sweep.csv``, one PNG per metric and ``sweep.html`` (the table and interactive
+judged (``batch_launch_metrics``: the ``launch_metrics`` of every run of the batch in one call,
+the searches along each run compiled). With ``--dask`` the batches become Dask tasks. Output:
+a table on stdout, ``sweep.csv``, one PNG per metric and ``sweep.html`` (the table and interactive
 plots, self-contained).
 """
 
@@ -37,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from clutch_analysis import progress
-from clutch_analysis.metrics import launch_metrics
+from clutch_analysis.batch_metrics import batch_launch_metrics
 from clutch_msgs_config.config import (
     ConfigError,
     Scenario,
@@ -170,14 +171,11 @@ def simulate_chunk(plant_values: list[dict], controller_values: list[dict], dura
 
 def chunk_metrics(plant_values: list[dict], controller_values: list[dict],
                   traces: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
-    """``launch_metrics`` of every run of a simulated batch, as clutch-sim judges a run."""
-    out = []
-    for r, (pv, cv) in enumerate(zip(plant_values, controller_values, strict=True)):
-        trace = {k: (v if v.ndim == 1 else v[r]) for k, v in traces.items()}
-        metrics = launch_metrics(trace, VehicleParams.from_values(pv),
-                                 engine_speed_min=float(cv["engine_speed_min"]))
-        out.append(metrics.as_dict())
-    return out
+    """``launch_metrics`` of every run of a simulated batch, as clutch-sim judges a run (one
+    ``batch_launch_metrics`` call: the same numbers)."""
+    metrics = batch_launch_metrics(traces, [VehicleParams.from_values(pv) for pv in plant_values],
+                                   [float(cv["engine_speed_min"]) for cv in controller_values])
+    return [m.as_dict() for m in metrics]
 
 
 def run_chunk(plant_values: list[dict], controller_values: list[dict], duration: float,
