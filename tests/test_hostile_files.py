@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from clutch_msgs_config.config import ConfigError, load_scenario, node_params
+from clutch_msgs_config.config import ConfigError, load_scenario, node_params, read_params_file
 
 SECTION = "/**:\n  ros__parameters:\n"  # every node: the plant, the controller, clutch-param
 
@@ -163,3 +163,69 @@ def test_clutch_param_set_of_a_value_nested_600_deep_is_one_line(procs):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot be read" in lines[0], result.stderr
     assert "Traceback" not in result.stdout + result.stderr
+
+
+# scalars PyYAML resolves but cannot build: its constructor raised ValueError or
+# OverflowError past every loader (a traceback in each tool)
+UNBUILDABLE: dict[str, bytes] = {
+    "timestamp_of_month_13": (SECTION + "    slip_pid: {p: 2001-13-14}\n").encode(),
+    "timestamp_of_year_0": (SECTION + "    vehicle: {mass: 0000-01-01}\n").encode(),
+    "timestamp_offset_of_99_h": (SECTION + "    slip_pid: {p: 2001-12-14 21:59:43 +99:00}\n"
+                                 ).encode(),
+    "base_60_float_beyond_a_double": (SECTION + "    slip_pid: {p: " + ":".join(["59"] * 400)
+                                      + ".5}\n").encode(),
+}
+
+
+@pytest.mark.parametrize("case", list(UNBUILDABLE))
+def test_a_scalar_that_cannot_be_built_is_refused_at_its_line(tmp_path, case):
+    path = tmp_path / f"{case}.yaml"
+    path.write_bytes(UNBUILDABLE[case])
+    for load in (lambda: node_params("clutch_controller", [path]),
+                 lambda: load_scenario(path), lambda: read_params_file(path)):
+        with pytest.raises(ConfigError, match=r"line 3, column \d+\): .* cannot be read as a "
+                           "value") as refused:
+            load()
+        assert path.name in str(refused.value) and "\n" not in str(refused.value)
+
+
+def test_a_scalar_that_cannot_be_built_ends_the_console_scripts_with_one_line(procs,
+                                                                           tmp_path):
+    path = tmp_path / "month_13.yaml"
+    path.write_bytes(UNBUILDABLE["timestamp_of_month_13"])
+    for args in ([*procs.command("clutch_sim", "clutch-sim"), "--params-file", str(path),
+                  "--duration", "0.1"],
+                 [*procs.command("launch_scripts", "clutch-param"), "load",
+                  "/clutch_controller", str(path)]):
+        result = procs.run(args)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2 and len(lines) == 1, result.stderr[-600:]
+        assert path.name in lines[0] and "cannot be read as a value" in lines[0], lines
+
+
+# the CAN tools read a signal map and a ros2 params file with the same bounded reader
+CAN_HOSTILE = {
+    "non_utf8": ("# r\xe9glage\nengine_speed: EngineData.EngineSpeed\n".encode("latin-1"),
+                 "not UTF-8"),
+    "nested_500_deep": (("engine_speed: " + "[" * 500 + "]" * 500 + "\n").encode(),
+                        "nested deeper than"),
+    "alias_bomb": (_alias_bomb_of_names().encode(), "alias"),
+    "month_13": (b"engine_speed: 2001-13-14\n", "cannot be read as a value"),
+}
+
+
+@pytest.mark.parametrize("case", list(CAN_HOSTILE))
+def test_the_can_tools_refuse_a_hostile_map_or_params_file_quickly(tmp_path, case):
+    from clutch_can.importer import ImportError_, params_file_parameters
+    from clutch_can.signal_map import SignalMapError, load_map
+
+    content, words = CAN_HOSTILE[case]
+    path = tmp_path / f"{case}.yaml"
+    path.write_bytes(content)
+    for load, error in ((load_map, SignalMapError), (params_file_parameters, ImportError_)):
+        started = time.monotonic()
+        with pytest.raises(error) as refused:
+            load(path)
+        assert time.monotonic() - started < 2.0, "the reader's limits bound its work"
+        text = str(refused.value)
+        assert path.name in text and words in text and "\n" not in text, text

@@ -49,10 +49,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from clutch_can import signal_map as sm
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.config import ConfigError, load_yaml, read_yaml_file
 
 EXIT_BAD_INPUT = 2
 FORMATS = (".asc", ".blf", ".mf4")
@@ -489,7 +489,7 @@ def _attached_parameters(mdf: Any) -> dict[str, dict[str, Any]]:
         if str(attachment.file_name) == BAG_PARAMETERS_ATTACHMENT:
             with contextlib.suppress(Exception):
                 data = mdf.extract_attachment(i)[0]
-                doc = yaml.safe_load(bytes(data).decode())
+                doc = load_yaml(bytes(data).decode())  # bounded work, as a parameter file
                 params = doc.get("parameters") if isinstance(doc, dict) else None
                 if isinstance(params, dict):
                     return {str(k): dict(v) for k, v in params.items() if isinstance(v, dict)}
@@ -499,10 +499,10 @@ def _attached_parameters(mdf: Any) -> dict[str, dict[str, Any]]:
 def params_file_parameters(path: str | Path) -> dict[str, dict[str, Any]]:
     """Parameters per node of a ros2 params file (names flattened with dots)."""
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ImportError_(f"{path}: not a readable params file ({exc})") from None
+    try:  # UTF-8, bounded size, depth and aliases, as the nodes read it
+        doc = read_yaml_file(path)
+    except ConfigError as exc:
+        raise ImportError_(f"not a readable params file: {exc}") from None
     out: dict[str, dict[str, Any]] = {}
     if not isinstance(doc, dict):
         raise ImportError_(f"{path}: not a ros2 params file (node: ros__parameters: ...)")

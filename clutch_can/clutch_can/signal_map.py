@@ -26,9 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from clutch_msgs_config import interface as itf
+from clutch_msgs_config.config import ConfigError, read_yaml_file
 
 COMMAND_PREFIX = "command."
 # rig signal -> Message.Signal of the rig's own DBC (clutch_rig.dbc)
@@ -142,15 +141,10 @@ def load_map(path: str | Path | None) -> dict[str, MapEntry | None]:
     """The entries of a map file (None: no map, {})."""
     if path is None:
         return {}
-    path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise SignalMapError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}" if mark is not None else ""
-        raise SignalMapError(f"{path}: not YAML{at}") from None
+    try:  # UTF-8, bounded size, depth and aliases, as a parameter file
+        doc = read_yaml_file(path)
+    except ConfigError as exc:
+        raise SignalMapError(str(exc)) from None
     return parse_map(doc, str(path))
 
 

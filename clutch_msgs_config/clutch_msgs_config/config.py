@@ -91,17 +91,43 @@ class YamlLimitError(yaml.MarkedYAMLError):
     """A YAML text beyond the loader's limits (depth, expanded size, a recursive alias)."""
 
 
-class RosYamlLoader(yaml.SafeLoader):
-    """YAML as rcl reads a parameter file: a plain ``1e3`` is a double there (PyYAML's YAML
-    1.1 wants ``1.0e+3`` and reads ``1e3`` as a string); a quoted one stays a string.
+try:  # libyaml's event parser (C), when PyYAML has it: the composer below stays Python's
+    from yaml._yaml import CParser as _EventParser
+except ImportError:  # pragma: no cover - a PyYAML built without libyaml
+    from yaml.parser import Parser
+    from yaml.reader import Reader
+    from yaml.scanner import Scanner
 
-    Bounded work whatever the text says: mappings and lists nest at most ``MAX_DEPTH`` deep,
-    and the document holds at most ``MAX_NODES`` nodes counting each alias as the nodes it
-    repeats (rcl refuses aliases outright; PyYAML shares them, but every reader that walks the
-    values expands them); an alias inside its own anchor is refused."""
+    class _EventParser(Reader, Scanner, Parser):  # type: ignore[no-redef]
+        """PyYAML's own reader, scanner and parser: YAML events from a stream."""
+
+        def __init__(self, stream: Any) -> None:
+            Reader.__init__(self, stream)
+            Scanner.__init__(self)
+            Parser.__init__(self)
+
+
+class BoundedYamlLoader(yaml.composer.Composer, yaml.constructor.SafeConstructor,
+                        yaml.resolver.Resolver, _EventParser):
+    """PyYAML's safe loader (no objects built) with bounded work whatever the text says:
+    mappings and lists nest at most ``max_depth`` deep, and the document holds at most
+    ``max_nodes`` nodes counting each alias as the nodes it repeats (every reader that walks
+    the values expands them); an alias inside its own anchor is refused; an integer beyond
+    ``MAX_INT_BITS`` and a scalar that does not convert (a timestamp of month 13, a base-60
+    float beyond a double) are refused with their place. Every refusal is a ``yaml.YAMLError``
+    with a mark. The events come from libyaml where PyYAML has it (~6x faster on a large
+    file); composing, the limits and the values are PyYAML's own Python code."""
+
+    max_depth = 32          # nested mappings and lists (a parameter file needs ~6)
+    max_nodes = 20_000      # YAML nodes (keys, values, collections), aliases expanded
+    allow_aliases = True    # False: an alias is refused, saying ``aliases_note``
+    aliases_note = "this file takes none"
 
     def __init__(self, stream: Any) -> None:
-        super().__init__(stream)
+        _EventParser.__init__(self, stream)
+        yaml.composer.Composer.__init__(self)
+        yaml.constructor.SafeConstructor.__init__(self)
+        yaml.resolver.Resolver.__init__(self)
         self._depth = 0
         self._nodes = 0
         self._expanded: dict[int, int] = {}  # id(anchored node) -> nodes it stands for
@@ -109,13 +135,17 @@ class RosYamlLoader(yaml.SafeLoader):
 
     def _count(self, nodes: int, mark: Any) -> None:
         self._nodes += nodes
-        if self._nodes > MAX_NODES:
-            raise YamlLimitError(None, None, f"more than {MAX_NODES} values and keys once its "
-                                 "aliases are expanded (an alias bomb?)", mark)
+        if self._nodes > self.max_nodes:
+            bomb = " once its aliases are expanded (an alias bomb?)" if self.allow_aliases else ""
+            raise YamlLimitError(None, None, f"more than {self.max_nodes} values and keys{bomb}",
+                                 mark)
 
     def compose_node(self, parent: Any, index: Any) -> Any:
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
+            if not self.allow_aliases:
+                raise YamlLimitError(None, None, f"an alias (*{event.anchor}); "
+                                     f"{self.aliases_note}", event.start_mark)
             if event.anchor in self._open_anchors:
                 raise YamlLimitError(None, None, f"the alias *{event.anchor} is inside its own "
                                      "anchor (a value that contains itself)", event.start_mark)
@@ -123,8 +153,8 @@ class RosYamlLoader(yaml.SafeLoader):
             self._count(self._expanded.get(id(node), 1), event.start_mark)
             return node
         event = self.peek_event()
-        if self._depth >= MAX_DEPTH:
-            raise YamlLimitError(None, None, f"nested deeper than {MAX_DEPTH} levels",
+        if self._depth >= self.max_depth:
+            raise YamlLimitError(None, None, f"nested deeper than {self.max_depth} levels",
                                  event.start_mark)
         self._count(1, event.start_mark)
         before = self._nodes
@@ -140,6 +170,17 @@ class RosYamlLoader(yaml.SafeLoader):
             self._expanded[id(node)] = 1 + self._nodes - before
         return node
 
+    def construct_object(self, node: Any, deep: bool = False) -> Any:
+        """A node's value; a scalar that does not convert is a ConstructorError at it."""
+        try:
+            return super().construct_object(node, deep)
+        except (ValueError, OverflowError, TypeError) as exc:
+            if isinstance(exc, yaml.YAMLError):
+                raise
+            raise yaml.constructor.ConstructorError(
+                None, None, f"{str(node.value)[:40]!r} cannot be read as a value "
+                f"({str(exc)[:120]})", node.start_mark) from None
+
     def construct_yaml_int(self, node: Any) -> int:
         """An integer scalar; one too long to write in decimal (Python's limit) is refused
         here, as a key or a value: it is far beyond a 64-bit integer anyway."""
@@ -154,9 +195,21 @@ class RosYamlLoader(yaml.SafeLoader):
         return value
 
 
+BoundedYamlLoader.add_constructor("tag:yaml.org,2002:int", BoundedYamlLoader.construct_yaml_int)
+
+
+class RosYamlLoader(BoundedYamlLoader):
+    """YAML as rcl reads a parameter file, within ``BoundedYamlLoader``'s limits: a plain
+    ``1e3`` is a double there (PyYAML's YAML 1.1 wants ``1.0e+3`` and reads ``1e3`` as a
+    string); a quoted one stays a string. Aliases are counted as the nodes they repeat (rcl
+    refuses them outright)."""
+
+    max_depth = MAX_DEPTH
+    max_nodes = MAX_NODES
+
+
 RosYamlLoader.add_implicit_resolver("tag:yaml.org,2002:float", _PLAIN_EXPONENT,
                               list("-+.0123456789"))
-RosYamlLoader.add_constructor("tag:yaml.org,2002:int", RosYamlLoader.construct_yaml_int)
 
 
 class RosYamlDumper(yaml.SafeDumper):
@@ -204,7 +257,10 @@ def _yaml_text(path: Path) -> str:
                           f"0x{data[exc.start]:02x}); parameter files are read as UTF-8") from None
 
 
-def _read_yaml(path: Path) -> Any:
+def read_yaml_file(path: str | Path) -> Any:
+    """The one YAML document of a file (UTF-8, at most MAX_FILE_BYTES, ``RosYamlLoader``'s
+    limits); ConfigError (one line naming the file and the place) when it cannot be used."""
+    path = Path(path)
     text = _yaml_text(path)
     try:
         return load_yaml(text)
@@ -246,7 +302,7 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
 
 @functools.lru_cache(maxsize=64)
 def _read_params_cached(path: Path, stamp: int | None) -> dict[str, dict[str, Any]]:
-    data = _read_yaml(path)
+    data = read_yaml_file(path)
     if data is None:
         return {}
     if not isinstance(data, Mapping):
@@ -436,7 +492,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         if not path.is_file():
             raise ConfigError(f"unknown scenario {str(name_or_path)!r}; known: "
                               f"{', '.join(scenario_names())}")
-    data = _read_yaml(path)
+    data = read_yaml_file(path)
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: expected a mapping of scenario keys")
     unknown = sorted(set(data) - SCENARIO_KEYS)

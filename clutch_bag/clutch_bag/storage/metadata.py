@@ -13,9 +13,12 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import yaml
+
+from clutch_msgs_config.config import BoundedYamlLoader
 
 ROSBAG2_VERSION = 9
 DEFAULT_ROS_DISTRO = "kilted"   # the ROS 2 wheels this project runs on; ROS_DISTRO wins
@@ -45,20 +48,20 @@ def qos_dict(*, depth: int = 10, reliability: str = "reliable",
     }
 
 
-MAX_METADATA_BYTES = 64 << 20  # metadata.yaml of a bag with thousands of files is a few MB
+MAX_METADATA_BYTES = 16 << 20  # metadata.yaml of a bag with 20,000 files has 3 MB
 
 
-class MetadataLoader(yaml.SafeLoader):
+class MetadataLoader(BoundedYamlLoader):
     """YAML as rosbag2 writes it: plain values, no anchors or aliases (yaml-cpp's emitter in
     rosbag2_storage writes none). An alias is refused, so a few hundred bytes cannot expand
-    into millions of values for every reader that walks them."""
+    into millions of values for every reader that walks them; nesting, the number of values
+    and the size of integers are bounded (``BoundedYamlLoader``), so any text reads or is a
+    ``yaml.YAMLError`` within a few seconds."""
 
-    def compose_node(self, parent: Any, index: Any) -> Any:
-        if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()
-            raise yaml.composer.ComposerError(None, None, f"an alias (*{event.anchor}); "
-                                              "rosbag2 writes none", event.start_mark)
-        return super().compose_node(parent, index)
+    max_depth = 32          # rosbag2 nests ~6 deep (a topic's QoS durations)
+    max_nodes = 400_000     # ~8 per file entry, ~60 per topic: 20,000 files take ~170,000
+    allow_aliases = False
+    aliases_note = "rosbag2 writes none"
 
 
 def load_metadata_yaml(text: str) -> Any:
@@ -67,6 +70,17 @@ def load_metadata_yaml(text: str) -> Any:
     if len(text) > MAX_METADATA_BYTES:
         raise yaml.YAMLError(f"larger than {MAX_METADATA_BYTES} bytes")
     return yaml.load(text, Loader=MetadataLoader)  # a SafeLoader: no objects built
+
+
+def read_metadata_text(path: Path) -> str:
+    """The text of a metadata.yaml, read as UTF-8 (rosbag2 writes UTF-8) and at most
+    MAX_METADATA_BYTES + 1 bytes of it; OSError, UnicodeDecodeError, or MetadataError when
+    it is larger."""
+    with path.open("rb") as stream:
+        data = stream.read(MAX_METADATA_BYTES + 1)
+    if len(data) > MAX_METADATA_BYTES:
+        raise MetadataError(f"larger than {MAX_METADATA_BYTES} bytes")
+    return data.decode("utf-8")
 
 
 def dump_yaml(value: Any) -> str:
@@ -254,8 +268,8 @@ def yaml_error_place(exc: yaml.YAMLError) -> str:
     """'line 3, column 7: could not find expected ':'' of a YAML error (lines from 1)."""
     mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
     problem = getattr(exc, "problem", None) or str(exc)
-    if mark is None:
-        return str(problem)
+    if mark is None:  # a ReaderError (a control character) says where on its second line
+        return " ".join(str(problem).split())
     return f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
 
 

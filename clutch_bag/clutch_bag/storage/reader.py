@@ -22,7 +22,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, Schema
 
 from clutch_bag.storage.errors import BagError
-from clutch_bag.storage.metadata import BagInfo, MetadataError, parse_qos
+from clutch_bag.storage.metadata import BagInfo, MetadataError, parse_qos, read_metadata_text
 from clutch_bag.storage.records import (
     HEADER,
     MAGIC,
@@ -126,7 +126,7 @@ def bag_files(path: Path) -> tuple[list[Path], BagInfo | None, list[str], str]:
     if meta.is_file():
         state = "unreadable"
         try:
-            info = BagInfo.parse(meta.read_text())
+            info = BagInfo.parse(read_metadata_text(meta))
         except OSError as exc:
             raise BagError(f"{meta}: cannot read it ({exc.strerror})") from None
         except UnicodeDecodeError as exc:
