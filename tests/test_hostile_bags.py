@@ -230,7 +230,8 @@ def fuzz_base(tmp_path_factory) -> tuple[Path, dict]:
     return base, analyse(bag).metrics.as_dict()
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=100, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck))
 @given(stray=st.dictionaries(st.integers(0, FUZZ_SAMPLES - 1),
                              st.lists(impossible_message(), min_size=1, max_size=3),
                              min_size=1, max_size=4))
@@ -281,7 +282,8 @@ def _apply(folder: Path, edits: list[tuple[str, int, bytes]]) -> None:
         path.write_bytes(bytes(blob))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck))
 @given(stray=st.dictionaries(st.integers(0, FUZZ_SAMPLES - 1),
                              st.lists(impossible_message(), max_size=2), max_size=2),
        edits=damaged())
