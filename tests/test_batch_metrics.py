@@ -69,6 +69,7 @@ def test_a_closed_loop_batch_is_judged_as_each_run_alone():
     assert any(m.t_lock is None for m in per_run)
     assert any(m.stick_events > 1 for m in per_run)
     assert any(m.judder_frequency is not None for m in per_run)
+    assert len({m.t_lock_bound for m in per_run}) > 1  # gears with their own lock-up bound
     # the sweep's judging is this batch call
     assert chunk_metrics(plants, controllers, trace) == [m.as_dict() for m in per_run]
 

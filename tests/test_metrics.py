@@ -24,7 +24,7 @@ from clutch_analysis.metrics import (
     vehicle_acceleration,
 )
 from clutch_msgs_config.config import paper_files
-from clutch_msgs_config.vehicle import VehicleParams
+from clutch_msgs_config.vehicle import VehicleParams, minimum_lock_time
 from clutch_plant.driveline import N_OUT, STATUS, Driveline, P, X, advance_rig
 from clutch_sim.closed_loop import simulate
 
@@ -126,6 +126,22 @@ def test_the_bound_tightens_in_a_higher_gear():
     fifth = VehicleParams(gear=5)
     m = launch_metrics(make_trace(t, linear_slip(t, 1.5)), fifth)
     assert m.lurch_bound == pytest.approx(0.063 * 0.8 * 3.9 / 0.3, rel=1e-12)
+
+
+def test_the_lock_up_time_bound_is_the_gears_and_the_text_judges_the_run_against_it():
+    """First gear keeps 3 s; fifth gear's bound is twice its physics floor (about 15.8 s, so
+    a 1.5 s lock-up is within it); a gear that cannot launch the car has none."""
+    t = times(2.0)
+    trace = make_trace(t, linear_slip(t, 1.5))
+    first = launch_metrics(trace)
+    assert first.t_lock_bound == 3.0
+    fifth = launch_metrics(trace, VehicleParams(gear=5), engine_speed_min=80.0)
+    assert fifth.t_lock_bound == 2.0 * minimum_lock_time(VehicleParams(gear=5), 80.0) > 12.0
+    assert "(locked within it)" in format_metrics(fifth)
+    stuck_car = launch_metrics(trace, VehicleParams(gear=5, mass=2000.0, road_grade=0.12))
+    assert stuck_car.t_lock_bound is None
+    never = launch_metrics(make_trace(t, 50.0 - 10.0 * t))
+    assert "(not locked within it)" in format_metrics(never)
 
 
 # --- runs that do not lock, runs that stall

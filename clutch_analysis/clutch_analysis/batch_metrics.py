@@ -36,7 +36,12 @@ from clutch_analysis.metrics import (
     LaunchMetrics,
 )
 from clutch_msgs_config.numba_cache import stamp_module_kernels
-from clutch_msgs_config.vehicle import VehicleParams, road_load_terms, road_load_torque
+from clutch_msgs_config.vehicle import (
+    VehicleParams,
+    lock_time_bound,
+    road_load_terms,
+    road_load_torque,
+)
 
 # where a slip rate came from (``scan_runs``' source codes)
 RATE_NONE, RATE_PLANT, RATE_SAMPLES, RATE_UNRESOLVED = 0, 1, 2, 3
@@ -382,7 +387,8 @@ def _assemble(r: int, f: np.ndarray, time: np.ndarray, t0: float, vehicle: Vehic
         t_lock=float(time[k_lock] - t0) if locked else None, locked=locked,
         engine_speed_min=engine_min, stall_margin=engine_min - speed_bound, stalled=stalled,
         slip_rate_at_lock=slip_rate, slip_rate_source=source, lurch=lurch, lurch_bound=bound,
-        no_lurch=no_lurch, stick_events=int(f[ONSETS]), worst_lurch=worst,
+        t_lock_bound=lock_time_bound(vehicle, speed_bound), no_lurch=no_lurch,
+        stick_events=int(f[ONSETS]), worst_lurch=worst,
         worst_lurch_time=float(time[worst_k] - t0) if worst_k >= 0 else None,
         dissipated_energy=energy, peak_slip_power=peak_power,
         peak_plate_temperature=_optional(f[PLATE_MAX]),

@@ -49,6 +49,11 @@ felt earlier). Converted to the
 clutch side through the rigid driveline: C = 0.063 m/s^2 · i / r_w, in rad/s^2; first gear
 of the shipped vehicle (i = 13.65, r_w = 0.3 m): C = 2.87 rad/s^2.
 
+Lock-up time bound (s): ``t_lock_bound`` = ``vehicle.lock_time_bound`` of the run's vehicle and
+no-kill bound, max(3 s, 2 t_min) with t_min the least lock-up time of the gear at full
+engine torque in the rigid driveline (docs/model.md); None when the gear cannot launch the
+car at all. A run locks in time when ``t_lock`` <= ``t_lock_bound``.
+
 Vehicle acceleration and jerk (m/s^2, m/s^3). a = r_w ω̇_w from the wheel balance of the model,
 J_w ω̇_w = T_w − r_w F_road(ω_w), with the ``wheel_torque`` of the trace: no differentiation
 (it is the plant's own ω̇_w). Without ``wheel_torque`` the wheel speed is differentiated
@@ -82,7 +87,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from clutch_msgs_config.vehicle import VehicleParams
+from clutch_msgs_config.vehicle import VehicleParams, lock_time_bound
 
 PERCEPTION_ACCELERATION = 0.063  # m/s^2, fore-aft whole-body threshold (Benson et al. 1986)
 LOCK_JERK_WINDOW = 0.05    # s either side of lock-up for the jerk at lock-up
@@ -114,6 +119,7 @@ class LaunchMetrics:
     slip_rate_source: str | None     # "plant" or "sample interval"
     lurch: float | None              # rad/s^2, J_e |d slip/dt| / (J_e + J_1)
     lurch_bound: float | None        # rad/s^2, C = 0.063 m/s^2 * i / r_w
+    t_lock_bound: float | None       # s, the gear's lock-up target max(3 s, 2 t_min)
     no_lurch: bool | None            # every stick's Δ <= lurch_bound (lock-up's included)
     stick_events: int                # times the clutch stuck (the last is lock-up when locked)
     worst_lurch: float | None        # rad/s^2, the largest Δ over every stick, with its time:
@@ -333,7 +339,8 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
         locked=k_lock is not None, engine_speed_min=engine_min,
         stall_margin=engine_min - engine_speed_min, stalled=stalled,
         slip_rate_at_lock=slip_rate, slip_rate_source=source, lurch=lurch,
-        lurch_bound=bound, no_lurch=no_lurch, stick_events=len(onsets), worst_lurch=worst,
+        lurch_bound=bound, t_lock_bound=lock_time_bound(vehicle, engine_speed_min),
+        no_lurch=no_lurch, stick_events=len(onsets), worst_lurch=worst,
         worst_lurch_time=worst_time, dissipated_energy=energy,
         peak_slip_power=float(np.max(power)), peak_plate_temperature=plate_max,
         jerk_at_lock=jerk_lock, peak_jerk=float(jerk[k_peak]),
@@ -345,7 +352,7 @@ def launch_metrics(trace: Mapping[str, np.ndarray], vehicle: VehicleParams | Non
 METRIC_UNITS = {
     "t_lock": "s", "engine_speed_min": "rad/s", "stall_margin": "rad/s",
     "slip_rate_at_lock": "rad/s^2", "lurch": "rad/s^2", "lurch_bound": "rad/s^2",
-    "worst_lurch": "rad/s^2", "worst_lurch_time": "s",
+    "t_lock_bound": "s", "worst_lurch": "rad/s^2", "worst_lurch_time": "s",
     "dissipated_energy": "J", "peak_slip_power": "W", "peak_plate_temperature": "degC",
     "jerk_at_lock": "m/s^3", "peak_jerk": "m/s^3", "peak_jerk_time": "s",
     "accel_peak_to_peak": "m/s^2", "judder_frequency": "Hz", "judder_amplitude": "rad/s",
@@ -385,6 +392,9 @@ def format_metrics(metrics: LaunchMetrics, title: str = "") -> str:
         f"(rigid-driveline vehicle step "
         f"{PERCEPTION_ACCELERATION * values['lurch'] / values['lurch_bound']:.2g} m/s^2 "
         f"{'<=' if values['no_lurch'] else '>'} {PERCEPTION_ACCELERATION} m/s^2 perceptible)",
+        "t_lock_bound": "" if values["t_lock_bound"] is None else
+        "(locked within it)" if values["t_lock"] is not None
+        and values["t_lock"] <= values["t_lock_bound"] else "(not locked within it)",
         "peak_jerk": f"(at {values['peak_jerk_time']:.3f} s)",
         "stick_events": "" if values["stick_events"] <= 1 else
         f"(stick-slip: {values['stick_events'] - values['locked']} broke free again)",

@@ -9,9 +9,14 @@ build from ROS parameter values with ``from_values``. ``kernel_parameters`` turn
 the compiled plant kernel's parameter vector (``KERNEL_LAYOUT`` slots), in one place for the
 node, the offline simulator and the sweep. ``road_load_terms`` / ``road_load_torque`` are the
 one road-load formula of the rig (plant kernel, controller kernel, analysis).
+``minimum_lock_time`` / ``lock_time_bound`` are the physics floor of a gear's lock-up time
+and the lock-up target derived from it (docs/model.md, "Lock-up time bound").
 """
 
 from __future__ import annotations
+
+import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -19,6 +24,9 @@ from clutch_msgs_config.params import ACTUATOR_FAULTS, CLUTCH_ENGINE, VEHICLE
 from clutch_msgs_config.schema import kernel_layout, layout_size, values_dataclass
 
 GRAVITY = 9.81  # m/s^2
+FIRST_GEAR_LOCK_TIME = 3.0  # s: the lock-up target of first gear (the paper's launch, kept)
+LOCK_TIME_FACTOR = 2.0      # target over the physics floor (``lock_time_bound``)
+LOCK_TIME_GRID = 4001       # points of the quadrature of ``minimum_lock_time``
 
 
 @values_dataclass(VEHICLE, prefix="vehicle.")
@@ -109,3 +117,49 @@ def kernel_parameters(vehicle: VehicleParams, plant: PlantParams | None = None) 
 def stacked(vehicles: list[VehicleParams], name: str) -> np.ndarray:
     """One field (or derived property) of each vehicle of a batch, as an (N,) array."""
     return np.array([getattr(v, name) for v in vehicles], dtype=float)
+
+
+def minimum_lock_time(vehicle: VehicleParams, engine_speed: float) -> float:
+    """t_min in s: the least time the rigid slipping driveline (SPEC 3) needs to bring the
+    vehicle side from rest to ``engine_speed`` (rad/s, the engine held there): all the
+    engine's full-load torque that does not turn the engine goes through the clutch,
+    T_cl = T_max - b_e w_e, and accelerates J_1 against the road load T_L,
+
+        t_min = integral_0^w_e J_1 dw / (T_max - b_e w_e - T_L(w)),  T_L(w) = r_w F_road(w/i)/i,
+
+    trapezoids over ``LOCK_TIME_GRID`` points; ``inf`` when the load reaches the engine's
+    surplus torque before the vehicle side reaches ``engine_speed`` (the car cannot be
+    launched in this gear). Rigid: the damper and driveshaft compliance and the clutch
+    capacity limit are left out, so are actuator lags (docs/model.md)."""
+    return _minimum_lock_time(
+        float(engine_speed), vehicle.reflected_inertia,
+        vehicle.engine_torque_max - vehicle.engine_damping * float(engine_speed),
+        vehicle.ratio, vehicle.wheel_radius,
+        road_load_terms(vehicle.mass, vehicle.rolling_resistance, vehicle.road_grade,
+                        vehicle.rolling_speed_band, vehicle.air_density, vehicle.drag_area))
+
+
+@lru_cache(maxsize=256)
+def _minimum_lock_time(engine_speed: float, inertia: float, surplus: float, ratio: float,
+                       wheel_radius: float, terms: tuple) -> float:
+    if engine_speed <= 0.0:
+        return 0.0
+    speed = np.linspace(0.0, engine_speed, LOCK_TIME_GRID)  # clutch side, rad/s
+    net = surplus - road_load_torque(speed / ratio, wheel_radius, *terms) / ratio
+    if np.any(net <= 0.0):
+        return math.inf
+    rate = inertia / net  # s per rad/s of clutch-side speed
+    return float(np.sum(0.5 * (rate[1:] + rate[:-1]) * np.diff(speed)))
+
+
+def lock_time_bound(vehicle: VehicleParams, engine_speed_min: float) -> float | None:
+    """The lock-up target of ``vehicle``'s gear in s: max(FIRST_GEAR_LOCK_TIME,
+    LOCK_TIME_FACTOR * t_min) with t_min the ``minimum_lock_time`` to ``engine_speed_min``
+    (the controller's no-kill bound, the lowest speed it may lock at); None when t_min is
+    infinite (no launch possible). The factor 2 is the time a lock-up with no lurch needs
+    at the same peak torque: the clutch-side acceleration falling linearly from its full
+    value to zero at lock-up (d slip/dt -> 0) gains half the speed of a constant one."""
+    floor = minimum_lock_time(vehicle, engine_speed_min)
+    if not math.isfinite(floor):
+        return None
+    return max(FIRST_GEAR_LOCK_TIME, LOCK_TIME_FACTOR * floor)

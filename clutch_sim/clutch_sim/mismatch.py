@@ -5,7 +5,9 @@ controller's model of the vehicle is wrong on purpose (its ``model_error.*`` par
 - **Gear belief**: the plant in gear g = 1..5, the controller believing gear b = 1..5
   (``vehicle.gear`` g on both nodes, ``model_error.gear`` b; b = g is the reference row, run
   with ``model_error.gear`` 0). These run ``GEAR_DURATION`` s: at full engine torque gears
-  3-5 need about 2.7, 5.1 and 8 s to lock.
+  3-5 need at least 2.5, 4.9 and 7.9 s to lock (``vehicle.minimum_lock_time`` to 90 rad/s);
+  their lock-up targets (``t_lock_bound``, twice that) are 4.9, 9.8 and 15.8 s, so a fifth
+  gear locking after 12 s would be inside its bound but counted as not locked here.
 - **Mass and inertia beliefs** in first gear (the standard launch): ``model_error.mass``
   ±50 %, ``model_error.engine_inertia`` and ``model_error.clutch_inertia`` ±30 %, each alone
   and (with ``--corners``) combined with each of the 32 corners of the Monte-Carlo box; the
@@ -14,9 +16,10 @@ controller's model of the vehicle is wrong on purpose (its ``model_error.*`` par
 
 Per controller and mismatch group: launches, how many keep the engine at or above the
 controller's ``engine_speed_min`` (90 rad/s) up to lock-up, stalls, lock-ups that last to
-the end, the lowest engine speed, the latest lock-up and the largest lurch; as Markdown
-(``report``) and as the body of ``robustness_mismatch.html`` (``html_body``: the tables, a
-map of the gear beliefs and every first-gear launch per group, interactive). The cases come
+the end, lock-ups within the gear's ``t_lock_bound``, the lowest engine speed, the latest
+lock-up and the largest lurch; as Markdown (``report``) and as the body of
+``robustness_mismatch.html`` (``html_body``: the tables, a map of the gear beliefs and every
+first-gear launch per group, interactive). The cases come
 from here; ``clutch_sim.robustness`` runs them (this module imports no simulator).
 """
 
@@ -135,6 +138,8 @@ def group_summary(outcomes: Sequence[Outcome]) -> dict[str, Any]:
         "engine_ok": sum(x.stall_margin >= 0.0 for x in m),
         "stalls": sum(bool(x.stalled) for x in m),
         "locked": sum(bool(x.locked) for x in m),
+        "in_time": sum(x.t_lock is not None and x.t_lock_bound is not None
+                       and x.t_lock <= x.t_lock_bound for x in m),
         "engine_min": min(x.engine_speed_min for x in m),
         "t_lock_max": max(t_lock) if t_lock else None,
         "lurch_max": max(lurch) if lurch else None,
@@ -166,6 +171,7 @@ COLUMNS = (
     ("t_lock_max", "t_lock max [s]", "{:.3f}"),
     ("lurch_max", "lurch max [rad/s²]", "{:.2f}"),
     ("lurch_bound", "lurch bound [rad/s²]", "{:.2f}"),
+    ("in_time", "locked ≤ t_lock bound", "{}"),
 )
 
 
@@ -200,8 +206,8 @@ def tables(results: Mapping[str, Sequence[Outcome]]) -> dict[str, str]:
     return {table: markdown_table(rows) for table, rows in summaries(results).items()}
 
 
-CSV_FIELDS = ("t_lock", "locked", "engine_speed_min", "stall_margin", "stalled", "lurch",
-              "lurch_bound", "no_lurch", "dissipated_energy")
+CSV_FIELDS = ("t_lock", "t_lock_bound", "locked", "engine_speed_min", "stall_margin", "stalled",
+              "lurch", "lurch_bound", "no_lurch", "dissipated_energy")
 
 
 def write_csv(path: Path, results: Mapping[str, Sequence[Outcome]],

@@ -6,6 +6,8 @@
     clutch-robustness --controller mine=my_gains.yaml --controller paper
     clutch-robustness --set clutch_plant:vehicle.mass=1800 --params-file tuned.yaml
     clutch-robustness --mismatch --corners         # the model-mismatch axis (clutch_sim.mismatch)
+    clutch-robustness --axis vehicle.gear=1,2,3,4,5 --runs 50   # clutch_sim.robustness_axes
+    clutch-robustness --repeat 30 --pause 20       # repeated hill starts, per controller
 
 Each launch is the standard launch (standing start in first gear) on a plant with errors
 drawn uniformly and independently from the Monte-Carlo box (``BOX``): engine torque
@@ -20,7 +22,8 @@ and every run, and a case is the same alone or in a batch.
 
 Every controller runs the same cases through the offline simulator (the plant kernel and
 the controller kernel of the nodes). Per controller: the share of launches locked within
-``LOCK_WITHIN`` s, the engine minimum, stalls, the lurch of ``clutch_analysis.metrics`` against
+their ``t_lock_bound`` (``clutch_analysis.metrics``; first gear's is ``LOCK_WITHIN`` = 3 s), the
+engine minimum, stalls, the lurch of ``clutch_analysis.metrics`` against
 its bound, the dissipated energy and the peak plate temperature; one table (stdout,
 ``robustness.md``, ``robustness.csv`` with every case), one figure (``robustness.png``) and
 ``robustness.html`` (the tables, every case per controller and interactive plots; one page,
@@ -30,7 +33,9 @@ self-contained). The progress bar (on a terminal) counts launches, a batch's whe
 the defaults and each controller's own file, the ``--set`` values (``parse_sets``) on top of
 each case's own parameters (a ``--set`` of a name the case sets replaces the case's value),
 and the vehicle the plant is given is the controller's too. ``--mismatch`` runs the
-model-mismatch axis of ``clutch_sim.mismatch`` instead of the Monte Carlo.
+model-mismatch axis of ``clutch_sim.mismatch`` instead of the Monte Carlo; ``--axis`` and
+``--repeat`` the axes and the repeat-restart test of ``clutch_sim.robustness_axes``
+(robustness_axes.md, .csv).
 """
 
 from __future__ import annotations
@@ -62,8 +67,8 @@ from clutch_msgs_config.config import (
     parse_sets,
 )
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
-from clutch_msgs_config.vehicle import VehicleParams
-from clutch_sim import mismatch
+from clutch_msgs_config.vehicle import FIRST_GEAR_LOCK_TIME, VehicleParams
+from clutch_sim import mismatch, robustness_axes
 from clutch_sim.closed_loop import simulate_batch
 from clutch_sim.mismatch import GEAR_DURATION, GEARS
 
@@ -76,7 +81,7 @@ BOX: tuple[tuple[str, float, float], ...] = (
     ("speed_noise", 0.0, 0.5),              # rad/s (engine, clutch; wheel a quarter)
 )
 WHEEL_NOISE_SHARE = 0.25
-LOCK_WITHIN = 3.0       # s: the target's lock-up time
+LOCK_WITHIN = FIRST_GEAR_LOCK_TIME  # s: first gear's lock-up target (t_lock_bound there)
 DURATION = 4.0          # s simulated per launch: a lock-up must last to the end to count
 ENGINE_SPEED_BOUND = 90.0  # rad/s, the no-kill bound of the decoupling design
 SCENARIO = "standard_launch"
@@ -140,7 +145,9 @@ class Outcome:
 
     @property
     def locked_in_time(self) -> bool:
-        return self.metrics.t_lock is not None and self.metrics.t_lock <= LOCK_WITHIN
+        """Locked within the gear's lock-up target (``LaunchMetrics.t_lock_bound``)."""
+        m = self.metrics
+        return m.t_lock is not None and m.t_lock_bound is not None and m.t_lock <= m.t_lock_bound
 
     @property
     def lurch_ok(self) -> bool:
@@ -182,18 +189,23 @@ def run_cases(cases: Sequence[Any], params_file: Path | None = None, *,
     ``controller_overrides()``) with the controller of the default parameter files plus
     ``params_file``, then ``extra_files`` (``--params-file``) and ``sets`` (``--set``, as
     ``parse_sets`` returns them); batches of ``batch`` rigs through the offline simulator.
+    A case with a ``scenario`` attribute launches that scenario (default ``SCENARIO``).
     ``done(n)`` is called with each batch's number of launches when it is judged (a
     command's progress bar); without it, ``show_progress`` gives the call its own bar."""
     if done is None and show_progress:
         with progress.bar(total=len(cases), desc="launches", unit="launch") as own:
             return run_cases(cases, params_file, duration=duration, batch=batch,
                              extra_files=extra_files, sets=sets, done=own.update)
-    scenario = load_scenario(SCENARIO)
+    scenarios: dict[str, Scenario] = {}
     files = [*default_param_files(), *([params_file] if params_file else []), *extra_files]
     outcomes: list[Outcome] = []
     chunks = [cases[i:i + batch] for i in range(0, len(cases), batch)]
     for chunk in chunks:
-        values = [_node_values(scenario, files, case, sets or {}) for case in chunk]
+        values = []
+        for case in chunk:
+            name = getattr(case, "scenario", SCENARIO)
+            scenario = scenarios.setdefault(name, load_scenario(name))
+            values.append(_node_values(scenario, files, case, sets or {}))
         plant_values = [p for p, _ in values]
         controller_values = [c for _, c in values]
         trace = simulate_batch(plant_values, controller_values, duration, signals=SIGNALS)
@@ -224,6 +236,7 @@ def summary(outcomes: Sequence[Outcome]) -> dict[str, Any]:
         "lurch_median": float(np.nanmedian(lurch)) if np.any(np.isfinite(lurch)) else None,
         "lurch_max": float(np.nanmax(lurch)) if np.any(np.isfinite(lurch)) else None,
         "lurch_bound": next((x.lurch_bound for x in m if x.lurch_bound), None),
+        "t_lock_bound": max((x.t_lock_bound for x in m if x.t_lock_bound), default=None),
         "lurch_ok": sum(o.lurch_ok for o in outcomes) / len(m),
         "energy_median": float(np.median(energy)),
         "energy_max": float(energy.max()),
@@ -260,8 +273,14 @@ def summary_cells(name: str, row: Mapping[str, Any]) -> list[str]:
 def bound_note(rows: Mapping[str, Mapping[str, Any]]) -> str:
     """The sentence naming the lurch bound of ``summary`` rows ("" without one)."""
     bound = next((r["lurch_bound"] for r in rows.values() if r["lurch_bound"]), None)
-    return (f"Lurch bound C = {bound:.3g} rad/s² (clutch_analysis.metrics: 0.063 m/s² · i "
+    note = (f"Lurch bound C = {bound:.3g} rad/s² (clutch_analysis.metrics: 0.063 m/s² · i "
             "/ r_w).") if bound else ""
+    lock = max((r.get("t_lock_bound") or LOCK_WITHIN for r in rows.values()),
+               default=LOCK_WITHIN)
+    if lock != LOCK_WITHIN:  # another gear than first: "locked ≤ 3 s" is within its bound
+        note += (f" \"locked ≤ 3 s\" counts lock-ups within the gear's t_lock_bound "
+                 f"{lock:.2f} s (clutch_msgs_config.vehicle.lock_time_bound).")
+    return note.strip()
 
 
 def markdown_table(rows: Mapping[str, Mapping[str, Any]]) -> str:
@@ -492,6 +511,17 @@ def build_parser() -> argparse.ArgumentParser:
                         help="with --mismatch: the plant gears of the gear-belief table")
     parser.add_argument("--gear-duration", type=float, default=GEAR_DURATION,
                         help="with --mismatch: seconds simulated per gear-belief launch")
+    parser.add_argument("--axis", action="append", default=[], metavar="NAME=V1,V2,...",
+                        help="instead of the Monte Carlo, the box at each value of a setting "
+                             f"(repeatable; one table each): {', '.join(robustness_axes.AXES)}"
+                             " (robustness_axes.md, .csv)")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="instead of the Monte Carlo (or beside --axis), N repeated "
+                             "launches per controller, the plates keeping their heat")
+    parser.add_argument("--pause", type=float, default=20.0, metavar="S",
+                        help="with --repeat: seconds of cooling between launches")
+    parser.add_argument("--repeat-scenario", default=robustness_axes.REPEAT_SCENARIO,
+                        help="with --repeat: the scenario launched")
     parser.add_argument("--design", action="store_true",
                         help="print the clutch side against the observers' rigid model "
                              "(mismatch and small-gain margin) and stop")
@@ -551,6 +581,66 @@ def _mismatch_main(options: argparse.Namespace, controllers: Mapping[str, Path |
     return 0
 
 
+def _axes_main(options: argparse.Namespace, controllers: Mapping[str, Path | None],
+               extra_files: Sequence[Path], sets: Mapping[str, Mapping[str, Any]],
+               command: str) -> int:
+    """``--axis`` tables and the ``--repeat`` test (``clutch_sim.robustness_axes``)."""
+    if options.repeat < 1 or options.pause < 0:
+        return _fail("--repeat must be at least 1 and --pause not negative")
+    try:
+        axes = [robustness_axes.parse_axis(text) for text in options.axis]
+        if options.repeat > 1 and options.repeat_scenario not in \
+                robustness_axes.launch_scenarios():
+            raise ConfigError(f"--repeat-scenario {options.repeat_scenario!r} is not a "
+                              "closed-loop launch scenario")
+        files = {name: [*default_param_files(), *([path] if path else []), *extra_files]
+                 for name, path in controllers.items()}
+        nominal = Case(0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        for axis in axes:  # every value a valid setting with every controller
+            for value, name in itertools.product(axis.values, files):
+                case = robustness_axes.AxisCase(0, axis.name, value, nominal)
+                _node_values(load_scenario(case.scenario), files[name], case, sets)
+    except ConfigError as exc:
+        return _fail(f"configuration error: {exc}")
+    box = draw_cases(options.runs, options.seed)
+    box += corner_cases(options.runs) if options.corners else []
+    started = wall.perf_counter()
+    report = ["# clutch-robustness: axes and repeated launches", "", f"    {command}", ""]
+    results: dict[str, dict[str, dict[Any, Sequence[Outcome]]]] = {}
+    launches = len(controllers) * len(box) * sum(len(a.values) for a in axes)
+    with progress.bar(total=launches, desc="clutch-robustness", unit="launch") as bar:
+        for axis in axes:
+            results[axis.name] = {}
+            for name, path in controllers.items():
+                def runner(cases: Sequence[Any], duration: float, path: Path | None = path
+                           ) -> list[Outcome]:
+                    return run_cases(cases, path, duration=duration, extra_files=extra_files,
+                                     sets=sets, done=bar.update)
+
+                def vehicle_of(case: Any, name: str = name) -> VehicleParams:
+                    plant, _ = _node_values(load_scenario(case.scenario), files[name], case,
+                                            sets)
+                    return VehicleParams.from_values(plant)
+                results[axis.name][name] = robustness_axes.run_axis(
+                    runner, axis, box, options.duration, vehicle_of)
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if axes:
+        report += robustness_axes.axes_report(results, len(box))
+        robustness_axes.write_csv(out / "robustness_axes.csv", results, [n for n, _, _ in BOX])
+    if options.repeat > 1:
+        rows = robustness_axes.run_repeat(files, options.repeat, options.pause, sets,
+                                          options.repeat_scenario)
+        report += robustness_axes.repeat_report(rows, options.pause, options.repeat_scenario)
+        robustness_axes.write_repeat_csv(out / "robustness_repeat.csv", rows)
+    text = "\n".join(report)
+    print(text)
+    (out / "robustness_axes.md").write_text(text + "\n", encoding="utf-8")
+    print(f"written: {out}/robustness_axes.md and the .csv "
+          f"({wall.perf_counter() - started:.0f} s)")
+    return 0
+
+
 def main(args: list[str] | None = None) -> int:
     options = build_parser().parse_args(args)
     if options.design:
@@ -565,9 +655,11 @@ def main(args: list[str] | None = None) -> int:
         check_settings(controllers, extra_files, sets)
     except ConfigError as exc:
         return _fail(f"configuration error: {exc}")
+    command = "clutch-robustness " + " ".join(args if args is not None else sys.argv[1:])
     if options.mismatch:
-        command = "clutch-robustness " + " ".join(args if args is not None else sys.argv[1:])
         return _mismatch_main(options, controllers, extra_files, sets, command)
+    if options.axis or options.repeat != 1:
+        return _axes_main(options, controllers, extra_files, sets, command)
     sets_of_cases = {"Monte Carlo": draw_cases(options.runs, options.seed)}
     if options.corners:
         sets_of_cases["corners"] = corner_cases(options.runs)
