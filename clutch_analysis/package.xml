@@ -10,6 +10,7 @@
   <exec_depend>clutch_msgs_config</exec_depend>
   <exec_depend>clutch_bag</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-plotly-pip</exec_depend>

@@ -22,6 +22,7 @@ setup(
             'clutch-sweep = clutch_sim.sweep:main',
             'clutch-robustness = clutch_sim.robustness:main',
             'clutch-paper-figures = clutch_sim.paper:main',
+            'clutch-tune = clutch_sim.tune:main',
         ],
     },
 )

@@ -89,3 +89,13 @@ python3-asammdf-pip:        # MDF4 export and import (clutch_can); no Debian/Ubu
   osx:
     pip:
       packages: [asammdf]
+python3-optuna-pip:         # clutch-tune's optimiser; Debian's python3-optuna (3.1.0 in
+  debian:                   # apt-cache here) is far older than the pin 5.1.0: pip everywhere
+    pip:
+      packages: [optuna]
+  ubuntu:
+    pip:
+      packages: [optuna]
+  osx:
+    pip:
+      packages: [optuna]

@@ -28,6 +28,7 @@ IMPORT_KEYS = {
     "plotly": "python3-plotly-pip", "tqdm": "python3-tqdm", "foxglove": "python3-foxglove-sdk-pip",
     "websockets": "python3-websockets",
     "can": "python3-can-pip", "cantools": "python3-cantools-pip", "asammdf": "python3-asammdf-pip",
+    "optuna": "python3-optuna-pip",
     **{name: name for name in PACKAGES},
 }
 # rosdep keys that ros/rosdistro defines (rosdep/python.yaml, checked by hand at commit
