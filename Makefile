@@ -30,8 +30,10 @@ browser:
 	  || echo "make: chromium could not be installed: the browser tests will be skipped"; \
 	else echo "make: no chromium/chromedriver and no root apt-get: the browser tests will be skipped"; fi
 
+# the rig's nodes and its recorder in one process (the same bag as three processes, with
+# one start-up instead of three; docs/ros2.md), then the report and the offline comparison
 run: env
-	$(BIN)/clutch-rig --scenario standard_launch $(RUN_ARGS)
+	$(BIN)/clutch-rig --scenario standard_launch --one-process $(RUN_ARGS)
 
 test: env browser
 	$(VENV)/bin/python -m pytest -q

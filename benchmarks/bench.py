@@ -12,11 +12,17 @@ Rows and their baselines (all measured now, on this machine, under its present l
 - lockstep over DDS, plant and controller in two processes, recorded (the baseline) and
   ``--no-record``: the plant's own simulated/wall time from its first sample to its stop
   time (start-up excluded);
-- lockstep in one process (``clutch-rig --one-process``), recorded, and without a recorder:
-  against the two-process lockstep;
-- ``make run``: ``clutch-rig`` on the 3 s standard launch, start to report and offline
-  comparison (what ``make run`` runs once the environment exists), against its 3 s of
-  simulated time;
+- lockstep in one process (``clutch-rig --one-process``), recorded (the recorder a node of
+  that process), and without a recorder: against the two-process lockstep;
+- ``make run``: ``clutch-rig --one-process`` on the 3 s standard launch, start to report and
+  offline comparison (what ``make run`` runs once the environment exists), against its 3 s
+  of simulated time;
+- the commands end to end, each beside the piece of it measured above: ``clutch-rig`` two
+  processes recorded, ``--no-record``, ``--one-process`` and ``--one-process --no-record``,
+  and ``clutch-sim``, each timed by difference (a long run minus a short one: start-up,
+  discovery, stop, report and offline comparison cancel, what a further simulated second
+  costs remains), and ``clutch-sweep`` (``bench_commands.sweep_command``) beside its
+  simulation alone;
 - real time 1 kHz quiet (the baseline) and under the built-in load (a busy loop on every
   core, the recorder, a parameter set every second): ``bench_realtime``;
 - recorder: states lost in the loaded real-time run, and the zero-loss ceiling against a
@@ -49,6 +55,7 @@ DOMAIN = 79
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "benchmarks.md"
 NAN = float("nan")
+MAKE_RUN_ARGS = ("--scenario", "standard_launch", "--one-process")  # the Makefile's run
 
 
 def _env() -> dict[str, str]:
@@ -111,8 +118,8 @@ def one_process_without_recorder(seconds: float) -> float:
 
 
 def two_processes_without_recorder(seconds: float) -> float:
-    """Plant and controller nodes as two processes, no recorder (``clutch-rig --no-record``
-    still records, to a folder it deletes)."""
+    """Plant and controller nodes as two processes, no recorder (the piece of
+    ``clutch-rig --no-record``: the plant's speed from its first sample to its stop time)."""
     from launch_scripts.rig import plan_rig, write_params_file
 
     plan = plan_rig("standard_launch", duration=seconds, record=False)
@@ -131,17 +138,70 @@ def two_processes_without_recorder(seconds: float) -> float:
         return _plant_speed(out.stdout + out.stderr)
 
 
+RIG_COMMANDS = {  # row key -> clutch-rig arguments (lockstep standard launch)
+    "two_processes": (),
+    "two_processes_no_record": ("--no-record",),
+    "one_process": ("--one-process",),
+    "one_process_no_record": ("--one-process", "--no-record"),
+}
+
+
+def _command_wall(command: list[str], check: str) -> float:
+    """Wall seconds of one command, start to exit (it must print ``check``)."""
+    start = time.monotonic()
+    out = subprocess.run(command, env=_env(), capture_output=True, text=True, timeout=600)
+    wall = time.monotonic() - start
+    if out.returncode or check not in out.stdout:
+        raise RuntimeError(out.stdout[-1000:] + out.stderr[-1000:])
+    return wall
+
+
+def rig_command(args: tuple[str, ...], short: float, long: float) -> float:
+    """``clutch-rig ARGS`` end to end as a user runs it, in simulated s per wall s: a
+    ``long`` run minus a ``short`` one (start-up, discovery, stop, report and offline
+    comparison cancel; what each further simulated second costs remains, recorder and the
+    report's share of a longer bag included)."""
+    check = "no report" if "--no-record" in args else "offline simulator"
+    with tempfile.TemporaryDirectory(prefix="bench-command-") as work:
+        walls = [_command_wall([str(LIB / "launch_scripts" / "clutch-rig"), "--duration",
+                                f"{seconds:g}", "--runs-dir", work, "--domain-id",
+                                str(DOMAIN), *args], check) for seconds in (short, long)]
+    return (long - short) / (walls[1] - walls[0]) if walls[1] > walls[0] else NAN
+
+
+def offline_command(short: float, long: float) -> float:
+    """``clutch-sim --scenario standard_launch --duration D`` end to end (simulation,
+    metrics, printed report), long minus short, in simulated s per wall s."""
+    walls = [_command_wall([str(LIB / "clutch_sim" / "clutch-sim"), "--duration",
+                            f"{seconds:g}"], "t_lock") for seconds in (short, long)]
+    return (long - short) / (walls[1] - walls[0]) if walls[1] > walls[0] else NAN
+
+
+def command_rows(quick: bool) -> dict[str, float]:
+    """Every command of the table end to end (``rig_command``, ``offline_command`` and
+    ``bench_commands.sweep_command``'s end to end and simulation-only rates)."""
+    short, long = (1.0, 6.0) if quick else (2.0, 12.0)
+    rows = {name: _measure(f"command: clutch-rig {' '.join(args)}".rstrip(),
+                           lambda args=args: rig_command(args, short, long), NAN)
+            for name, args in RIG_COMMANDS.items()}
+    rows["offline"] = _measure("command: clutch-sim", lambda: offline_command(
+        10.0, 110.0 if quick else 310.0), NAN)
+    try:
+        import bench_commands
+    except ImportError:  # the sweep's row stays empty
+        return rows
+    sweep = _measure("command: clutch-sweep", lambda: bench_commands.sweep_command(quick), {})
+    rows["sweep"] = sweep.get("end_to_end", NAN)
+    rows["sweep_simulation_only"] = sweep.get("simulation_only", NAN)
+    return rows
+
+
 def make_run() -> float:
     """Wall time of ``clutch-rig`` on the standard launch, as ``make run`` runs it."""
     with tempfile.TemporaryDirectory(prefix="bench-run-") as work:
-        start = time.monotonic()
-        out = subprocess.run([str(LIB / "launch_scripts" / "clutch-rig"), "--runs-dir", work,
-                              "--domain-id", str(DOMAIN)], env=_env(), capture_output=True,
-                             text=True, timeout=300)
-        wall = time.monotonic() - start
-        if out.returncode or "offline simulator" not in out.stdout:
-            raise RuntimeError(out.stdout[-1000:] + out.stderr[-1000:])
-        return wall
+        return _command_wall([str(LIB / "launch_scripts" / "clutch-rig"), *MAKE_RUN_ARGS,
+                              "--runs-dir", work, "--domain-id", str(DOMAIN)],
+                             "offline simulator")
 
 
 def _measure(name: str, call, default):
@@ -206,6 +266,7 @@ def measure(quick: bool) -> dict:
             "lockstep, one process, no recorder",
             lambda: one_process_without_recorder(seconds), NAN)}
     figures["make_run_s"] = _measure("make run", make_run, NAN)
+    figures["commands"] = command_rows(quick)
     rt_seconds = 5.0 if quick else 10.0
     figures["realtime"] = {
         "quiet": _measure("real time, quiet",
@@ -249,6 +310,7 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
     one, bare = lockstep.get("one_process_x", NAN), lockstep.get("one_process_no_recorder_x",
                                                                   NAN)
     run_s = figures.get("make_run_s", NAN)
+    commands = figures.get("commands", {})
     quiet = figures.get("realtime", {}).get("quiet", {})
     loaded = figures.get("realtime", {}).get("loaded", {})
     ceiling = figures.get("recorder_ceiling", {})
@@ -288,8 +350,12 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
          f"{two:.2f}x", f"{_ratio(one, two):.1f}x"),
         ("lockstep, one process, no recorder", f"{bare:.2f}x real time", f"two processes "
          f"{two:.2f}x", f"{_ratio(bare, two):.1f}x"),
-        ("make run (3 s launch, report, offline)", f"{run_s:.1f} s wall", "3 s simulated",
-         f"{run_s / 3.0:.2f}x"),
+        ("make run (3 s launch, one process, report, offline)", f"{run_s:.1f} s wall",
+         "3 s simulated", f"{run_s / 3.0:.2f}x"),
+        *_command_rows(commands, {"two_processes": two, "two_processes_no_record": two_bare,
+                                  "one_process": one, "one_process_no_record": bare,
+                                  "offline": off.get("one_run_x", NAN),
+                                  "sweep": commands.get("sweep_simulation_only", NAN)}),
         ("real time 1 kHz, quiet", rt_text(quiet), "(baseline)", ""),
         ("real time 1 kHz, loaded", rt_text(loaded) + f"; clutch-param sets "
          f"{loaded.get('param_sets', 0)} done, {loaded.get('param_sets_failed', 0)} failed",
@@ -322,6 +388,28 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
     ]
 
 
+COMMAND_ROWS = {  # row key -> (the command, the piece of it make bench measures)
+    "sweep": ("clutch-sweep 1,000 x 3 s", "its simulation alone"),
+    "two_processes": ("clutch-rig (two processes, recorded)", "its lockstep"),
+    "two_processes_no_record": ("clutch-rig --no-record", "two processes, no recorder"),
+    "one_process": ("clutch-rig --one-process (recorded)", "one process, recorded"),
+    "one_process_no_record": ("clutch-rig --one-process --no-record",
+                              "one process, no recorder"),
+    "offline": ("clutch-sim (offline)", "one run, one core"),
+}
+
+
+def _command_rows(commands: dict, pieces: dict) -> list[tuple[str, str, str, str]]:
+    """One row per command end to end (long run minus short), beside the piece it holds."""
+    rows = []
+    for key, (command, piece) in COMMAND_ROWS.items():
+        unit = " sim s / wall s" if key == "sweep" else "x real time"
+        value, inside = commands.get(key, NAN), pieces.get(key, NAN)
+        rows.append((f"command end to end: {command}", f"{value:,.2f}{unit}",
+                     f"{piece} {inside:,.2f}{unit}", f"{_ratio(value, inside):.0%} of it"))
+    return rows
+
+
 def markdown_table(rows: list[tuple[str, str, str, str]]) -> str:
     lines = ["| what | figure | baseline (same run) | ratio |", "|---|---|---|---|"]
     lines += [f"| {what} | {figure} | {baseline} | {ratio} |"
@@ -342,8 +430,15 @@ ABOUT_ROWS = """\
 - **lockstep**: the plant's own simulated time over wall time from its first sample to its
   stop time (start-up excluded), plant and controller in two processes or in one
   (`--one-process`), with and without the recorder.
-- **make run**: `clutch-rig` on the standard launch from start to its report and the offline
-  comparison, as `make run` runs it once the environment exists.
+- **lockstep, one process (recorded)**: the recorder is a node of that process, taking the
+  sample topics straight from their publishers (`one_process_rig --record`).
+- **make run**: `clutch-rig --one-process` on the standard launch from start to its report
+  and the offline comparison, as `make run` runs it once the environment exists.
+- **command end to end**: each command as a user types it, timed by difference (`clutch-rig
+  --duration 12` minus `--duration 2`; `clutch-sim --duration 310` minus 10; `clutch-sweep`
+  1,000 runs minus 100, `benchmarks/bench_commands.py`): start-up, discovery, stop, report and
+  offline comparison cancel, what a further simulated second costs remains, beside the piece
+  of the command measured above (its ratio: how much of the piece's speed the command keeps).
 - **real time**: `clutch-rig --mode realtime`, quiet and under the built-in load (a busy loop
   on every core, the recorder, a `clutch-param set` started every second): controller answers,
   late periods, watchdog trips and the plant's wake-up latency (`benchmarks/bench_realtime.py`).

@@ -293,9 +293,11 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def rig_run(domain: int, seconds: float, *, one_process: bool, record: bool,
-            signals: bool = True) -> dict[str, float]:
+            signals: bool = True, recorder_process: bool = False) -> dict[str, float]:
     """One lockstep run of the standard launch: wall us per period and each process's CPU
-    us per period, from the plant's start to its stop time."""
+    us per period, from the plant's start to its stop time. One process, recorded: the
+    recorder a node of that process (``one_process_rig --record``, what ``clutch-rig
+    --one-process`` runs), or with ``recorder_process`` a process of its own."""
     from launch_scripts.rig import find_executable, plan_rig, write_params_file
 
     plan = plan_rig("standard_launch", duration=seconds, record=record,
@@ -314,12 +316,14 @@ def rig_run(domain: int, seconds: float, *, one_process: bool, record: bool,
                                                stderr=subprocess.STDOUT)
 
         try:
-            if record:
+            in_process = record and one_process and not recorder_process
+            if record and not in_process:
                 start("recorder", [*find_executable("clutch_bag", "recorder"), "-o",
                                    str(Path(work) / "bag"), "--ros-args", "-p",
                                    "use_sim_time:=true"])
             if one_process:
-                start("plant", [*find_executable("launch_scripts", "one_process_rig"),
+                bag = ["--record", str(Path(work) / "bag")] if in_process else []
+                start("plant", [*find_executable("launch_scripts", "one_process_rig"), *bag,
                                 *ros_args])
             else:
                 start("controller", [*find_executable("clutch_controller", "controller_node"),
@@ -360,7 +364,10 @@ RIG_CASES = {
     "two processes": {"one_process": False, "record": False},
     "two processes, no signal topics": {"one_process": False, "record": False,
                                         "signals": False},
-    "one process, recorded": {"one_process": True, "record": True},
+    "one process, recorded (recorder in the process)": {"one_process": True,
+                                                        "record": True},
+    "one process, recorder process": {"one_process": True, "record": True,
+                                      "recorder_process": True},
     "one process": {"one_process": True, "record": False},
     "one process, no signal topics": {"one_process": True, "record": False,
                                       "signals": False},

@@ -20,6 +20,9 @@ FIGURES = {
     "lockstep": {"two_processes_x": 2.0, "two_processes_no_recorder_x": 2.5,
                  "one_process_x": 8.0, "one_process_no_recorder_x": 20.0},
     "make_run_s": 4.5,
+    "commands": {"two_processes": 1.8, "two_processes_no_record": 2.4, "one_process": 7.2,
+                 "one_process_no_record": 18.0, "offline": 1200.0, "sweep": 2100.0,
+                 "sweep_simulation_only": 2800.0},
     "realtime": {"quiet": {"periods": 10000, "answered": 10000, "late_periods": 10,
                            "p99_us": 100, "max_us": 900, "recorded_states": 10001},
                  "loaded": {"periods": 10000, "answered": 9990, "late_periods": 50,
@@ -63,8 +66,15 @@ def test_the_page_holds_the_table_and_the_machine_it_ran_on(tmp_path):
            "| 30x |" in rows
     assert "| lockstep, one process (recorded) | 8.00x real time | two processes 2.00x " \
            "| 4.0x |" in rows
-    assert "| make run (3 s launch, report, offline) | 4.5 s wall | 3 s simulated | 1.50x |" \
-        in rows
+    assert "| make run (3 s launch, one process, report, offline) | 4.5 s wall | 3 s simulated " \
+        "| 1.50x |" in rows
+    # each command end to end beside the piece of it measured above
+    assert "| command end to end: clutch-rig --no-record | 2.40x real time | two processes, " \
+        "no recorder 2.50x real time | 96% of it |" in rows
+    assert "| command end to end: clutch-rig --one-process (recorded) | 7.20x real time | " \
+        "one process, recorded 8.00x real time | 90% of it |" in rows
+    assert "| command end to end: clutch-sweep 1,000 x 3 s | 2,100.00 sim s / wall s | its " \
+        "simulation alone 2,800.00 sim s / wall s | 75% of it |" in rows
     assert "| recorder under load (real time) | 2 states lost of 10001 | quiet: 0 lost |  |" \
         in rows
     assert any(r.startswith("| real time 1 kHz, loaded | 99.90 % answered, 0.50 % late")
@@ -75,7 +85,7 @@ def test_the_page_holds_the_table_and_the_machine_it_ran_on(tmp_path):
         "|  |  |" in rows
     assert any(r.startswith("| CAN bridge at 1 kHz") and "0.41 / 0.64 ms, 0.29 / 0.46 ms" in r
                and "reader CPU 100 µs/frame" in r for r in rows)
-    assert len(rows) == 1 + 15
+    assert len(rows) == 1 + 15 + 6
 
 
 def test_a_quick_run_is_marked_not_final(tmp_path):

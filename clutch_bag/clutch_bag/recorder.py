@@ -24,6 +24,10 @@ rmw "message lost" event (``SubscriptionEventCallbacks(message_lost=...)``) is n
 with the EventsExecutor, rmw_fastrtps 9.3.3 (the Kilted wheel) deadlocks between its
 ``take_event`` and the reader's ``on_sample_lost`` (ros2/rmw_fastrtps#890).
 
+In the one-process rig (``launch_scripts.one_process``) the recorder is a node of the nodes'
+process and takes the sample topics straight from their publishers (``take_in_process``:
+no DDS reader, log time the last /clock so taken); the rest it takes over DDS as above.
+
 The recorder raises its own scheduling priority where permitted (``--priority``: a nice
 value, or ``fifo:N`` for SCHED_FIFO) and says in its log and on ``/diagnostics`` what it got.
 
@@ -56,7 +60,9 @@ import os
 import re
 import struct
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.clock import Clock, ClockType
@@ -190,6 +196,8 @@ class RecorderNode(Node):
         self.nodes_seen: set[str] = set()
         self._param_clients = {}
         self._clock_handle = self.get_clock().handle
+        # the log time of a message (ns): this node's ROS clock at its arrival
+        self.log_time_ns: Callable[[], int] = lambda: self._clock_handle.get_now().nanoseconds
         self._lost_logged: set[str] = set()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         from diagnostic_msgs.msg import DiagnosticArray
@@ -221,6 +229,9 @@ class RecorderNode(Node):
         self.first_state: tuple[int, float] | None = None     # seq, plant time (s)
         self.last_state_seq: int | None = None
         self._answers_unmatched_since: float | None = None
+        # topics taken from publishers of this process (take_in_process), not from DDS
+        self.in_process: set[str] = set()
+        self._in_process_clock_ns = 0  # the last /clock so taken (ns): their log time
         self.create_timer(0.1, self._discover, clock=steady)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(0.05, self._report_progress, clock=steady)
@@ -267,7 +278,6 @@ class RecorderNode(Node):
             reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         write = self.writer.write
-        now = self._clock_handle.get_now
         last_seq: dict[bytes, int] = {}     # publisher GID -> last publication seq
         track = self._on_sample if topic in SEQ_TOPICS else None
         counted = self._signals_written if topic in SIGNAL_TOPICS else None
@@ -282,7 +292,7 @@ class RecorderNode(Node):
                 self._on_lost(topic, seq - previous - 1)
             last_seq[gid] = seq
             try:
-                write(topic, now().nanoseconds, data, info["source_timestamp"])
+                write(topic, self.log_time_ns(), data, info["source_timestamp"])
             except BagWriteError as exc:
                 self._stop(exc)
                 return
@@ -300,6 +310,54 @@ class RecorderNode(Node):
             counted.setdefault(topic, 0)
         self.lost.setdefault(topic, 0)
         self.get_logger().info(f"recording {topic} [{msgtype}]")
+
+    def take_in_process(self, topics: list[str], *,
+                        sim_time: bool) -> Callable[[str, Any], None]:
+        """Take ``topics`` (those it records) from publishers of this process instead of
+        DDS: their subscriptions go (nothing arrives twice), they count as matched, and the
+        returned ``take(topic, message)`` writes each message as published (serialized bytes,
+        or a message it serializes). With ``sim_time`` (the plant publishes /clock in this
+        process) every message's log time is the last /clock so taken, what a recorder with
+        ``use_sim_time`` reads on a message's arrival over DDS (the plant publishes /clock
+        before the other topics of its sample), without a /clock reader of its own; else
+        this node's clock."""
+        for topic in topics:
+            sub = self.subscriptions_by_topic.get(topic)
+            if sub is None:
+                continue  # not recorded
+            self.destroy_subscription(sub)
+            self.subscriptions_by_topic[topic] = None  # (discovery leaves it alone)
+            self.in_process.add(topic)
+        if sim_time:
+            self.log_time_ns = lambda: self._in_process_clock_ns
+        log_time_ns = self.log_time_ns
+        write = self.writer.write
+        clock_topic = itf.CLOCK_TOPIC
+        clock = struct.Struct("<iI")
+        counted = self._signals_written
+        in_process = self.in_process
+        from time import time_ns
+
+        from rclpy.serialization import serialize_message
+
+        def take(topic: str, message: Any) -> None:
+            if topic not in in_process or self.stopped:
+                return
+            data = message if isinstance(message, bytes) else serialize_message(message)
+            if topic == clock_topic and sim_time:
+                sec, nsec = clock.unpack_from(data, 4)  # after the 4-byte CDR header
+                self._in_process_clock_ns = sec * 1_000_000_000 + nsec
+            try:
+                write(topic, log_time_ns(), data, time_ns())
+            except BagWriteError as exc:
+                self._stop(exc)
+                return
+            if topic in SEQ_TOPICS:
+                self._on_sample(topic, data)
+            elif topic in counted:
+                counted[topic] += 1
+
+        return take
 
     def _on_sample(self, topic: str, data: bytes) -> None:
         """A sample with a seq was written: progress for the plant's flow control."""
@@ -389,8 +447,8 @@ class RecorderNode(Node):
         if self.stopped:
             return
         matched = [t for t in self.plant_topics
-                   if (sub := self.subscriptions_by_topic.get(t)) is not None
-                   and sub.get_publisher_count() > 0
+                   if (t in self.in_process or ((sub := self.subscriptions_by_topic.get(t))
+                       is not None and sub.get_publisher_count() > 0))
                    and (t != itf.STATE_TOPIC or self._answers_matched())]
         self._states_unreported = 0
         self.progress_msg.data = [min(self._seq_written.values(), default=-1.0),
@@ -411,7 +469,7 @@ class RecorderNode(Node):
         """A write failed: keep what is on disk, say it in one line, end the node."""
         if self.stopped:
             return
-        t = self.get_clock().now().nanoseconds * 1e-9
+        t = self.log_time_ns() * 1e-9  # the time its messages are stamped with
         for subscription in self.subscriptions_by_topic.values():
             if subscription is not None:
                 self.destroy_subscription(subscription)
@@ -451,18 +509,27 @@ class RecorderNode(Node):
             result = future.result()
             if result is None or self.stopped:
                 return
-            values = {n: parameter_value_to_python(v)
-                      for n, v in zip(names, result.values, strict=False)}
-            values = {n: (list(v) if not isinstance(v, str | bytes) and hasattr(v, "__len__")
-                          else v) for n, v in values.items()}
-            try:
-                self.writer.add_parameters(node, values)
-            except BagWriteError as exc:
-                self._stop(exc)
-                return
-            self.get_logger().info(f"stored {len(values)} parameters of {node}")
+            self._store_parameters(node, {n: parameter_value_to_python(v) for n, v in
+                                          zip(names, result.values, strict=False)})
 
         lister.call_async(ListParameters.Request()).add_done_callback(got_names)
+
+    def store_parameters(self, node: str, values: dict[str, Any]) -> None:
+        """The parameters in force of ``node`` (its full name, '/clutch_plant'), handed over
+        by a node of this process (no service call; the one-process rig), written as an
+        answer of its parameter services would be; discovery then leaves the node alone."""
+        self.nodes_seen.add(node)
+        self._store_parameters(node, values)
+
+    def _store_parameters(self, node: str, values: dict[str, Any]) -> None:
+        values = {n: (list(v) if not isinstance(v, str | bytes) and hasattr(v, "__len__")
+                      else v) for n, v in values.items()}
+        try:
+            self.writer.add_parameters(node, values)
+        except BagWriteError as exc:
+            self._stop(exc)
+            return
+        self.get_logger().info(f"stored {len(values)} parameters of {node}")
 
     def _diagnostics(self) -> None:
         from diagnostic_msgs.msg import DiagnosticStatus
@@ -588,6 +655,19 @@ def _at_least(kind: type, low: float):
     return parse
 
 
+def recorder_factory(output: Path, made: list[RecorderNode], **options):
+    """A node factory for ``ros_params.run_nodes``: a ``RecorderNode(output, **options)``,
+    kept in ``made``; a bag it cannot create is a ValueError (a start error in words)."""
+    def factory() -> RecorderNode:
+        try:
+            node = RecorderNode(output, **options)
+        except BagWriteError as exc:
+            raise ValueError(f"cannot create the bag: {exc}") from None
+        made.append(node)
+        return node
+    return factory
+
+
 def main(args: list[str] | None = None) -> int:
     die_with_parent(stop_within=DRAIN_LIMIT + 3.0, enabled=args is None)  # bag closed first
     from rclpy.utilities import remove_ros_args
@@ -605,20 +685,12 @@ def main(args: list[str] | None = None) -> int:
         print(f"clutch-record: {output} exists already, not overwriting", file=sys.stderr)
         return 2
     nodes: list[RecorderNode] = []
-
-    def factory() -> RecorderNode:
-        try:
-            node = RecorderNode(output, topics=options.topics, regex=options.regex,
-                                all_topics=options.all, chunk_size=options.chunk_size,
-                                compression=options.compression,
-                                split_size=options.max_bag_size,
-                                split_duration=options.max_bag_duration,
-                                priority=options.priority)
-        except BagWriteError as exc:
-            raise ValueError(f"cannot create the bag: {exc}") from None
-        nodes.append(node)
-        return node
-
+    factory = recorder_factory(output, nodes, topics=options.topics, regex=options.regex,
+                               all_topics=options.all, chunk_size=options.chunk_size,
+                               compression=options.compression,
+                               split_size=options.max_bag_size,
+                               split_duration=options.max_bag_duration,
+                               priority=options.priority)
     code = run_node(factory, RECORDER_NODE, argv)
     if code == 0 and nodes and nodes[0].stopped:
         code = EXIT_RECORDING_STOPPED

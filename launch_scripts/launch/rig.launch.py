@@ -41,7 +41,6 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from clutch_msgs_config.config import dds_environment
-from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
 from clutch_msgs_config.lifetime import PARENT_ENV
 
 DDS_VARIABLES = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_DEFAULT_PROFILES_FILE",
@@ -69,8 +68,8 @@ ARGUMENTS = (
      "vehicle.* is one value for both nodes however written (docs/offline.md, \"One name, "
      "one meaning\")"),
     ("one_process", "false", ["true", "false"],
-     "true: the plant and the controller in one process on one executor (faster lockstep; "
-     "launch_scripts one_process_rig); the recorder stays a process of its own"),
+     "true: the plant, the controller and (record:=true) the recorder in one process on one "
+     "executor (faster lockstep; launch_scripts one_process_rig --record)"),
     ("foxglove", "false", ["true", "false"], "serve the run live to Foxglove "
      "(clutch_foxglove foxglove_node, ws://127.0.0.1:foxglove_port)"),
     ("foxglove_port", "8765", None, "port of the Foxglove WebSocket server"),
@@ -84,6 +83,7 @@ def _rig(context):
     from launch_scripts.rig import (
         RECORDER_FIFO,
         plan_from_launch_arguments,
+        rig_processes,
         write_launch_parameters,
     )
 
@@ -96,37 +96,29 @@ def _rig(context):
     parameters = write_launch_parameters(plan)
     sim_time = str(plan.sim_time).lower()
     actions = [LogInfo(msg=f"clutch rig: {plan.describe()}; parameters in {parameters}")]
-    if plan.one_process:  # no name=: it would rename both nodes of the process
-        plant = Node(package="launch_scripts", executable="one_process_rig",
-                     parameters=[parameters], output="screen")
-        actions.append(plant)
-    elif plan.can:  # no name=: the process holds the bridge node (and reads the plant's values)
-        plant = Node(package="clutch_can", executable="clutch-can-bench",
-                     parameters=[parameters], output="screen")
-        actions += [plant, Node(package="clutch_controller", executable="controller_node",
-                                name=CONTROLLER_NODE, parameters=[parameters],
-                                output="screen")]
-    else:
-        plant = Node(package="clutch_plant", executable="plant_node", name=PLANT_NODE,
-                     parameters=[parameters], output="screen")
-        actions += [plant, Node(package="clutch_controller", executable="controller_node",
-                                name=CONTROLLER_NODE, parameters=[parameters],
-                                output="screen")]
-    if plan.foxglove:
-        actions += [LogInfo(msg=f"clutch rig: live in Foxglove at "
-                                f"ws://127.0.0.1:{plan.foxglove_port}"),
-                    Node(package="clutch_foxglove", executable="foxglove_node",
-                         ros_arguments=["-p", f"port:={plan.foxglove_port}",
-                                        "-p", f"use_sim_time:={sim_time}"],
-                         output="screen")]
-    if plan.record:
-        recorder = ["-o", value["bag"]]
-        if plan.mode == "realtime":  # below the nodes' SCHED_FIFO 80, as clutch-rig does
-            recorder += ["--priority", f"fifo:{RECORDER_FIFO}"]
-        actions.append(Node(
-            package="clutch_bag", executable="recorder", arguments=recorder,
-            ros_arguments=["-p", f"use_sim_time:={sim_time}"],
-            output="screen"))
+    # the same processes as clutch-rig starts (rig_processes): record:=false, no recorder
+    for process in rig_processes(plan):
+        node = {"package": process.package, "executable": process.executable,
+                "output": "screen"}
+        if process.node is not None:
+            node["name"] = process.node
+        if process.role == "recorder":
+            recorder = ["-o", value["bag"]]
+            if plan.mode == "realtime":  # below the nodes' SCHED_FIFO 80, as clutch-rig does
+                recorder += ["--priority", f"fifo:{RECORDER_FIFO}"]
+            actions.append(Node(**node, arguments=recorder,
+                                ros_arguments=["-p", f"use_sim_time:={sim_time}"]))
+        elif process.role == "foxglove":
+            actions += [LogInfo(msg=f"clutch rig: live in Foxglove at "
+                                    f"ws://127.0.0.1:{plan.foxglove_port}"),
+                        Node(**node, ros_arguments=["-p", f"port:={plan.foxglove_port}",
+                                                    "-p", f"use_sim_time:={sim_time}"])]
+        else:  # the plant (one process: with the recorder as its third node), the controller
+            record = ["--record", value["bag"]] if (
+                process.role == "plant" and plan.in_process_recorder) else []
+            actions.append(Node(**node, arguments=record, parameters=[parameters]))
+            if process.role == "plant":
+                plant = actions[-1]
 
     def _after_plant(event, exit_context):
         if exit_context.is_shutdown:

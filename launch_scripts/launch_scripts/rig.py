@@ -9,6 +9,12 @@ file, starts each node the way ``ros2 run`` finds it
 duration, stops the others with SIGINT, and prints the report of the recorded bag beside the
 offline simulator's figures for the same scenario. Ctrl-C stops everything cleanly.
 
+``--no-record`` starts no recorder: nothing is written but the logs (in a temporary folder,
+removed at the end), the plant does not wait for a recorder, and no report is made (there is
+no bag to judge); the rig prints the plant's own end-of-run line (periods, wall time, speed,
+answers) instead. ``--one-process`` runs the recorder as a third node in the nodes' process,
+on their executor (``launch_scripts.one_process``).
+
 Discovery stays on this host (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
 environment says otherwise; ``--domain-id`` isolates parallel rigs.
 
@@ -68,6 +74,7 @@ RECORDER_FIFO = 70  # realtime: the recorder's SCHED_FIFO priority (clutch-recor
 CAN_INTERFACES = ("virtual",)  # clutch-rig --can: the emulated bench on python-can's virtual bus
 CAN_BRIDGE_NODE = "clutch_can_bridge"  # clutch_can.bridge_node.BRIDGE_NODE
 CAN_CHANNEL = "clutch_rig"  # the virtual bus of the can-bench process
+EXIT_RECORDING_STOPPED = 3  # clutch_bag.recorder.EXIT_RECORDING_STOPPED
 REALTIME_PROCESS = {"process.sched_priority": 80, "process.lock_memory": True,
                     "process.gc": "freeze", "process.cpu_dma_latency": 0}
 
@@ -147,6 +154,11 @@ class RigPlan:
         """Lockstep runs on the plant's /clock: the other nodes use sim time."""
         return self.mode == "lockstep"
 
+    @property
+    def in_process_recorder(self) -> bool:
+        """The recorder runs as a node in the nodes' process (one process, recorded)."""
+        return self.record and self.one_process
+
     def node_parameters(self) -> dict[str, dict[str, Any]]:
         """Node name -> every parameter it starts with (a node-specific section each)."""
         nodes = {PLANT_NODE: dict(self.plant),
@@ -160,6 +172,35 @@ class RigPlan:
         where = ", one process" if self.one_process else (
             f", plant on CAN ({self.can})" if self.can else "")
         return f"{self.scenario.name}, {self.mode}{where}, {length}"
+
+
+@dataclass(frozen=True)
+class RigProcess:
+    """One process of a rig run: ``role`` names its log (``<role>.log``) and what it is;
+    ``node`` is the node name to give it (None: the process names its own nodes)."""
+
+    role: str
+    package: str
+    executable: str
+    node: str | None = None
+
+
+def rig_processes(plan: RigPlan) -> tuple[RigProcess, ...]:
+    """The processes ``plan`` starts, in start order (``clutch-rig`` and ``rig.launch.py``
+    alike): the recorder only for a recorded run whose nodes are not in one process (there
+    it is a node of that process), the live view, then the controller and the plant."""
+    processes = []
+    if plan.record and not plan.one_process:
+        processes.append(RigProcess("recorder", "clutch_bag", "recorder"))
+    if plan.foxglove:
+        processes.append(RigProcess("foxglove", "clutch_foxglove", "foxglove_node"))
+    if plan.one_process:  # no node name: it would rename every node of the process
+        return (*processes, RigProcess("plant", "launch_scripts", "one_process_rig"))
+    processes.append(RigProcess("controller", "clutch_controller", "controller_node",
+                                CONTROLLER_NODE))
+    if plan.can:  # the process holds the bridge node (and reads the plant's values)
+        return (*processes, RigProcess("plant", "clutch_can", "clutch-can-bench"))
+    return (*processes, RigProcess("plant", "clutch_plant", "plant_node", PLANT_NODE))
 
 
 def plan_rig(scenario: str | Path = "standard_launch", *, mode: str = "lockstep",
@@ -347,11 +388,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, help="seconds of simulated time")
     add_setting_arguments(parser)
     parser.add_argument("--runs-dir", default="runs", help="where run folders go")
-    parser.add_argument("--no-record", action="store_true", help="do not keep a bag")
+    parser.add_argument("--no-record", action="store_true",
+                        help="start no recorder: no bag, no report (the plant's end-of-run "
+                        "line instead)")
     parser.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for this rig")
     parser.add_argument("--one-process", action="store_true",
-                        help="plant and controller in one process on one executor (faster "
-                        "lockstep; the recorder stays a process of its own)")
+                        help="plant, controller and recorder in one process on one executor "
+                        "(faster lockstep)")
     parser.add_argument("--foxglove", action="store_true",
                         help="also serve the run live to Foxglove (clutch-foxglove)")
     parser.add_argument("--foxglove-port", type=int, default=8765,
@@ -442,7 +485,7 @@ def main(args: list[str] | None = None) -> int:
                               "... duration:=0, or the nodes by hand)")
         plan = plan_rig(options.scenario, mode=options.mode, duration=options.duration,
                         params_files=options.params_file, sets=options.set,
-                        record=True,  # the report reads the bag: the recorder always runs
+                        record=not options.no_record,
                         one_process=options.one_process, foxglove=options.foxglove,
                         foxglove_port=options.foxglove_port, can=options.can)
     except ConfigError as exc:
@@ -456,12 +499,13 @@ def main(args: list[str] | None = None) -> int:
         run_dir = Path(tempfile.mkdtemp(prefix="clutch-rig-"))
     run_dir.mkdir(parents=True, exist_ok=True)
     params_file = write_params_file(run_dir / "params.yaml", plan.node_parameters())
-    bag_dir = run_dir / "bag"
-    with _ReportProcess(bag_dir, run_dir) as report:
-        code = _run(options, plan, run_dir, params_file, report)
-    if options.no_record:
-        shutil.rmtree(run_dir, ignore_errors=True)
-    return code
+    if not plan.record:  # no bag: no report to make (the temporary folder holds the logs)
+        try:
+            return _run(options, plan, run_dir, params_file, None)
+        finally:
+            shutil.rmtree(run_dir, ignore_errors=True)
+    with _ReportProcess(run_dir / "bag", run_dir) as report:
+        return _run(options, plan, run_dir, params_file, report)
 
 
 def _interrupt(signum: int, _frame) -> None:
@@ -469,15 +513,17 @@ def _interrupt(signum: int, _frame) -> None:
 
 
 def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file: Path,
-         report: _ReportProcess) -> int:
-    """The rig's processes, then the bag's report and the offline comparison."""
+         report: _ReportProcess | None) -> int:
+    """The rig's processes, then the bag's report and the offline comparison (no report,
+    ``report`` None: the plant's end-of-run line)."""
     duration = plan.duration
     bag_dir = run_dir / "bag"
     env = rig_environment(options.domain_id)
     rig = Rig(env, run_dir)
     sim = ["-p", "use_sim_time:=true"] if plan.sim_time else []  # the recorder's
     ros_args = ["--ros-args", "--params-file", str(params_file)]
-    print(f"clutch-rig: {plan.describe()} -> {run_dir}", flush=True)
+    print(f"clutch-rig: {plan.describe()} -> {run_dir if plan.record else 'no bag'}",
+          flush=True)
     interrupted = False
     offline: _Offline | None = None
     # SIGTERM (a test runner's timeout, kill) and SIGHUP (the terminal closed) stop the rig
@@ -485,47 +531,38 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
     previous = {sig: signal.signal(sig, _interrupt)
                 for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     started = wall.monotonic()
+    recorder_process: subprocess.Popen | None = None
     try:
-        recorder = [*find_executable("clutch_bag", "recorder"), "-o", str(bag_dir)]
-        if plan.mode == "realtime":  # below the nodes' SCHED_FIFO 80, above everything else
-            recorder += ["--priority", f"fifo:{RECORDER_FIFO}"]
-        recorder_process = rig.start("recorder", [*recorder, "--ros-args", *sim] if sim
-                                     else recorder, console_stderr=True)
-        if plan.foxglove:
-            rig.start("foxglove", [*find_executable("clutch_foxglove", "foxglove_node"),
-                                   "--ros-args", "-p", f"port:={plan.foxglove_port}", *sim])
-            print(f"clutch-rig: live in Foxglove at ws://127.0.0.1:{plan.foxglove_port}",
-                  flush=True)
-        if plan.one_process:  # its log is plant.log: the plant's lines and the controller's
-            plant_process = rig.start("plant", [
-                *find_executable("launch_scripts", "one_process_rig"), *ros_args])
-        elif plan.can:  # the plant behind CAN: bridge and emulator, its log plant.log too
-            rig.start("controller", [*find_executable("clutch_controller", "controller_node"),
-                                     *ros_args])
-            plant_process = rig.start("plant", [
-                *find_executable("clutch_can", "clutch-can-bench"), *ros_args])
-        else:
-            rig.start("controller", [*find_executable("clutch_controller", "controller_node"),
-                                     *ros_args])
-            plant_process = rig.start("plant", [
-                *find_executable("clutch_plant", "plant_node"), *ros_args])
+        for process in rig_processes(plan):
+            command = find_executable(process.package, process.executable)
+            if process.role == "recorder":
+                command += ["-o", str(bag_dir)]
+                if plan.mode == "realtime":  # below the nodes' SCHED_FIFO 80, above the rest
+                    command += ["--priority", f"fifo:{RECORDER_FIFO}"]
+                recorder_process = rig.start("recorder", [*command, "--ros-args", *sim]
+                                             if sim else command, console_stderr=True)
+            elif process.role == "foxglove":
+                rig.start("foxglove", [*command, "--ros-args", "-p",
+                                       f"port:={plan.foxglove_port}", *sim])
+                print(f"clutch-rig: live in Foxglove at ws://127.0.0.1:{plan.foxglove_port}",
+                      flush=True)
+            elif plan.in_process_recorder and process.role == "plant":
+                # its log is plant.log (every node's lines); the recorder's fatal line on ours
+                plant_process = rig.start("plant", [*command, "--record", str(bag_dir),
+                                                    *ros_args], console_stderr=True)
+            else:  # plant.log of a one-process rig or a CAN bench: each of its nodes' lines
+                last = rig.start(process.role, [*command, *ros_args])
+                if process.role == "plant":
+                    plant_process = last
         deadline = wall.monotonic() + options.timeout + duration
         while plant_process.poll() is None:
-            if recorder_process.poll() is not None:  # e.g. disk full: end the engagement
+            if recorder_process is not None and recorder_process.poll() is not None:
+                # e.g. disk full: end the engagement
                 rig.stop("controller")      # the plant's watchdog opens the clutch
                 wall.sleep(0.5)
                 rig.stop("plant")
-                from clutch_bag.recorder import EXIT_RECORDING_STOPPED
-
-                code = recorder_process.returncode
-                why = ("its line above says why" if code == EXIT_RECORDING_STOPPED
-                       else f"killed by signal {-code}" if code < 0 else f"exit code {code}")
-                print(f"clutch-rig: the recorder stopped ({why}; its log: "
-                      f"{run_dir / 'recorder.log'}); the engagement was ended: controller, "
-                      "then plant stopped" + ("" if code == EXIT_RECORDING_STOPPED else
-                                              "; the bag has no clean end: run "
-                                              f"clutch-bag-reindex {run_dir / 'bag'}"),
-                      file=sys.stderr)
+                print(_recorder_stopped(recorder_process.returncode, run_dir, "recorder.log",
+                                        "controller, then plant stopped"), file=sys.stderr)
                 return EXIT_RUN_FAILED
             if wall.monotonic() > deadline:
                 print(f"clutch-rig: the plant did not finish within "
@@ -534,8 +571,8 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
                 rig.stop()
                 return EXIT_RUN_FAILED
             wall.sleep(0.05)
-        if plant_process.returncode == 0:  # the offline comparison needs no bag: it runs
-            offline = _Offline(plan)        # on the other core meanwhile
+        if plant_process.returncode == 0 and report is not None:  # the offline comparison
+            offline = _Offline(plan)  # needs no bag: it runs on the other core meanwhile
     except KeyboardInterrupt:
         interrupted = True
         print("clutch-rig: interrupted, stopping the rig", file=sys.stderr)
@@ -550,17 +587,47 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
     elapsed = wall.monotonic() - started
     for name, process in rig.processes.items():
         if process.returncode not in (0, -signal.SIGINT) and not interrupted:
-            print(f"clutch-rig: {name} exited with {process.returncode}:\n{rig.tail(name)}",
-                  file=sys.stderr)
+            if (name == "plant" and plan.in_process_recorder
+                    and process.returncode == EXIT_RECORDING_STOPPED):
+                print(_recorder_stopped(process.returncode, run_dir, "plant.log",
+                                        "the nodes' process ended with it"),
+                      file=sys.stderr)
+            else:
+                print(f"clutch-rig: {name} exited with {process.returncode}:\n"
+                      f"{rig.tail(name)}", file=sys.stderr)
             if name != "foxglove":  # no live view is no reason to drop the run
                 return EXIT_RUN_FAILED
     print(f"clutch-rig: run finished in {elapsed:.1f} s wall", flush=True)
+    if report is None:
+        print(f"clutch-rig: plant: {plant_summary(run_dir / 'plant.log')}\n"
+              "clutch-rig: no bag kept (--no-record), so no report", flush=True)
+        return 0 if not interrupted else EXIT_RUN_FAILED
     code = report.make()
     if code == 0 and offline is not None:
         print(offline.result())
     if offline is not None:
         offline.cancel()
     return code
+
+
+def plant_summary(log: Path) -> str:
+    """The plant's end-of-run line from its log ('3000 periods in 1.2 s wall (2.5x real
+    time, ...); answered ...'), or why there is none."""
+    text = log.read_text(errors="replace") if log.exists() else ""
+    lines = [line.partition(" reached: ")[2] for line in text.splitlines()
+             if "stop_time" in line and " reached: " in line]
+    return lines[-1] if lines else f"no end-of-run line in {log.name} (stopped early)"
+
+
+def _recorder_stopped(code: int, run_dir: Path, log: str, ended: str) -> str:
+    """What the rig says when the recorder stopped during the run (exit ``code``; ``ended``:
+    how the engagement ended)."""
+    why = ("its line above says why" if code == EXIT_RECORDING_STOPPED
+           else f"killed by signal {-code}" if code < 0 else f"exit code {code}")
+    return (f"clutch-rig: the recorder stopped ({why}; its log: {run_dir / log}); the "
+            f"engagement was ended: {ended}"
+            + ("" if code == EXIT_RECORDING_STOPPED else
+               f"; the bag has no clean end: run clutch-bag-reindex {run_dir / 'bag'}"))
 
 
 if __name__ == "__main__":  # pragma: no cover
