@@ -283,6 +283,7 @@ def measure(quick: bool) -> dict:
                                  {"read_rate": NAN, "raw_rate": NAN, "peak_ratio": NAN,
                                   "above_interpreter_ratio": NAN, "minutes": NAN})
     figures["can"] = _measure("CAN export/import", lambda: can_rows(quick), {})
+    figures["tune"] = _measure("clutch-tune throughput", lambda: tune_rows(quick), {})
     figures["load"]["end"] = os.getloadavg()[0]
     return figures
 
@@ -295,6 +296,14 @@ def can_rows(quick: bool) -> dict[str, float]:
         rows = bench_can.measure(1.0 if quick else 10.0, Path(tmp))
     rows["bridge"] = bench_can.bridge_latency(1000 if quick else 3000)
     return rows
+
+
+def tune_rows(quick: bool) -> dict:
+    """clutch-tune's launches per second in process, on local workers and on a local Dask
+    cluster (``bench_tune``)."""
+    import bench_tune
+
+    return bench_tune.tune_throughput(quick)
 
 
 def _ratio(a: float, b: float) -> float:
@@ -332,6 +341,7 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
     minutes = report.get("minutes", NAN)
     can_ = figures.get("can", {})
     bridge = can_.get("bridge", {})
+    tune = figures.get("tune", {})
 
     def rates(kind: str) -> str:
         return " / ".join(f"{can_.get(f'{kind}.{s}', NAN):,.0f}" for s in ("mf4", "asc", "blf"))
@@ -385,6 +395,12 @@ def table_rows(figures: dict) -> list[tuple[str, str, str, str]]:
          "the 1 ms period",
          f"round trip {bridge.get('round_trip_median', NAN) * 1e3:.2f} ms, reader CPU "
          f"{bridge.get('reader_cpu_per_frame', NAN) * 1e6:.0f} µs/frame"),
+        (f"clutch-tune, {tune.get('trials', '?')} trials x {tune.get('launches_per_trial', '?')}"
+         " launches: local processes / local Dask cluster",
+         f"{tune.get('local_processes', NAN):,.1f} / {tune.get('dask_local_cluster', NAN):,.1f}"
+         " launches/s", f"in process {tune.get('in_process', NAN):,.1f}",
+         f"{_ratio(tune.get('local_processes', NAN), tune.get('in_process', NAN)):.2f}x / "
+         f"{_ratio(tune.get('dask_local_cluster', NAN), tune.get('in_process', NAN)):.2f}x"),
     ]
 
 
@@ -456,6 +472,11 @@ ABOUT_ROWS = """\
   (a sample's two frames every ms) and a stand-in controller answering each state at once, in
   one process: bench frames → /clutch_rig/state, /clutch_rig/command → RigCommand, the round
   trip, and the bridge reader thread's CPU per frame (`bench_can.bridge_latency`).
+
+- **clutch-tune**: launches judged per second by a study's trials (optuna's TPE asks, the
+  box of Monte-Carlo launches is simulated and judged, optuna is told) on one worker process
+  per core and on a local Dask cluster of one single-threaded worker per core, against the
+  same trials in the calling process (`benchmarks/bench_tune.py`).
 
 ## What bounds the figures
 

@@ -38,6 +38,8 @@ FIGURES = {
                        "command_to_frame_median": 0.00029, "command_to_frame_p99": 0.00046,
                        "round_trip_median": 0.0007, "round_trip_p99": 0.0011,
                        "reader_cpu_per_frame": 0.0001}},
+    "tune": {"launches_per_trial": 40, "trials": 12, "cores": 2, "in_process": 45.0,
+             "local_processes": 60.0, "dask_local_cluster": 30.0},
 }
 
 
@@ -77,6 +79,8 @@ def test_the_page_holds_the_table_and_the_machine_it_ran_on(tmp_path):
         "simulation alone 2,800.00 sim s / wall s | 75% of it |" in rows
     assert "| recorder under load (real time) | 2 states lost of 10001 | quiet: 0 lost |  |" \
         in rows
+    assert "| clutch-tune, 12 trials x 40 launches: local processes / local Dask cluster | " \
+        "60.0 / 30.0 launches/s | in process 45.0 | 1.33x / 0.67x |" in rows
     assert any(r.startswith("| real time 1 kHz, loaded | 99.90 % answered, 0.50 % late")
                and r.endswith("| quiet | p99 3.0x |") for r in rows)
     report = next(r for r in rows if r.startswith("| report, 10 min run"))
