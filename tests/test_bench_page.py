@@ -89,7 +89,7 @@ def test_the_page_holds_the_table_and_the_machine_it_ran_on(tmp_path):
         "|  |  |" in rows
     assert any(r.startswith("| CAN bridge at 1 kHz") and "0.41 / 0.64 ms, 0.29 / 0.46 ms" in r
                and "reader CPU 100 µs/frame" in r for r in rows)
-    assert len(rows) == 1 + 15 + 6
+    assert len(rows) == 1 + 16 + 6
 
 
 def test_a_quick_run_is_marked_not_final(tmp_path):
