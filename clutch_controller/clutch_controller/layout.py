@@ -40,6 +40,9 @@ MODEL_FIELDS = ("engine_inertia", "reflected_inertia", "engine_damping", "ratio"
                 "wheel_radius", "rolling_resistance", "road_grade", "rolling_speed_band",
                 "air_density", "drag_area")
 SETTING_FIELDS: tuple[str, ...] = tuple(Settings.SPECS)
+# commands the controller remembers for its sensor-delay prediction (at 1 kHz: 80 ms, above
+# the longest observer.sensor_delay the schema allows)
+N_HISTORY = 80
 
 C = kernel_layout("ControlParams", (
     *MODEL_FIELDS,
@@ -105,6 +108,17 @@ X = kernel_layout("ControlState", (
     "guard_demand",             # N*m, the law's clutch capacity before the ceiling
     "guard_engine_floor",       # N*m, its floor under the engine torque (fades on release)
     "guard_applied",            # N*m, the clutch capacity applied, as the believed lag has it
+    # the delay-aware observers: the commands sent, newest at history_head (a ring)
+    Block("history_dt", N_HISTORY),      # s each command was held
+    Block("history_engine", N_HISTORY),  # N*m, engine torque commands
+    Block("history_clutch", N_HISTORY),  # N*m, clutch capacity commands
+    "history_head",             # index of the newest entry
+    "history_count",            # entries held (at most N_HISTORY)
+    "history_start_engine",     # N*m, engine command before the engagement's first entry
+    "history_start_clutch",     # N*m, clutch command before it
+    "ahead_engine",             # rad/s, engine speed change over the believed sensor delay
+    "ahead_side",               # rad/s, clutch side's change over it
+    "prev_ahead_slip",          # rad/s, ahead_engine - ahead_side at the last sample
 ))
 
 # the command row: the command's torques and the controller-status signals the step computes
@@ -133,5 +147,7 @@ step_part = njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 
 # the modules whose values every compiled controller function bakes in (its numba cache stamp;
 # each module adds the modules whose functions it calls)
+# (params.py: the parameter schema numbers the settings' slots of C)
 KERNEL_BASE = ("clutch_controller.layout", "clutch_controller.pid", "clutch_controller.settings",
-               "clutch_msgs_config.interface", "clutch_msgs_config.schema")
+               "clutch_msgs_config.interface", "clutch_msgs_config.params",
+               "clutch_msgs_config.schema")

@@ -217,6 +217,7 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     x[X.prev_engine_speed] = engine_speed
     x[X.prev_clutch_speed] = clutch_speed
     x[X.prev_driveline_speed] = driveline_speed
+    x[X.prev_ahead_slip] = x[X.ahead_engine] - x[X.ahead_side]
 
     # the clutch: this phase's demand, the limits, and the terminal phase when it is due
     if waiting:

@@ -8,6 +8,7 @@ import math
 
 from clutch_controller.layout import (
     KERNEL_BASE,
+    N_HISTORY,
     C,
     U,
     X,
@@ -18,6 +19,7 @@ from clutch_controller.pid import kernel
 from clutch_msgs_config.numba_cache import stamp_module_kernels
 
 OBSERVER_STEP = 1.5e-3     # s, longest observer update (w_o dt well inside its stable range)
+HISTORY_TOLERANCE = 1e-7   # s, a delay this close to a command's start is taken as that start
 TERMINAL_LOOKAHEAD = 0.1   # s, low-pass on the disc slip's rate; how far ahead it is judged
 
 
@@ -67,6 +69,93 @@ def start_observers(x, u, engine_speed, clutch_speed, driveline_speed):
     x[X.lock_slip] = engine_speed - clutch_speed
     x[X.obs_engine_input] = u[U.engine_torque]
     x[X.obs_clutch_input] = u[U.clutch_torque]
+    x[X.history_count] = 0.0
+    x[X.history_start_engine] = u[U.engine_torque]
+    x[X.history_start_clutch] = u[U.clutch_torque]
+    x[X.ahead_engine] = 0.0
+    x[X.ahead_side] = 0.0
+    x[X.prev_ahead_slip] = 0.0
+
+
+@kernel
+def remember_commands(x, dt, engine_command, clutch_command):
+    """Add the commands (N*m) held over the last ``dt`` s to the history ring."""
+    head = int(x[X.history_head]) + 1
+    if head >= N_HISTORY:
+        head = 0
+    x[X.history_head] = head
+    x[X.history_dt + head] = dt
+    x[X.history_engine + head] = engine_command
+    x[X.history_clutch + head] = clutch_command
+    x[X.history_count] = min(x[X.history_count] + 1.0, N_HISTORY)
+
+
+@kernel
+def history_slot(x, back):
+    """The ring slot of the entry ``back`` entries before the newest."""
+    slot = int(x[X.history_head]) - back
+    return slot + N_HISTORY if slot < 0 else slot
+
+
+@kernel
+def delayed_commands(x, delay):
+    """The engine and clutch commands (N*m) that were in force ``delay`` s ago: those the
+    speeds measured now answer (before the history: the engagement's first)."""
+    age = 0.0
+    for back in range(int(x[X.history_count])):
+        slot = history_slot(x, back)
+        age += x[X.history_dt + slot]
+        if age > delay + HISTORY_TOLERANCE:
+            return x[X.history_engine + slot], x[X.history_clutch + slot]
+    return x[X.history_start_engine], x[X.history_start_clutch]
+
+
+@kernel
+def predict_ahead(c, x, delay, locked):
+    """Carry the estimates (of the speeds ``delay`` s ago) forward to now with the commands
+    sent since, through the assumed lags, and the estimated torque errors held: writes the
+    engine speed's and the clutch side's changes (rad/s) to ``ahead_engine``, ``ahead_side``
+    (a Smith predictor on the observers' model)."""
+    je, j1 = c[C.engine_inertia], c[C.reflected_inertia]
+    jt = je + j1
+    engine, driveline = x[X.obs_engine_speed], x[X.obs_driveline_speed]
+    side = (jt * driveline - je * engine) / j1
+    load = load_torque(c, (driveline if locked else side) / c[C.ratio])
+    engine_input, clutch_input = x[X.obs_engine_input], x[X.obs_clutch_input]
+    # the entries inside the delay, oldest first; before the history: the first commands
+    count, covered = 0, 0.0
+    while count < int(x[X.history_count]) and covered < delay - HISTORY_TOLERANCE:
+        covered += x[X.history_dt + history_slot(x, count)]
+        count += 1
+    span = max(delay - covered, 0.0)
+    for back in range(count, -1, -1):
+        if back == count:
+            h, engine_command = span, x[X.history_start_engine]
+            clutch_command = x[X.history_start_clutch]
+        else:
+            slot = history_slot(x, back)
+            h = x[X.history_dt + slot]
+            if back == count - 1:  # the oldest one only partly inside the delay
+                h -= max(covered - delay, 0.0)
+            engine_command = x[X.history_engine + slot]
+            clutch_command = x[X.history_clutch + slot]
+        if h <= 0.0:
+            continue
+        engine_after = lagged(engine_input, engine_command, c[C.observer_engine_lag], h)
+        clutch_after = lagged(clutch_input, clutch_command, c[C.observer_clutch_lag], h)
+        engine_mean = 0.5 * (engine_input + engine_after)
+        clutch_mean = 0.5 * (clutch_input + clutch_after)
+        engine_input, clutch_input = engine_after, clutch_after
+        drag = c[C.engine_damping] * engine
+        driveline += h * (engine_mean - drag - load + x[X.obs_driveline_disturbance]) / jt
+        if locked:
+            engine = driveline
+        else:
+            engine += h * (engine_mean - drag - clutch_mean
+                           + x[X.obs_engine_disturbance]) / je
+    x[X.ahead_engine] = engine - x[X.obs_engine_speed]
+    x[X.ahead_side] = (jt * (driveline - x[X.obs_driveline_speed])
+                       - je * x[X.ahead_engine]) / j1
 
 
 @step_part
@@ -78,11 +167,14 @@ def update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, l
     stays stable). A ``locked`` engine is the rigid driveline."""
     je, j1 = c[C.engine_inertia], c[C.reflected_inertia]
     jt = je + j1
+    delay = c[C.observer_sensor_delay]
+    engine_command, clutch_command = u[U.engine_torque], u[U.clutch_torque]
+    if delay > 0.0:  # the speeds measured now answer the commands of delay s ago
+        remember_commands(x, dt, engine_command, clutch_command)
+        engine_command, clutch_command = delayed_commands(x, delay)
     engine_before, clutch_before = x[X.obs_engine_input], x[X.obs_clutch_input]
-    x[X.obs_engine_input] = lagged(engine_before, u[U.engine_torque],
-                                   c[C.observer_engine_lag], dt)
-    x[X.obs_clutch_input] = lagged(clutch_before, u[U.clutch_torque],
-                                   c[C.observer_clutch_lag], dt)
+    x[X.obs_engine_input] = lagged(engine_before, engine_command, c[C.observer_engine_lag], dt)
+    x[X.obs_clutch_input] = lagged(clutch_before, clutch_command, c[C.observer_clutch_lag], dt)
     engine_mean = 0.5 * (engine_before + x[X.obs_engine_input])
     clutch_mean = 0.5 * (clutch_before + x[X.obs_clutch_input])
     side_before = (jt * x[X.obs_driveline_speed] - je * x[X.obs_engine_speed]) / j1
@@ -108,9 +200,16 @@ def update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, l
                           engine_mean - drag_before - clutch_mean, je,
                           c[C.observer_engine_bandwidth], zeta, c[C.observer_ramp] > 0.5,
                           engine_at, h)
+    if delay > 0.0:
+        predict_ahead(c, x, delay, locked)
+    else:
+        x[X.ahead_engine] = 0.0
+        x[X.ahead_side] = 0.0
+    # the disc slip now: the disc moves with the clutch side over the delay
     before = x[X.lock_slip]
     x[X.lock_slip] += dt / (c[C.observer_slip_filter] + dt) * (
-        x[X.obs_engine_speed] - clutch_speed - x[X.lock_slip])
+        x[X.obs_engine_speed] + x[X.ahead_engine] - (clutch_speed + x[X.ahead_side])
+        - x[X.lock_slip])
     x[X.lock_slip_rate] += dt / (TERMINAL_LOOKAHEAD + dt) * (
         (x[X.lock_slip] - before) / dt - x[X.lock_slip_rate])
 
@@ -133,8 +232,9 @@ def estimates(c, x, u, dt, engine_speed, clutch_speed, wheel_speed, starting, lo
         x[X.obs_driveline_speed] = driveline_speed
         x[X.obs_driveline_disturbance] = 0.0
     je, j1 = c[C.engine_inertia], c[C.reflected_inertia]
-    engine_est = x[X.obs_engine_speed]
-    side_est = ((je + j1) * x[X.obs_driveline_speed] - je * engine_est) / j1
+    engine_now = x[X.obs_engine_speed]
+    side_est = ((je + j1) * x[X.obs_driveline_speed] - je * engine_now) / j1 + x[X.ahead_side]
+    engine_est = engine_now + x[X.ahead_engine]
     engine_error = x[X.obs_engine_disturbance]
     clutch_error = x[X.obs_driveline_disturbance] - engine_error
     return engine_est, side_est, engine_error, clutch_error, driveline_speed
@@ -193,9 +293,10 @@ def observe_slip(c, x, dt, observed, slope, engine_speed, clutch_speed):
         x[X.slip_observer_started] = 0.0
     elif x[X.slip_observer_started] < 0.5:
         slip_observer_start(x, slope, x[X.obs_engine_disturbance])
-    elif dt > 0.0:
-        slip_observer_update(c, x, x[X.prev_engine_speed] - x[X.prev_clutch_speed],
-                             engine_speed - clutch_speed, dt)
+    elif dt > 0.0:  # the measured slip carried over the believed delay
+        slip_observer_update(c, x, x[X.prev_engine_speed] - x[X.prev_clutch_speed]
+                             + x[X.prev_ahead_slip], engine_speed - clutch_speed
+                             + x[X.ahead_engine] - x[X.ahead_side], dt)
 
 
 stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_controller.limits",

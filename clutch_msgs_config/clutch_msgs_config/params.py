@@ -331,6 +331,11 @@ CONTROLLER: tuple[ParamSpec, ...] = (
     _spec("observer.clutch_lag", 0.025, OBSERVER_LAW + "first-order lag from the clutch "
           "command to the applied capacity that the observers assume", "s", min=0.0,
           max=1.0),
+    _spec("observer.sensor_delay", 0.0, OBSERVER_LAW + "the believed transport delay of the "
+          "speed measurements: the observers run on the measured speeds with the commands "
+          "that were in force that long ago, and their estimates are carried forward over it "
+          "with the commands sent since (a Smith predictor; the no-kill supervisor stays on "
+          "the measured speed as it comes); 0: no delay", "s", min=0.0, max=0.06),
     _spec("observer.clutch_command_filter", 0.01, OBSERVER_LAW + "time constant of each of "
           "two low-pass stages on the clutch capacity command (0: none)", "s", min=0.0,
           max=0.2),
