@@ -228,6 +228,35 @@ class LabelledTable:
         self._times[:n] = self._times[:self.size][keep]
         self.size = n
 
+    def drop_time_outliers(self, reason: str) -> None:
+        """Leave out the rows whose ``time`` lies outside the times of their two neighbours
+        in ``seq`` order while those neighbours agree (earlier seq, earlier time): a stray
+        sample with a plausible seq but another run's time (counted under ``reason``). A
+        plant reset, where time starts again, is a step whose neighbours disagree: kept."""
+        self.flush()
+        if "seq" not in self.stored or "time" not in self.stored or self.size < 3:
+            return
+        seq = self._columns[:self.size, self.stored.index("seq")]
+        time = self._columns[:self.size, self.stored.index("time")]
+        _, pick = np.unique(seq, return_index=True)  # the row result() keeps per seq
+        t = time[pick]
+        before, here, after = t[:-2], t[1:-1], t[2:]
+        agree = before <= after
+        wrong = np.zeros(len(pick), bool)
+        wrong[1:-1] = agree & ((here < before) | (here > after))
+        if len(t) >= 3:  # the ends against the two rows next to them
+            wrong[0] = t[1] <= t[2] and t[0] > t[1]
+            wrong[-1] = t[-3] <= t[-2] and t[-1] < t[-2]
+        if not wrong.any():
+            return
+        keep = np.ones(self.size, bool)
+        keep[pick[wrong]] = False
+        self.left_out[reason] += int((~keep).sum())
+        n = int(keep.sum())
+        self._columns[:n] = self._columns[:self.size][keep]
+        self._times[:n] = self._times[:self.size][keep]
+        self.size = n
+
     def result(self, key: str | None = "seq") -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(log times, {label: column}) ordered by ``key`` with repeats of a key dropped (a
         lockstep re-send repeats a seq: the first is kept); arrival order without it. The
@@ -286,6 +315,8 @@ def trace_from_tables(state: LabelledTable, command: LabelledTable,
                       status: LabelledTable) -> tuple[dict[str, np.ndarray], dict]:
     """The run's trace (the state's labels, plus controller references and commands by
     seq) and the lost-sample accounting."""
+    state.drop_time_outliers("impossible time (outside the times of the samples before and "
+                             "after it in seq order)")
     _, trace = state.result()
     if not trace or len(trace.get("seq", trace.get("time", []))) == 0:
         raise ReportError("no labelled state samples")
