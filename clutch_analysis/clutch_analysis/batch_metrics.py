@@ -1,14 +1,15 @@
-"""Launch metrics of a whole batch of runs at once (the definitions: ``clutch_analysis.metrics``).
+"""Launch metrics of a whole batch of runs at once (the definitions: ``clutch_analysis.metrics``;
+``launch_metrics`` of one trace is this module's ``batch_launch_metrics`` of a batch of one).
 
 A batch is N runs sampled at the same instants: ``time`` (S,) and every other signal (N, S),
 the signal names of ``metrics`` (a simulated batch of ``clutch_sim.closed_loop``, or one
 trace as a batch of one). The per-sample arithmetic is numpy over the whole (N, S) block
-(the same element-wise operations ``launch_metrics`` writes, so the same numbers); the
+(element-wise, so each run's numbers do not depend on the others in the batch); the
 searches along a run (lock-up, every stick and its slip rate, the quantised-slip test, the
 slip window of the judder spectrum, the extrema in windows around lock-up) are one compiled
 pass per run (``scan_runs``); the judder spectra of the batch are one numpy FFT call. Each
-run's figures are bit-identical to ``launch_metrics`` of its trace (tests/test_batch_metrics.py
-compares every field over a batch of varied runs).
+run's figures are bit-identical to those of the same run judged alone, a batch of one
+(tests/test_batch_metrics.py compares every field over a batch of varied runs).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from clutch_analysis.metrics import (
+from clutch_analysis.metric_definitions import (
     AFTER_LOCK_WINDOW,
     JUDDER_BAND,
     JUDDER_FLOOR,
@@ -49,13 +50,16 @@ RATE_NONE, RATE_PLANT, RATE_SAMPLES, RATE_UNRESOLVED = 0, 1, 2, 3
 (K_LOCK, ONSETS, RATE, SOURCE, STEP, RESOLUTION, WORST, WORST_K, ENGINE_MIN, PLATE_MAX,
  JERK_LOCK, P2P, WINDOW_START, WINDOW_STOP) = range(14)
 N_FIGURES = 14
-LOCK_JERK_REACH = LOCK_JERK_WINDOW + 1e-9  # s, as launch_metrics writes the window
+LOCK_JERK_REACH = LOCK_JERK_WINDOW + 1e-9  # s, the window with its ends (round-off of time)
 FFT_MIN = 8192  # points of the judder spectrum at least (zero-padded)
 
 
 @njit(cache=True, nogil=True)
 def slip_step(slip, first, stop):
-    """``metrics.slip_step`` of ``slip[first:stop]`` (rad/s; 0 when not quantised)."""
+    """The step (rad/s) of a quantised ``slip[first:stop]``: speeds that come through a bus
+    (0.02 rad/s on the rig's DBC) make a slip whose sample-to-sample changes are whole
+    numbers of one step, of at least two sizes (often none and one); 0 when the slip is not
+    quantised (a simulation, smooth data, a straight line)."""
     count = 0
     moved = 0
     units_gcd = 0
@@ -90,8 +94,10 @@ def slip_step(slip, first, stop):
 
 @njit(cache=True, nogil=True)
 def slip_rate_at(k, stuck, slip, time, plant_rate, has_plant, out):
-    """``metrics.slip_rate_at_lock`` at sample ``k`` of one run into ``out`` (rate, source
-    code, quantisation step, its one-sample resolution); the rate is NaN when there is none."""
+    """d(slip)/dt (rad/s^2) at the stick at sample ``k`` of one run into ``out`` (rate,
+    source code, quantisation step, its one-sample resolution; ``metrics`` docstring): the
+    plant's column when it has a finite value there, else the backward difference over the
+    last sample interval whose both ends slip; the rate is NaN when there is none."""
     out[0], out[1], out[2], out[3] = np.nan, RATE_NONE, 0.0, 0.0
     if k < 1:
         return
@@ -112,8 +118,9 @@ def slip_rate_at(k, stuck, slip, time, plant_rate, has_plant, out):
 
 @njit(cache=True, nogil=True)
 def slip_window(stuck, stop, skip):
-    """``metrics._slip_window``: [start, stop) of the longest run of slipping samples before
-    ``stop``, the first ``skip`` samples of the engagement left out."""
+    """[start, stop) of the longest run of slipping samples before ``stop`` (lock-up), the
+    first ``skip`` samples of the engagement left out: judder is an oscillation *during
+    slip*; a stick-slip engagement's stuck intervals are not in its spectrum."""
     first = -1
     for i in range(stop):
         if not stuck[i]:
@@ -210,7 +217,7 @@ def scan_runs(stuck, slip, engine, time, plant_rate, has_plant, plate, has_plate
                                                      skip)
 
 
-stamp_module_kernels(globals(), ("clutch_analysis.metrics",))
+stamp_module_kernels(globals(), ("clutch_analysis.metric_definitions",))
 
 
 @lru_cache(maxsize=64)
@@ -229,8 +236,10 @@ def _band(n_fft: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 def _judder(time: np.ndarray, wheel_accel: np.ndarray, windows: np.ndarray, dt: float,
             wheel_radius: np.ndarray) -> list[tuple[float | None, float | None, float | None]]:
-    """``metrics._judder`` of every run ((frequency Hz or None, wheel-speed amplitude rad/s,
-    vehicle acceleration m/s^2)); runs with the same spectrum length share one FFT call."""
+    """The judder of every run ((frequency Hz or None, wheel-speed amplitude rad/s, vehicle
+    acceleration m/s^2); ``metrics`` docstring): quadratic trend removed from the wheel
+    acceleration of the slip window, Hann window, the band's largest peak; runs with the same
+    spectrum length share one FFT call."""
     result: list[tuple[float | None, float | None, float | None]] = \
         [(None, None, None)] * len(windows)
     needed = int(round(JUDDER_MIN_SLIP / dt))
@@ -289,7 +298,9 @@ def _vehicle_columns(vehicles: Sequence[VehicleParams]) -> dict[str, np.ndarray]
 
 def _acceleration(trace: Mapping[str, np.ndarray], wheel: np.ndarray, time: np.ndarray,
                   col: Mapping[str, np.ndarray]) -> np.ndarray:
-    """``metrics.vehicle_acceleration`` of every run (m/s^2), (N, S)."""
+    """Vehicle acceleration r_w d(omega_w)/dt of every run (m/s^2), (N, S): from the wheel
+    balance with the trace's ``wheel_torque`` where a run's is finite, else the central
+    differences of its wheel speed (``metrics`` docstring)."""
     n, samples = wheel.shape
     accel = np.empty((n, samples))
     good = np.zeros(n, dtype=bool)
@@ -307,6 +318,16 @@ def _acceleration(trace: Mapping[str, np.ndarray], wheel: np.ndarray, time: np.n
         accel[b] = col["wheel_radius"][b] * np.gradient(
             wheel[b], time, axis=1, edge_order=2 if samples >= 3 else 1)
     return accel
+
+
+def batch_vehicle_acceleration(trace: Mapping[str, np.ndarray],
+                               vehicles: Sequence[VehicleParams]) -> np.ndarray:
+    """Vehicle acceleration (m/s^2) of every run of a batch, (N, S): ``trace["time"]`` (S,) s,
+    ``wheel_speed`` (and ``wheel_torque`` when it has one) (N, S) or (S,)."""
+    time = np.asarray(trace["time"], dtype=float)
+    n = len(vehicles)
+    return _acceleration(trace, _rows(trace, "wheel_speed", n, len(time)), time,
+                         _vehicle_columns(vehicles))
 
 
 def batch_launch_metrics(trace: Mapping[str, np.ndarray], vehicles: Sequence[VehicleParams],

@@ -18,6 +18,7 @@ the controller.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import re
 from collections.abc import Iterable, Mapping, Sequence
@@ -33,9 +34,11 @@ from clutch_msgs_config.params import (
     SCHEMAS,
     ParameterError,
     ParamValue,
+    check_consistency,
+    specs_by_name,
     validate_overrides,
 )
-from clutch_msgs_config.schema import int64_reason
+from clutch_msgs_config.schema import check_value, coerce, int64_reason
 
 
 class ConfigError(ValueError):
@@ -398,8 +401,18 @@ def node_params(node: str, files: Iterable[str | Path] | None = None,
     set for ``node`` itself must exist in its schema. A ``vehicle.*`` value in a section of
     either rig node is the vehicle of both, over the file's sections for any node.
     """
-    schema = SCHEMAS[node]
-    names = {spec.name for spec in schema}
+    merged, origin = _file_params(node, files)
+    for key, value in (overrides or {}).items():
+        merged[key] = value
+        origin[key] = f"override {key}"
+    return _validated(node, merged, origin)
+
+
+def _file_params(node: str, files: Iterable[str | Path] | None
+                 ) -> tuple[dict[str, Any], dict[str, str]]:
+    """The values ``files`` give ``node`` (``node_params``' rules, not yet validated) and,
+    per key, where it comes from (``path: section.key``)."""
+    names = {spec.name for spec in SCHEMAS[node]}
     merged: dict[str, Any] = {}
     origin: dict[str, str] = {}
     for path in files if files is not None else default_param_files():
@@ -420,15 +433,75 @@ def node_params(node: str, files: Iterable[str | Path] | None = None,
         for key, (value, where) in _file_vehicle(path, sections).items():
             merged[key] = value  # the vehicle a node section names, for every rig node
             origin[key] = where
-    for key, value in (overrides or {}).items():
-        merged[key] = value
-        origin[key] = f"override {key}"
+    return merged, origin
+
+
+def _validated(node: str, merged: Mapping[str, Any], origin: Mapping[str, str]
+               ) -> dict[str, ParamValue]:
+    """``validate_overrides`` of ``merged``; a refusal names where the value came from."""
     try:
         return validate_overrides(node, merged)
     except ParameterError as exc:
         bad = next((k for k in origin if str(exc).startswith(k) or f"{k} " in str(exc)), None)
         where = origin.get(bad, "configuration") if bad else "configuration"
         raise ConfigError(f"{where}: {exc}") from None
+
+
+class NodeBase:
+    """One node's merged files and overrides, validated once, for many runs that each add
+    their own settings (``with_settings``): the values and the refusals of ``node_params``
+    with those settings as the last overrides, at the cost of checking only the settings
+    and the cross-parameter rules (``check_consistency``) per run."""
+
+    def __init__(self, node: str, files: Iterable[str | Path] | None,
+                 overrides: Mapping[str, Any]) -> None:
+        self.node = node
+        self.error: ConfigError | None = None
+        try:
+            self.merged, self.origin = _file_params(node, files)
+        except ConfigError as exc:  # raised by each run, in the order node_params meets it
+            self.error, self.merged, self.origin = exc, {}, {}
+        for key, value in overrides.items():
+            self.merged[key] = value
+            self.origin[key] = f"override {key}"
+        self.specs = specs_by_name(SCHEMAS[node])
+        self.values: dict[str, ParamValue] | None = None
+        if self.error is not None:
+            return
+        # a base that fails may be mended by a run's settings: those runs check it whole
+        with contextlib.suppress(ParameterError):
+            self.values = validate_overrides(node, self.merged)
+        # each run gets lists of its own, as validate_overrides gives them
+        self.lists = [k for k, v in (self.values or {}).items() if isinstance(v, list)]
+
+    def with_settings(self, settings: Mapping[str, Any]) -> dict[str, ParamValue]:
+        """``node_params(node, files, {**overrides, **settings})``; ConfigError as it."""
+        if self.error is not None:
+            raise ConfigError(str(self.error)) from None
+        values = self._checked(settings)
+        if values is None:  # refused (or a base only the settings mend): the whole check
+            merged = {**self.merged, **settings}
+            origin = {**self.origin, **{key: f"override {key}" for key in settings}}
+            return _validated(self.node, merged, origin)
+        return values
+
+    def _checked(self, settings: Mapping[str, Any]) -> dict[str, ParamValue] | None:
+        """The values with ``settings`` applied when the base and every setting pass each
+        rule, else None (the same coercion and checks as ``validate_overrides``)."""
+        if self.values is None:
+            return None
+        values = dict(self.values)
+        for key in self.lists:
+            values[key] = list(values[key])
+        for name, value in settings.items():
+            spec = self.specs.get(name)
+            if spec is None:
+                return None
+            value = coerce(spec, value)
+            if check_value(spec, value):
+                return None
+            values[name] = value
+        return None if check_consistency(values) else values
 
 
 @dataclass(frozen=True)
@@ -448,19 +521,27 @@ class Scenario:
     def model(self) -> str:
         return str(self.plant.get("model", "driveline"))
 
+    def _overrides(self) -> dict[str, dict[str, Any]]:
+        """The scenario's overrides of both nodes, its ``vehicle.*`` shared by both."""
+        return share_vehicle({PLANT_NODE: self.plant, CONTROLLER_NODE: self.controller},
+                             lambda n, k: f"scenario {self.name}: {n}.{k} = "
+                             f"{(self.plant if n == PLANT_NODE else self.controller)[k]!r}")
+
+    def _files(self, files: Iterable[str | Path] | None) -> list[str | Path] | None:
+        """``files`` (None: the shipped ones) with the preset last."""
+        files = list(files) if files is not None else None
+        if self.preset:
+            files = [*(files if files is not None else default_param_files()),
+                     preset_file(self.preset)]
+        return files
+
     def params(self, node: str, files: Iterable[str | Path] | None = None,
                extra: Mapping[str, Any] | None = None) -> dict[str, ParamValue]:
         """``node``'s validated values: ``files`` (None: the shipped ones), the preset, the
         scenario (its ``vehicle.*`` shared by both nodes), then ``extra``, which is this node's
         alone: give both nodes' settings to ``resolve`` to have their ``vehicle.*`` shared."""
-        scenario = share_vehicle({PLANT_NODE: self.plant, CONTROLLER_NODE: self.controller},
-                                 lambda n, k: f"scenario {self.name}: {n}.{k} = "
-                                 f"{(self.plant if n == PLANT_NODE else self.controller)[k]!r}")
-        merged = {**scenario[node], **(extra or {})}
-        if self.preset:
-            files = [*(files if files is not None else default_param_files()),
-                     preset_file(self.preset)]
-        return node_params(node, files, merged)
+        scenario = self._overrides()
+        return node_params(node, self._files(files), {**scenario[node], **(extra or {})})
 
     def resolve(self, files: Iterable[str | Path] | None = None,
                 sets: Mapping[str, Mapping[str, Any]] | None = None
@@ -469,11 +550,43 @@ class Scenario:
         order) < the scenario < ``sets`` ({node: {name: value}}, the run's own settings), each
         ``vehicle.*`` one value for both nodes at every level (docs/offline.md, "One name, one
         meaning"). ConfigError when a setting has no place or the nodes disagree."""
-        files = list(files) if files is not None else None
-        shared = collect_settings(Setting(node, name, value, f"{node}:{name}={value!r}")
-                                  for node, values in (sets or {}).items()
-                                  for name, value in values.items())
-        return {node: self.params(node, files, shared[node]) for node in RIG_NODES}
+        shared = collect_sets(sets)
+        return self.resolver(files).resolve_collected(shared)
+
+    def resolver(self, files: Iterable[str | Path] | None = None) -> RunResolver:
+        """``resolve`` for many runs over the same ``files``: the files and the scenario read
+        and checked once (a sweep's points); a refusal is raised by the run that meets it."""
+        try:
+            scenario = self._overrides()
+            files = self._files(files)
+        except ConfigError as exc:  # raised by each run, as ``resolve`` raises it
+            return RunResolver({}, exc)
+        return RunResolver({node: NodeBase(node, files, scenario[node]) for node in RIG_NODES})
+
+
+def collect_sets(sets: Mapping[str, Mapping[str, Any]] | None) -> dict[str, dict[str, Any]]:
+    """``collect_settings`` of {node: {name: value}} (each labelled ``node:name=value``)."""
+    return collect_settings(Setting(node, name, value, f"{node}:{name}={value!r}")
+                            for node, values in (sets or {}).items()
+                            for name, value in values.items())
+
+
+class RunResolver:
+    """``Scenario.resolve(files, sets)`` of one scenario and files for many runs (each node's
+    base a ``NodeBase``): the same values, the same refusals."""
+
+    def __init__(self, bases: Mapping[str, NodeBase], error: ConfigError | None = None) -> None:
+        self.bases = dict(bases)
+        self.error = error  # the scenario's or the preset's refusal, raised by every run
+
+    def resolve_collected(self, shared: Mapping[str, Mapping[str, Any]]
+                          ) -> dict[str, dict[str, ParamValue]]:
+        """Both rig nodes' values of one run whose settings ``shared`` ({node: {name: value}})
+        are placed and their ``vehicle.*`` shared (``collect_settings``); ``Scenario.resolve``'s
+        values and refusals."""
+        if self.error is not None:
+            raise ConfigError(str(self.error)) from None
+        return {node: self.bases[node].with_settings(shared[node]) for node in RIG_NODES}
 
 
 SCENARIO_KEYS = {"name", "description", "duration", "vehicle", "plant", "controller",
@@ -570,7 +683,7 @@ def place_setting(node: str | None, name: str) -> tuple[str, ...]:
     a ``vehicle.*`` name the node written (both if none); another name that node alone (it
     must have it) or, without a node, every node whose schema has it. ConfigError: an unknown
     node or name, or a node without the name (the message names the node that has it)."""
-    owners = tuple(n for n in RIG_NODES if any(s.name == name for s in SCHEMAS[n]))
+    owners = _owners(name)
     if node is not None and node not in RIG_NODES:
         raise ConfigError(f"unknown node {node!r}: expected {PLANT_NODE} or {CONTROLLER_NODE}")
     if not owners:
@@ -581,6 +694,12 @@ def place_setting(node: str | None, name: str) -> tuple[str, ...]:
     if node is not None:
         return (node,)
     return owners
+
+
+@functools.lru_cache(maxsize=4096)
+def _owners(name: str) -> tuple[str, ...]:
+    """The rig nodes whose schema has ``name`` (the schemas are fixed at import)."""
+    return tuple(n for n in RIG_NODES if any(s.name == name for s in SCHEMAS[n]))
 
 
 def share_vehicle(by_node: Mapping[str, Mapping[str, Any]],

@@ -12,7 +12,8 @@ name, one meaning"): ``vehicle.*`` is the vehicle of both nodes however it is wr
 name goes to the node it carries (``clutch_controller:slip_pid.p``) or, without one, to every
 node that has it. ``--params-file`` (repeatable) adds parameter files over the shipped ones;
 the axes win over them. Every value is checked against the parameter's range before anything
-runs.
+runs: the files and the scenario are read and checked once (``Scenario.resolver``), each
+point then checks its own values with the same rules and refusals.
 
 Runs go in batches through the compiled simulator (``simulate_batch``: each batch one compiled
 call, its runs spread over numba's threads); the next batch simulates while the last one is
@@ -41,6 +42,7 @@ from clutch_analysis import progress
 from clutch_analysis.batch_metrics import batch_launch_metrics
 from clutch_msgs_config.config import (
     ConfigError,
+    RunResolver,
     Scenario,
     Setting,
     add_setting_arguments,
@@ -149,15 +151,16 @@ def expand(axes: Sequence[Axis], *, zipped: bool = False) -> list[dict[Axis, Any
             for combo in itertools.product(*(a.values for a in axes))]
 
 
-def _run_values(scenario: Scenario, files, point: Mapping[Axis, Any]):
+def _run_values(resolver: RunResolver, point: Mapping[Axis, Any]):
     """Both nodes' values of one point: the axes are the run's own settings, as
-    ``clutch-sim --set`` items are (``config.collect_settings``, ``Scenario.resolve``)."""
-    label = ", ".join(f"{a.name}={v}" for a, v in point.items())
+    ``clutch-sim --set`` items are (``config.collect_settings``, ``Scenario.resolve``); the
+    files and the scenario were read and checked once (``Scenario.resolver``)."""
     try:
         sets = collect_settings(Setting(a.node, a.name, v, f"{a.label}={v}")
                                 for a, v in point.items())
-        values = scenario.resolve(files, sets)
+        values = resolver.resolve_collected(sets)
     except ConfigError as exc:
+        label = ", ".join(f"{a.name}={v}" for a, v in point.items())
         raise SweepError(f"{label}: {exc}") from None
     return values[PLANT_NODE], values[CONTROLLER_NODE]
 
@@ -221,7 +224,8 @@ def sweep(axes: Sequence[Axis], *, scenario: str | Scenario = "standard_launch",
     files = files if files is not None else default_param_files()
     duration = duration if duration is not None else scenario.duration
     points = expand(axes, zipped=zipped)
-    values = [_run_values(scenario, files, p) for p in points]
+    resolver = scenario.resolver(files)  # a refusal is raised by each point, with its label
+    values = [_run_values(resolver, p) for p in points]
     groups: dict[tuple, list[int]] = {}
     for i, (pv, cv) in enumerate(values):
         groups.setdefault(_group_key(pv, cv), []).append(i)
