@@ -169,6 +169,31 @@ def probe(procs):
     node.close()
 
 
+class RigRun:
+    """A finished ``clutch-rig`` run: the process's result and its recorded bag."""
+
+    def __init__(self, result: subprocess.CompletedProcess, bag: Path, procs: Processes) -> None:
+        self.result = result
+        self.bag = bag
+        self.procs = procs  # its domain and log folder (the rig itself has ended)
+
+
+@pytest.fixture(scope="session")
+def lockstep_run(tmp_path_factory) -> RigRun:
+    """One default lockstep run of the rig (``clutch-rig`` with no options: standard_launch,
+    its 3 s of plant time), recorded by the launcher, shared by every test that only reads
+    it (the bag's files must not be changed: copy the bag first). Every simulated second of
+    a lockstep run costs wall time (``clutch-rig --duration 3`` took 78 s, ``--duration
+    0.3`` 22 s on 2 cores at load average 8-10), so one run carries the checks of
+    test_bag, test_bag_edges and test_can_export."""
+    base = tmp_path_factory.mktemp("lockstep_run")
+    procs = Processes(fresh_domain(), base)
+    result = procs.run([*procs.command("launch_scripts", "clutch-rig"), "--runs-dir",
+                        str(base / "runs"), "--domain-id", str(procs.domain)], timeout=180)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return RigRun(result, next((base / "runs").glob("*/bag")), procs)
+
+
 def python() -> str:
     return sys.executable
 

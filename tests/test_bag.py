@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -26,15 +27,10 @@ from clutch_msgs_config.config import node_params
 from clutch_sim.closed_loop import simulate
 
 
-@pytest.fixture(scope="module")
-def recorded_run(tmp_path_factory):
-    """One lockstep closed-loop run recorded by the rig launcher."""
-    base = tmp_path_factory.mktemp("run")
-    procs = Processes(fresh_domain(), base)
-    result = procs.run([*procs.command("launch_scripts", "clutch-rig"), "--runs-dir",
-                        str(base / "runs"), "--domain-id", str(procs.domain)], timeout=120)
-    assert result.returncode == 0, result.stdout + result.stderr
-    return next((base / "runs").glob("*/bag")), result
+@pytest.fixture
+def recorded_run(lockstep_run):
+    """The session's one lockstep closed-loop run recorded by the rig launcher: (bag, result)."""
+    return lockstep_run.bag, lockstep_run.result
 
 
 def test_round_trip_with_rosbags_anyreader(recorded_run):
@@ -176,6 +172,21 @@ def test_replayed_states_rerun_the_controller(recorded_run, tmp_path):
         assert answers[s] == pytest.approx(recorded[s], abs=1e-9), s
 
 
+def _wait_for_states_on_disk(bag_dir: Path, states: int, timeout: float) -> bool:
+    """Wait until the chunks a recording has finished in ``bag_dir`` hold more than
+    ``states`` plant states (True) or ``timeout`` s pass (False)."""
+    from clutch_bag.bag import BagError
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(bag_dir.glob("*.mcap")):
+            with contextlib.suppress(BagError):  # no whole chunk yet
+                if read_bag(bag_dir, topics=()).counts.get(itf.STATE_TOPIC, 0) > states:
+                    return True
+        time.sleep(0.2)
+    return False
+
+
 def test_recorder_killed_keeps_the_finished_chunks(tmp_path):
     procs = Processes(fresh_domain(), tmp_path)
     bag_dir = tmp_path / "killed"
@@ -185,7 +196,9 @@ def test_recorder_killed_keeps_the_finished_chunks(tmp_path):
                     "--chunk-size", "65536")
         assert procs.wait_for_log("recorder", f"recording {itf.STATE_TOPIC} "), \
             procs.log("recorder")
-        time.sleep(3.0)  # ~3000 states, 64 KiB chunks: most of them in finished chunks
+        # kill once the finished 64 KiB chunks on disk hold over 1000 states (read as a torn
+        # bag while it grows): under load the plant and recorder may take far over 1 s
+        assert _wait_for_states_on_disk(bag_dir, 1000, timeout=60.0), procs.log("recorder")
         procs.stop("recorder", sig=signal.SIGKILL)
     finally:
         procs.stop_all()
@@ -466,11 +479,13 @@ def test_recorder_loses_nothing_under_load(procs, probe, tmp_path):
 # ---------------------------------------------------------------- a full disk
 @pytest.fixture(scope="module")
 def full_disk_run(tmp_path_factory):
-    """The rig (lockstep, 30 s) recording onto a 1 MiB tmpfs: the disk fills within ~3 s."""
+    """The rig (lockstep, 30 s) recording onto a 640 KiB tmpfs: the disk fills within ~2 s of
+    plant time (``clutch-rig --duration 30`` onto a tmpfs of 1 MiB stopped at t = 2.7 s, of
+    512 KiB at t = 0.8 s), and each lockstep second costs wall time."""
     base = tmp_path_factory.mktemp("fulldisk")
     disk = base / "disk"
     disk.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(disk)],
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=640k", "tmpfs", str(disk)],
                           capture_output=True, text=True)
     if done.returncode:
         pytest.skip(f"cannot mount a tmpfs here ({done.stderr.strip()})")

@@ -81,16 +81,11 @@ def _tool(package: str, executable: str, *args, procs: Processes) -> subprocess.
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    """A whole lockstep rig run (the launcher's own recorder), read by rosbags too."""
-    base = tmp_path_factory.mktemp("edges")
-    procs = Processes(fresh_domain(), base)
-    result = procs.run([*procs.command("launch_scripts", "clutch-rig"), "--duration",
-                        str(DURATION), "--runs-dir", str(base / "runs"), "--domain-id",
-                        str(procs.domain)], timeout=180)
-    assert result.returncode == 0, result.stdout + result.stderr
-    whole = next((base / "runs").glob("*/bag"))
-    return {"whole": whole, "procs": procs, "report": analyse(whole),
+def run(lockstep_run):
+    """A whole lockstep rig run (the session's default run: standard_launch, DURATION s,
+    the launcher's own recorder), read by rosbags too."""
+    whole = lockstep_run.bag
+    return {"whole": whole, "procs": lockstep_run.procs, "report": analyse(whole),
             "seqs": _state_seqs(whole)}
 
 

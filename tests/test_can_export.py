@@ -4,8 +4,6 @@ within the DBC's quantisation; bad input gets one line, exit 2 and no output."""
 
 from __future__ import annotations
 
-import os
-import subprocess
 from pathlib import Path
 
 import can
@@ -32,20 +30,10 @@ STATE_OF = {"EngineSpeed": "engine_speed", "ClutchSpeed": "clutch_speed",
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    """One short recorded lockstep run of the rig (clutch-rig, 3 s of plant time)."""
-    from conftest import fresh_domain
-
-    from launch_scripts.rig import find_executable
-
-    base = tmp_path_factory.mktemp("rig")
-    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-    result = subprocess.run([*find_executable("launch_scripts", "clutch-rig"), "--runs-dir",
-                             str(base / "runs"), "--domain-id", str(fresh_domain()),
-                             "--duration", "3"], env=env, capture_output=True, text=True,
-                            timeout=180)
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-2000:]
-    return next((base / "runs").glob("*/bag"))
+def run(lockstep_run):
+    """One recorded lockstep run of the rig (the session's default: clutch-rig, 3 s of plant
+    time): its bag."""
+    return lockstep_run.bag
 
 
 def _rows(bag: Path, topic: str):
@@ -169,7 +157,10 @@ def test_import_report_equals_the_run(run, exported, suffix, tmp_path, capsys):
     assert importer.main([str(exported[suffix]), "--dbc", str(DBC), "-o", str(bag)]) == 0
     out = capsys.readouterr().out
     original, again = analyse(run), analyse(bag)
-    assert not again.problems and not again.warnings, (again.problems, again.warnings)
+    # the import adds no problem and no warning to the run's own (none, unless the machine
+    # stalled the run: late feedback then shows as the controller's safe torques)
+    assert not again.problems and len(again.warnings) == len(original.warnings), (
+        again.problems, again.warnings, original.warnings)
     a, b = original.metrics, again.metrics
     assert a.samples == b.samples
     if suffix == ".mf4":   # decoded values, every digit kept

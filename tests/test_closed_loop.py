@@ -142,14 +142,17 @@ def test_unknown_trace_signal_is_refused_by_name():
                        signals=("time", "wheel_sped"))
 
 
-def test_interpreted_source_equals_compiled_with_every_sensor_fault():
+def test_interpreted_source_equals_compiled_with_and_without_sensor_faults():
     """NUMBA_DISABLE_JIT=1 runs the very same loop, controller, plant and generator source as
-    plain Python: a short noisy, delayed, dropping launch agrees with the compiled run."""
+    plain Python: a short fault-free launch and a short noisy, delayed, dropping one agree
+    with the compiled runs (both runs in one process per mode: one interpreter start each)."""
     code = ("import json; from clutch_sim.closed_loop import simulate; "
-            "r = simulate('standard_launch', duration=0.3, plant_overrides={"
+            "clean = simulate('standard_launch', duration=0.4); "
+            "faulty = simulate('standard_launch', duration=0.3, plant_overrides={"
             "'faults.noise.engine_speed': 0.3, 'faults.noise.wheel_speed': 0.1, "
             "'faults.sensor_delay': 0.002, 'faults.drop_rate': 0.2, 'faults.seed': 4}); "
-            "print(json.dumps({k: r.trace[k].tolist() for k in "
+            "print(json.dumps({f'{run} {k}': r.trace[k].tolist() "
+            "for run, r in (('clean', clean), ('faulty', faulty)) for k in "
             "('engine_speed', 'clutch_speed', 'wheel_speed', 'clutch_torque_cmd')}))")
     out = {}
     for jit in ("0", "1"):
@@ -157,6 +160,8 @@ def test_interpreted_source_equals_compiled_with_every_sensor_fault():
                                 timeout=300, env={**os.environ, "NUMBA_DISABLE_JIT": jit})
         assert result.returncode == 0, result.stderr
         out[jit] = json.loads(result.stdout)
+    assert len(out["0"]["clean engine_speed"]) == 401
+    assert len(out["0"]["faulty engine_speed"]) == 301
     for name in out["0"]:
         np.testing.assert_allclose(out["0"][name], out["1"][name], rtol=1e-12, atol=1e-9,
                                    err_msg=name)
@@ -268,10 +273,13 @@ NOISY = {"faults.noise.engine_speed": 0.2, "faults.noise.clutch_speed": 0.2,
 def test_lockstep_run_with_sensor_noise_over_ros_equals_offline(procs, tmp_path):
     from ros_helpers import run_rig
 
-    _, report = run_rig(procs, tmp_path, *(f"--set=clutch_plant:{k}={v}"
-                                            for k, v in NOISY.items()))
-    offline = simulate("standard_launch", plant_overrides=NOISY)
-    quiet = simulate("standard_launch")
+    # 2 s of the launch: the engagement and the lock (t_lock 1.77 s) with their noisy
+    # measured speeds, without the locked second after it (each lockstep second costs wall time)
+    _, report = run_rig(procs, tmp_path, "--duration", "2", *(f"--set=clutch_plant:{k}={v}"
+                                                             for k, v in NOISY.items()))
+    offline = simulate("standard_launch", duration=2.0, plant_overrides=NOISY)
+    quiet = simulate("standard_launch", duration=2.0)
+    assert offline.metrics.locked and offline.metrics.t_lock < 1.9, offline.metrics.t_lock
     # the plant node draws the same numbers (same generator, seed and sample index), so the
     # controller node sees the same noisy speeds and the traces agree to round-off. The
     # bag's state carries the measured speeds, the offline trace the true ones: compare

@@ -454,11 +454,22 @@ def _bridge_with_probe(procs):
         probe.close()
 
 
-def _publish_and_receive(probe, client, publisher, messages, subscription: int) -> list:
-    for message in messages:
+def _publish_and_receive(probe, client, publisher, messages, subscription: int,
+                         timeout: float = 30.0) -> list:
+    """Publish ``messages`` one per 50 ms, round and round, until the client gets data on
+    ``subscription`` or ``timeout`` s pass (the bridge subscribes to a publisher that came
+    back only once discovery shows it): the payloads received."""
+    def received() -> list:
+        return [p for s, _, p in client.data if s == subscription]
+
+    deadline = time.monotonic() + timeout
+    for message in itertools.cycle(messages):
         publisher.publish(message)
         client.receive(lambda: False, 0.05)
-    return [p for s, _, p in client.data if s == subscription]
+        if received() or time.monotonic() > deadline:
+            break
+    client.receive(lambda: False, 0.2)  # what was still on its way
+    return received()
 
 
 def _without(probe, topic: str) -> bool:
@@ -511,7 +522,6 @@ def test_a_channel_watched_while_its_publisher_was_away_flows_when_it_is_back(pr
         client.subscribe({"id": 3, "channelId": client.channels[topic]["id"]})  # a panel
         client.receive(lambda: False, 1.5)
         publisher = probe.node.create_publisher(Float64, topic, 10)  # ... and comes back
-        probe.spin_for(3.0)
         got = _publish_and_receive(probe, client, publisher,
                                    [Float64(data=float(i)) for i in range(100)], 3)
         assert got, (client.op("status"), procs.log("bridge"))
@@ -531,7 +541,6 @@ def test_a_best_effort_publisher_that_comes_after_the_subscription_is_heard(proc
         client.receive(lambda: False, 1.0)
         publisher = probe.node.create_publisher(
             Float64, topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
-        probe.spin_for(3.0)
         got = _publish_and_receive(probe, client, publisher,
                                    [Float64(data=float(i)) for i in range(100)], 4)
         assert got

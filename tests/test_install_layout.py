@@ -40,12 +40,12 @@ def _check_prefix(prefix: Path) -> None:
 
 def test_pip_install_gives_index_share_and_scripts(tmp_path):
     prefix = tmp_path / "prefix"
-    for package in PACKAGES:
-        # --ignore-installed: never touch the running environment's own install
-        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                        "--ignore-installed", "--no-build-isolation", "--prefix", str(prefix),
-                        str(ROOT / package)],
-                       check=True, capture_output=True, timeout=300)
+    # one pip process installs every package (each built and installed on its own, as pip
+    # does for a list); --ignore-installed: never touch the running environment's install
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                    "--ignore-installed", "--no-build-isolation", "--prefix", str(prefix),
+                    *(str(ROOT / package) for package in PACKAGES)],
+                   check=True, capture_output=True, timeout=600)
     _check_prefix(prefix)
 
 

@@ -6,6 +6,7 @@ import subprocess
 
 import pytest
 import yaml
+from conftest import ProbeNode, Processes, fresh_domain
 from ros_helpers import get_param, set_param
 
 from clutch_msgs_config.config import node_params
@@ -21,17 +22,41 @@ def _start_controller(procs, probe, *args: str):
     return proc
 
 
+@pytest.fixture(scope="module")
+def defaults_probe(tmp_path_factory):
+    """A probe on the domain of one controller node started with its defaults, shared by the
+    tests whose requests leave its parameters as they found them (refused, unchanged, or
+    set back): each checks first that the default gain is still in force."""
+    procs = Processes(fresh_domain(), tmp_path_factory.mktemp("defaults"))
+    probe = ProbeNode(procs.domain)
+    try:
+        _start_controller(procs, probe)
+        yield probe
+    finally:
+        probe.close()
+        procs.stop_all()
+
+
+def _as_found(probe):
+    """The shared controller, checked to hold its default gain: the probe."""
+    assert get_param(probe, "clutch_controller", "slip_pid.p") == SLIP_P
+    return probe
+
+
 def _in_force_lines(procs) -> list[str]:
     return [line for line in procs.log("controller").splitlines()
             if "parameters in force" in line]
 
 
-def test_an_integer_for_a_double_is_taken_as_that_double(procs, probe):
-    _start_controller(procs, probe)
-    result = set_param(probe, "clutch_controller", "slip_pid.p", 2)  # `ros2 param set ... 2`
-    assert result.successful, result.reason
-    value = get_param(probe, "clutch_controller", "slip_pid.p")
-    assert value == 2.0 and isinstance(value, float)
+def test_an_integer_for_a_double_is_taken_as_that_double(defaults_probe):
+    probe = _as_found(defaults_probe)
+    try:
+        result = set_param(probe, "clutch_controller", "slip_pid.p", 2)  # `ros2 param set .. 2`
+        assert result.successful, result.reason
+        value = get_param(probe, "clutch_controller", "slip_pid.p")
+        assert value == 2.0 and isinstance(value, float)
+    finally:
+        assert set_param(probe, "clutch_controller", "slip_pid.p", SLIP_P).successful
 
 
 def test_integers_for_doubles_at_start_are_taken_as_doubles(procs, probe, tmp_path):
@@ -49,16 +74,16 @@ def test_integers_for_doubles_at_start_are_taken_as_doubles(procs, probe, tmp_pa
     ("fast", "takes a number [1/s], not the string 'fast'"),
     (True, "takes a number [1/s], not the boolean true"),
 ])
-def test_a_wrong_type_is_refused_in_words(procs, probe, value, words):
-    _start_controller(procs, probe)
+def test_a_wrong_type_is_refused_in_words(defaults_probe, value, words):
+    probe = _as_found(defaults_probe)
     result = set_param(probe, "clutch_controller", "slip_pid.p", value)
     assert not result.successful
     assert words in result.reason, result.reason
     assert get_param(probe, "clutch_controller", "slip_pid.p") == SLIP_P
 
 
-def test_an_unknown_name_is_refused_with_a_reason(procs, probe):
-    _start_controller(procs, probe)
+def test_an_unknown_name_is_refused_with_a_reason(defaults_probe):
+    probe = _as_found(defaults_probe)
     result = set_param(probe, "clutch_controller", "no_such", 1.0)
     assert not result.successful
     assert "unknown parameter 'no_such'" in result.reason, result.reason
@@ -75,8 +100,8 @@ def test_an_unknown_name_on_the_command_line_is_refused_at_start(procs):
     assert "-p no_such:=1.0" in lines[0]
 
 
-def test_a_read_only_parameter_set_to_its_current_value_is_accepted(procs, probe):
-    _start_controller(procs, probe)
+def test_a_read_only_parameter_set_to_its_current_value_is_accepted(defaults_probe):
+    probe = _as_found(defaults_probe)
     same = set_param(probe, "clutch_controller", "vehicle.mass", 1200)
     assert same.successful and "unchanged" in same.reason, same.reason
     other = set_param(probe, "clutch_controller", "vehicle.mass", 1500.0)

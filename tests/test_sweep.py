@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -84,20 +81,9 @@ def test_batch_equals_single_runs_on_a_sample_of_scenarios():
             np.testing.assert_allclose(batch[name][r], single.trace[name], rtol=0, atol=1e-9)
 
 
-def test_compiled_kernel_equals_interpreted_scalar_code():
-    """NUMBA_DISABLE_JIT=1 runs the very same kernel source as plain Python."""
-    code = ("import json; from clutch_sim.closed_loop import simulate; "
-            "r = simulate('standard_launch', duration=0.4); "
-            "print(json.dumps({k: r.trace[k].tolist() for k in "
-            "('engine_speed', 'clutch_speed', 'wheel_speed')}))")
-    out = {}
-    for jit in ("0", "1"):
-        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                timeout=300, env={**os.environ, "NUMBA_DISABLE_JIT": jit})
-        assert result.returncode == 0, result.stderr
-        out[jit] = json.loads(result.stdout)
-    for name in out["0"]:
-        np.testing.assert_allclose(out["0"][name], out["1"][name], rtol=1e-12, atol=1e-9)
+# the compiled kernel against its source run as plain Python (NUMBA_DISABLE_JIT=1), fault
+# free and with sensor faults: test_closed_loop.py's
+# test_interpreted_source_equals_compiled_with_and_without_sensor_faults
 
 
 def test_dask_gives_the_same_metrics():
