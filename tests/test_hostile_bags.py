@@ -125,6 +125,8 @@ def same_metrics(a: dict, b: dict) -> bool:
     ({"seq": 3000.0, "time": math.inf}, "impossible time"),
     ({"seq": 3000.0, "time": -1.0}, "impossible time"),
     ({"seq": 3000.0, "time": 2e9}, "impossible time"),
+    ({"seq": 2999.0, "time": 0.5}, "impossible time (outside"),   # a plausible seq, another
+    ({"seq": 1501.0, "time": 1e8}, "impossible time (outside"),   # time than its neighbours'
 ])
 def test_one_state_with_an_impossible_seq_or_time_is_left_out_named_and_the_run_reported(
         tmp_path, clean_metrics, values, why):

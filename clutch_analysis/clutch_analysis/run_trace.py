@@ -229,29 +229,33 @@ class LabelledTable:
         self.size = n
 
     def drop_time_outliers(self, reason: str) -> None:
-        """Leave out the rows whose ``time`` lies outside the times of their two neighbours
-        in ``seq`` order while those neighbours agree (earlier seq, earlier time): a stray
-        sample with a plausible seq but another run's time (counted under ``reason``). A
-        plant reset, where time starts again, is a step whose neighbours disagree: kept."""
+        """Leave out the rows whose ``time`` lies outside the times of the samples of the seq
+        before and after theirs while those two agree (earlier seq, earlier time): a stray
+        sample with a plausible seq but another run's time, first of its seq or a repeat
+        (counted under ``reason``). A plant reset, where time starts again, is a step whose
+        neighbours disagree: kept."""
         self.flush()
         if "seq" not in self.stored or "time" not in self.stored or self.size < 3:
             return
         seq = self._columns[:self.size, self.stored.index("seq")]
         time = self._columns[:self.size, self.stored.index("time")]
-        _, pick = np.unique(seq, return_index=True)  # the row result() keeps per seq
-        t = time[pick]
-        before, here, after = t[:-2], t[1:-1], t[2:]
-        agree = before <= after
-        wrong = np.zeros(len(pick), bool)
-        wrong[1:-1] = agree & ((here < before) | (here > after))
-        if len(t) >= 3:  # the ends against the two rows next to them
-            wrong[0] = t[1] <= t[2] and t[0] > t[1]
-            wrong[-1] = t[-3] <= t[-2] and t[-1] < t[-2]
+        unique, first = np.unique(seq, return_index=True)  # the row result() keeps per seq
+        if len(unique) < 3:
+            return
+        t = time[first]
+        where = np.searchsorted(unique, seq)  # each row's place among the seqs
+        lo = np.clip(where - 1, 0, len(t) - 1)
+        hi = np.clip(where + 1, 0, len(t) - 1)
+        inner = (where > 0) & (where < len(t) - 1)
+        before, after = t[lo], t[hi]
+        wrong = inner & (before <= after) & ((time < before) | (time > after))
+        # the first and the last seq against the two seqs next to them
+        wrong |= (where == 0) & (t[1] <= t[2]) & (time > t[1])
+        wrong |= (where == len(t) - 1) & (t[-3] <= t[-2]) & (time < t[-2])
         if not wrong.any():
             return
-        keep = np.ones(self.size, bool)
-        keep[pick[wrong]] = False
-        self.left_out[reason] += int((~keep).sum())
+        keep = ~wrong
+        self.left_out[reason] += int(wrong.sum())
         n = int(keep.sum())
         self._columns[:n] = self._columns[:self.size][keep]
         self._times[:n] = self._times[:self.size][keep]
