@@ -53,6 +53,12 @@ class LaunchMetrics:
     judder_amplitude: float | None   # rad/s, the band's largest wheel-speed amplitude
     judder_acceleration: float | None  # m/s^2, the same as vehicle acceleration
 
+    @property
+    def locked_in_time(self) -> bool:
+        """Locked within the gear's lock-up target (``t_lock_bound``)."""
+        return (self.t_lock is not None and self.t_lock_bound is not None
+                and self.t_lock <= self.t_lock_bound)
+
     def as_dict(self) -> dict:
         """{field: value}, in field order (every field a number, bool, str or None)."""
         return {name: getattr(self, name) for name in METRIC_FIELDS}

@@ -20,7 +20,6 @@
 from __future__ import annotations
 
 import array
-import math
 import signal
 import sys
 import time
@@ -35,7 +34,7 @@ from rclpy.parameter_service import ParameterService
 from clutch_msgs_config.config import ConfigError, node_params
 from clutch_msgs_config.params import check_consistency
 from clutch_msgs_config.schema import ParamSpec, check_value, coerce, kind_fits
-from clutch_msgs_config.throttled_log import LOG_EVERY
+from clutch_msgs_config.throttled_log import ThrottledLog
 
 EXIT_CONFIG_ERROR = 2
 
@@ -350,13 +349,13 @@ class GateParameterService(ParameterService):
     every request bounded: one beyond ``MAX_REQUEST_NAMES`` names or with a name beyond
     ``MAX_NAME_CHARS`` is answered as refused (a set: every parameter with the reason; a
     get, describe, type or list request: the empty answer rclpy gives a name it does not
-    know) without its names being looked up, counted (``oversized``) and logged at most once
-    per ``LOG_EVERY`` s."""
+    know) without its names being looked up, counted (``counts["oversized"]``) and logged at
+    most once per ``LOG_EVERY`` s."""
 
     def __init__(self, node, gate: ParameterGate) -> None:
         self._gate = gate
-        self.oversized = 0  # requests refused for their size
-        self._last_log = -math.inf  # monotonic s of the last "oversized" log line
+        self.counts = {"oversized": 0}  # requests refused for their size
+        self._log = ThrottledLog(node.get_logger(), self.counts, lambda: None)
         super().__init__(node)
 
     def _too_big(self, service: str, names: Sequence[str]) -> str | None:
@@ -370,12 +369,8 @@ class GateParameterService(ParameterService):
                 return None
             reason = (f"the request has a name of {longest:,} characters; no parameter's "
                       f"name is longer than {MAX_NAME_CHARS}")
-        self.oversized += 1
-        now = time.monotonic()
-        if now - self._last_log >= LOG_EVERY:
-            self._last_log = now
-            self._gate.node.get_logger().warning(
-                f"refused a {service} request: {reason} ({self.oversized} so far)")
+        self.counts["oversized"] += 1
+        self._log("oversized", f"refused a {service} request: {reason}")
         return reason
 
     def _describe_parameters_callback(self, request, response):

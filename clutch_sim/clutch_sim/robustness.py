@@ -146,8 +146,7 @@ class Outcome:
     @property
     def locked_in_time(self) -> bool:
         """Locked within the gear's lock-up target (``LaunchMetrics.t_lock_bound``)."""
-        m = self.metrics
-        return m.t_lock is not None and m.t_lock_bound is not None and m.t_lock <= m.t_lock_bound
+        return self.metrics.locked_in_time
 
     @property
     def lurch_ok(self) -> bool:

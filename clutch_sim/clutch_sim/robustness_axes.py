@@ -148,8 +148,7 @@ def value_duration(vehicle: VehicleParams, base: float,
 def meets_targets(m: LaunchMetrics) -> bool:
     """Locked within ``t_lock_bound``, engine >= 90 rad/s, no stall, every stick's lurch
     under its bound."""
-    return (m.t_lock is not None and m.t_lock_bound is not None and m.t_lock <= m.t_lock_bound
-            and m.engine_speed_min >= ENGINE_SPEED_BOUND and not m.stalled
+    return (m.locked_in_time and m.engine_speed_min >= ENGINE_SPEED_BOUND and not m.stalled
             and m.no_lurch is True)
 
 
@@ -165,8 +164,7 @@ def value_summary(metrics: Sequence[LaunchMetrics]) -> dict[str, Any]:
     return {
         "launches": len(metrics),
         "meet_all": sum(meets_targets(m) for m in metrics),
-        "in_time": sum(m.t_lock is not None and m.t_lock_bound is not None
-                       and m.t_lock <= m.t_lock_bound for m in metrics),
+        "in_time": sum(m.locked_in_time for m in metrics),
         "t_lock_bound": _max([m.t_lock_bound for m in metrics]),
         "t_lock_max": _max([m.t_lock for m in metrics]),
         "engine_min": float(min(m.engine_speed_min for m in metrics)),
@@ -197,15 +195,20 @@ COLUMNS = (
 )
 
 
+def _table(columns: Sequence[tuple[str, str, str]], rows: Sequence[Mapping[str, Any]]
+           ) -> list[str]:
+    """Markdown lines of ``rows`` under ``columns`` ((key, title, format); None: n/a)."""
+    lines = ["| " + " | ".join(title for _, title, _ in columns) + " |",
+             "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join("n/a" if row[k] is None else fmt.format(row[k])
+                                for k, _, fmt in columns) + " |" for row in rows]
+    return lines
+
+
 def markdown_table(rows: Sequence[tuple[Any, str, Mapping[str, Any]]]) -> str:
     """(value, controller, ``value_summary``) rows as one Markdown table."""
-    lines = ["| " + " | ".join(title for _, title, _ in COLUMNS) + " |",
-             "|" + "---|" * len(COLUMNS)]
-    for value, controller, row in rows:
-        named = {**row, "value": value, "controller": controller}
-        lines.append("| " + " | ".join("n/a" if named[k] is None else fmt.format(named[k])
-                                       for k, _, fmt in COLUMNS) + " |")
-    return "\n".join(lines)
+    return "\n".join(_table(COLUMNS, [{**row, "value": value, "controller": controller}
+                                      for value, controller, row in rows]))
 
 
 Runner = Callable[[Sequence[AxisCase], float], Sequence[Any]]  # -> robustness.Outcome
@@ -297,12 +300,7 @@ def repeat_report(rows: Mapping[str, Sequence[Mapping[str, Any]]], pause: float,
                   for r in launches)
         lines += [f"## Repeated launches: {name}, {len(launches)} × {scenario}, {pause:g} s "
                   f"apart ({met} of {len(launches)} meet every target)", "",
-                  "| " + " | ".join(t for _, t, _ in REPEAT_COLUMNS) + " |",
-                  "|" + "---|" * len(REPEAT_COLUMNS)]
-        for r in launches:
-            lines.append("| " + " | ".join("n/a" if r[k] is None else fmt.format(r[k])
-                                           for k, _, fmt in REPEAT_COLUMNS) + " |")
-        lines.append("")
+                  *_table(REPEAT_COLUMNS, launches), ""]
     return lines
 
 

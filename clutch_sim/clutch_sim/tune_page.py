@@ -15,7 +15,7 @@ from clutch_analysis import html_report
 FIGURES = (
     ("launches", "launches", "{}"),
     ("failures", "break a constraint", "{}"),
-    ("not_locked", "not locked ≤ 3 s", "{}"),
+    ("not_locked", "not locked ≤ t_lock_bound", "{}"),
     ("below_engine_bound", "engine < 90 rad/s", "{}"),
     ("stalls", "stalls", "{}"),
     ("engine_min", "engine min [rad/s]", "{:.2f}"),
