@@ -82,7 +82,11 @@ def test_in_process_bag_equals_the_recorder_process_bag(procs, tmp_path):
         assert [t for t, _ in got[topic]] == clock, topic
     bag, ref = read_bag(in_process), read_bag(reference)
     assert {t: bag.qos[t] for t in got} == {t: ref.qos[t] for t in got}
-    assert bag.parameters() == ref.parameters()
+    # both nodes' parameters in force; a recorder process reads them over the services and
+    # can miss a node on a loaded machine, so the reference is compared node by node
+    assert set(bag.parameters()) == {itf.PLANT_NODE, itf.CONTROLLER_NODE}
+    assert ref.parameters(), procs.log("recorder")
+    assert all(bag.parameters()[node] == values for node, values in ref.parameters().items())
     # taken from the publishers: nothing lost, the plant started on its report
     assert bag.metadata["clutch_rig/recorder"][f"samples_lost:{itf.STATE_TOPIC}"] == "0"
     log = procs.log("in_process")
