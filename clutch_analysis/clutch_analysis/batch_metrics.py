@@ -418,3 +418,14 @@ def _assemble(r: int, f: np.ndarray, time: np.ndarray, t0: float, vehicle: Vehic
         accel_peak_to_peak=_optional(f[P2P]) if locked else None,
         judder_frequency=judder[0], judder_amplitude=judder[1], judder_acceleration=judder[2],
     )
+
+
+def warm_up() -> None:
+    """Load the compiled scan from numba's cache now (a process's first metrics otherwise
+    pay it: about half a second), on a two-sample synthetic run."""
+    time = np.array([0.0, 0.001])
+    ones = np.ones((1, 2))
+    trace = {"time": time, "engine_speed": 100.0 * ones, "clutch_speed": 90.0 * ones,
+             "wheel_speed": ones, "clutch_torque": ones, "slip_rate_at_lock": 0.0 * ones,
+             "plate_temperature": 20.0 * ones, "clutch_stuck": 0.0 * ones}
+    batch_launch_metrics(trace, [VehicleParams()], [90.0])

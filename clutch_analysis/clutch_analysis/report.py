@@ -25,6 +25,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from clutch_analysis import html_report
@@ -36,7 +37,7 @@ from clutch_bag.bag import BagError, write_error_reason
 from clutch_msgs_config.console import quiet_on_closed_stdout
 
 __all__ = ["LabelledTable", "RunReport", "analyse", "build_parser", "main", "no_kill_note",
-           "plot", "preload_plotting", "write_json"]
+           "plot", "preload", "preload_plotting", "write_json"]
 
 EXIT_BAD_BAG = 2
 EXIT_OUTPUT_FAILED = 1
@@ -86,6 +87,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def preload() -> None:
+    """Load ahead of time what a report takes longest to load (``report_worker``): the
+    compiled metrics from numba's cache, then the plotting libraries (``preload_plotting``)."""
+    from clutch_analysis.batch_metrics import warm_up
+
+    warm_up()
+    preload_plotting()
+
+
 def preload_plotting() -> None:
     """Import and warm up what ``plot`` and the HTML page use ahead of time (``report_worker``:
     the imports, and the lazy imports and font loading of a first figure, are most of a small
@@ -112,6 +122,35 @@ def preload_plotting() -> None:
         fig.add_vline(x=0.5, annotation_text="warm-up")
         fig.update_layout(title="warm-up", template="plotly_white")
         fig.to_html(full_html=False, include_plotlyjs=False)
+
+
+class _Figures:
+    """``plot(reports, out_dir)`` in a forked child while this process writes the HTML page,
+    where a second CPU is free (the figures are most of a short run's report time); else
+    here, when the result is asked for. ``result()`` gives the figures' paths or raises
+    what ``plot`` raised."""
+
+    def __init__(self, reports: Sequence[RunReport], out_dir: Path) -> None:
+        self.reports, self.out_dir = reports, out_dir
+        self.pool = None
+        if len(os.sched_getaffinity(0)) > 1 and hasattr(os, "fork"):
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            with contextlib.suppress(OSError, ValueError):
+                self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context(
+                    "fork"))
+                self.future = self.pool.submit(plot, reports, out_dir)
+
+    def result(self) -> list[Path]:
+        if self.pool is None:
+            return plot(self.reports, self.out_dir)
+        try:
+            return self.future.result()
+        except BrokenProcessPool:  # the child died (killed, out of memory): draw here
+            return plot(self.reports, self.out_dir)
+        finally:
+            self.pool.shutdown()
 
 
 def _writable(folder: Path) -> bool:
@@ -157,12 +196,19 @@ def main(args: list[str] | None = None) -> int:
     stage = "report.json"
     try:
         write_json(json_path, reports)
-        if not options.no_plots:
+        figures = None if options.no_plots else _Figures(reports, out_dir)
+        page_error: Exception | None = None
+        if not options.no_html:  # while the figures are drawn
+            try:
+                page = _write_page(reports, out_dir)
+            except (OSError, ImportError) as exc:
+                page_error = exc
+        if figures is not None:
             stage = "figures"
-            written += plot(reports, out_dir)
-        if not options.no_html:
+            written += figures.result()
+        if page_error is not None:
             stage = "report.html"
-            page = _write_page(reports, out_dir)
+            raise page_error
     except OSError as exc:
         where = exc.filename or out_dir
         print(f"clutch-report: outputs not written: {where}: {write_error_reason(exc)} "

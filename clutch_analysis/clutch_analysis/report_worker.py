@@ -1,7 +1,8 @@
 """``clutch-report`` started ahead of its bag: ``python -m clutch_analysis.report_worker BAG
 [clutch-report options]`` loads the report and its libraries (Python modules, numpy, the bag
-readers, matplotlib, plotly: most of a short run's report time) in a thread at SCHED_IDLE,
-which runs only on CPU time nothing else wants, then waits for a line on standard input: 'go'
+readers, the compiled metrics, matplotlib, plotly: most of a short run's report time) in a
+thread at SCHED_IDLE, which runs only on CPU time nothing else wants, then waits for a line on
+standard input: 'go'
 makes the report exactly as ``clutch-report`` would (its output, its exit code), anything
 else or the input's end exits 0 without one. clutch-rig starts its report this way beside the
 run. The main thread imports nothing heavy, so the process takes no CPU from the rig's
@@ -27,7 +28,7 @@ def _load(loaded: dict) -> None:
     with contextlib.suppress(Exception):  # the main thread imports again and reports it
         from clutch_analysis import report
 
-        report.preload_plotting()
+        report.preload()
         loaded["report"] = report
 
 

@@ -60,7 +60,7 @@ import os
 import re
 import struct
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -181,7 +181,10 @@ class RecorderNode(Node):
                  regex: str | None = None, all_topics: bool = False,
                  chunk_size: int = 256 * 1024, compression: str = "zstd",
                  split_size: int = 0, split_duration: float = 0.0,
-                 priority: str = DEFAULT_PRIORITY) -> None:
+                 priority: str = DEFAULT_PRIORITY, in_process: Collection[str] = ()) -> None:
+        """``in_process``: topics a node of this process will hand over (``take_in_process``):
+        their DDS subscriptions wait for it, and discovery (the nodes' parameters over their
+        services) starts on the first timer, after the nodes have handed theirs over."""
         super().__init__(RECORDER_NODE)
         self.priority = raise_priority(priority)
         self.writer = BagWriter(output, chunk_size=chunk_size, compression=compression,
@@ -205,11 +208,14 @@ class RecorderNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
         # messages written on each recorded signal/flag topic (the plant's end waits for them)
         self._signals_written: dict[str, int] = {}
+        # topics to be handed over in this process: the bag's topic now, the subscription
+        # only for those that are not (take_in_process)
+        self._awaiting_hand_over: dict[str, tuple[str, list[dict]]] = {}
         for topic, (msgtype, spec) in KNOWN_TOPICS.items():  # no wait for discovery
             if self._wanted(topic):
                 self._subscribe(topic, msgtype, [qos_dict(
                     depth=spec.depth, reliability=spec.reliability,
-                    durability=spec.durability)])
+                    durability=spec.durability)], subscribe=topic not in in_process)
         # progress for the plant's flow control (see the module docstring)
         self.plant_topics = [t for t in itf.PLANT_TOPICS if self._wanted(t)]
         self.progress_pub = self.create_publisher(Float64MultiArray,
@@ -235,7 +241,8 @@ class RecorderNode(Node):
         self.create_timer(0.1, self._discover, clock=steady)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(0.05, self._report_progress, clock=steady)
-        self._discover()
+        if not in_process:
+            self._discover()
         self.get_logger().info(f"recording into {output} ({self.priority})")
 
     def _wanted(self, topic: str) -> bool:
@@ -259,7 +266,10 @@ class RecorderNode(Node):
                 self.nodes_seen.add(full)
                 self._fetch_parameters(full)
 
-    def _subscribe(self, topic: str, msgtype: str, qos: list[dict]) -> None:
+    def _subscribe(self, topic: str, msgtype: str, qos: list[dict], *,
+                   subscribe: bool = True) -> None:
+        """Add ``topic`` to the bag and subscribe to it (``subscribe`` False: it waits for
+        ``take_in_process``, which subscribes if it is not handed over after all)."""
         try:
             cls = message_class(msgtype)
             self.writer.add_topic(topic, msgtype, qos)
@@ -270,6 +280,20 @@ class RecorderNode(Node):
             self.get_logger().warning(f"not recording {topic} ({msgtype}): {exc}")
             self.subscriptions_by_topic[topic] = None
             return
+        if not subscribe:
+            self._awaiting_hand_over[topic] = (msgtype, qos)
+            self.subscriptions_by_topic[topic] = None  # (discovery leaves it alone)
+            self._count_from_now(topic)
+        else:
+            self._create_subscription(topic, cls, qos)
+        self.get_logger().info(f"recording {topic} [{msgtype}]")
+
+    def _count_from_now(self, topic: str) -> None:
+        if topic in SIGNAL_TOPICS:
+            self._signals_written.setdefault(topic, 0)
+        self.lost.setdefault(topic, 0)
+
+    def _create_subscription(self, topic: str, cls: type, qos: list[dict]) -> None:
         # as rosbag2 does: reliable only when every publisher is, transient_local likewise
         reliable = all(q["reliability"] == "reliable" for q in qos)
         latched = all(q["durability"] == "transient_local" for q in qos)
@@ -306,10 +330,7 @@ class RecorderNode(Node):
         # for the message info (publication sequence numbers) explicitly
         subscription._callback_type = Subscription.CallbackType.WithMessageInfo
         self.subscriptions_by_topic[topic] = subscription
-        if counted is not None:
-            counted.setdefault(topic, 0)
-        self.lost.setdefault(topic, 0)
-        self.get_logger().info(f"recording {topic} [{msgtype}]")
+        self._count_from_now(topic)
 
     def take_in_process(self, topics: list[str], *,
                         sim_time: bool) -> Callable[[str, Any], None]:
@@ -322,12 +343,18 @@ class RecorderNode(Node):
         before the other topics of its sample), without a /clock reader of its own; else
         this node's clock."""
         for topic in topics:
+            if self._awaiting_hand_over.pop(topic, None) is not None:
+                self.in_process.add(topic)
+                continue
             sub = self.subscriptions_by_topic.get(topic)
             if sub is None:
                 continue  # not recorded
             self.destroy_subscription(sub)
             self.subscriptions_by_topic[topic] = None  # (discovery leaves it alone)
             self.in_process.add(topic)
+        for topic, (msgtype, qos) in self._awaiting_hand_over.items():  # not handed over
+            self._create_subscription(topic, message_class(msgtype), qos)
+        self._awaiting_hand_over.clear()
         if sim_time:
             self.log_time_ns = lambda: self._in_process_clock_ns
         log_time_ns = self.log_time_ns

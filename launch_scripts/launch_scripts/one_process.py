@@ -119,6 +119,13 @@ class RecordedPublisher:
         return getattr(self.publisher, name)
 
 
+def sample_topics() -> list[str]:
+    """The topics a recorder of this process may take from the nodes' publishers (those the
+    plant and the controller publish every sample)."""
+    return [itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC, itf.CLOCK_TOPIC,
+            *itf.SIGNAL_TOPICS.values(), *itf.FLAG_TOPICS.values()]
+
+
 def record_in_process(plant, controller, recorder) -> list[str]:
     """Hand the recorder every message the plant and the controller publish on the rig's
     sample topics (state, /clock, signals, flags, command, controller status) straight from
@@ -184,7 +191,8 @@ def main(args: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         # the process's priority is the plant's (process.*): the recorder leaves it alone
-        factories.append((recorder_factory(options.record, recorders, priority="none"),
+        factories.append((recorder_factory(options.record, recorders, priority="none",
+                                           in_process=sample_topics()),
                           RECORDER_NODE))
     code = run_nodes(factories, PROCESS_NAME, argv, connect=connect)
     if code == 0 and recorders and recorders[0].stopped:

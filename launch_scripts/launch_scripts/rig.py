@@ -441,17 +441,30 @@ class _ReportProcess:
                 self.process.wait()
 
 
+def _offline_worker_setup(inherited: Sequence[int]) -> None:
+    """The offline worker ends with the rig, leaves Ctrl-C to it, and closes the ``inherited``
+    descriptors that are not its own (the report worker's input: its end is the rig's)."""
+    set_parent_death_signal()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_DFL)
+    for fd in inherited:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+
+
 class _Offline:
     """The offline simulator's report of the plan's scenario, computed in a child process
-    while the rig stops and the bag's report is made (two cores: no wall time added)."""
+    from the rig's start (it needs no bag: a one-process rig's start-up leaves a core idle),
+    printed after the bag's report."""
 
-    def __init__(self, plan: RigPlan) -> None:
+    def __init__(self, plan: RigPlan, inherited: Sequence[int] = ()) -> None:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        # the worker ends with the rig (it holds a copy of the report worker's input too)
         self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"),
-                                        initializer=set_parent_death_signal)
+                                        initializer=_offline_worker_setup,
+                                        initargs=(tuple(inherited),))
         self.future = self.pool.submit(offline_report, plan.scenario, list(plan.files),
                                        plan.sets, plan.duration)
 
@@ -463,6 +476,12 @@ class _Offline:
 
     def cancel(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
+
+    def __enter__(self) -> _Offline:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.cancel()
 
 
 def offline_report(scenario: Scenario, files: list[Path], sets: dict[str, dict[str, Any]],
@@ -504,8 +523,9 @@ def main(args: list[str] | None = None) -> int:
             return _run(options, plan, run_dir, params_file, None)
         finally:
             shutil.rmtree(run_dir, ignore_errors=True)
-    with _ReportProcess(run_dir / "bag", run_dir) as report:
-        return _run(options, plan, run_dir, params_file, report)
+    with _ReportProcess(run_dir / "bag", run_dir) as report, \
+            _Offline(plan, [report.process.stdin.fileno()]) as offline:
+        return _run(options, plan, run_dir, params_file, report, offline)
 
 
 def _interrupt(signum: int, _frame) -> None:
@@ -513,9 +533,9 @@ def _interrupt(signum: int, _frame) -> None:
 
 
 def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file: Path,
-         report: _ReportProcess | None) -> int:
-    """The rig's processes, then the bag's report and the offline comparison (no report,
-    ``report`` None: the plant's end-of-run line)."""
+         report: _ReportProcess | None, offline: _Offline | None = None) -> int:
+    """The rig's processes, then the bag's report and the offline comparison (computed
+    meanwhile by ``offline``; no report, ``report`` None: the plant's end-of-run line)."""
     duration = plan.duration
     bag_dir = run_dir / "bag"
     env = rig_environment(options.domain_id)
@@ -525,7 +545,6 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
     print(f"clutch-rig: {plan.describe()} -> {run_dir if plan.record else 'no bag'}",
           flush=True)
     interrupted = False
-    offline: _Offline | None = None
     # SIGTERM (a test runner's timeout, kill) and SIGHUP (the terminal closed) stop the rig
     # in order as Ctrl-C does
     previous = {sig: signal.signal(sig, _interrupt)
@@ -571,8 +590,6 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
                 rig.stop()
                 return EXIT_RUN_FAILED
             wall.sleep(0.05)
-        if plant_process.returncode == 0 and report is not None:  # the offline comparison
-            offline = _Offline(plan)  # needs no bag: it runs on the other core meanwhile
     except KeyboardInterrupt:
         interrupted = True
         print("clutch-rig: interrupted, stopping the rig", file=sys.stderr)
@@ -605,8 +622,6 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
     code = report.make()
     if code == 0 and offline is not None:
         print(offline.result())
-    if offline is not None:
-        offline.cancel()
     return code
 
 

@@ -88,6 +88,16 @@ def dump_yaml(value: Any) -> str:
     return yaml.safe_dump(value, sort_keys=False)
 
 
+# libyaml's emitter, where PyYAML has it: the same text as safe_dump's for the bag's
+# metadata, several times faster (the writer sizes its disk reserve by it on every topic)
+_FAST_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+def yaml_length(value: Any) -> int:
+    """Characters of ``dump_yaml(value)``, measured with the fastest emitter at hand."""
+    return len(yaml.dump(value, Dumper=_FAST_DUMPER, sort_keys=False))
+
+
 def parse_qos(value: Any) -> list:
     """QoS profiles from metadata.yaml (a list) or a channel's ``offered_qos_profiles``
     (YAML text); [] when they do not read as a list."""
@@ -198,6 +208,10 @@ class BagInfo:
     def to_yaml(self) -> str:
         """The text of ``metadata.yaml``."""
         return dump_yaml({INFO_KEY: self.to_dict()})
+
+    def yaml_length(self) -> int:
+        """Characters of ``to_yaml()`` (without making that text: a faster emitter)."""
+        return yaml_length({INFO_KEY: self.to_dict()})
 
     def serialized(self) -> str:
         """The ``serialized_metadata`` of the ``rosbag2`` MCAP metadata record."""

@@ -70,9 +70,10 @@ def room_would_help(error: BagWriteError | None) -> bool:
     return True
 
 
-def metadata_yaml_room(text: str, topics: int, files: int) -> int:
-    """Bytes metadata.yaml (now ``text``) takes with its counts and times at their widest."""
-    return len(text) + 20 * (topics + 3 * files + 8)
+def metadata_yaml_room(length: int, topics: int, files: int) -> int:
+    """Bytes metadata.yaml (now ``length`` characters) takes with its counts and times at
+    their widest."""
+    return length + 20 * (topics + 3 * files + 8)
 
 
 def tail_room(file: McapFile, pending: Iterable[tuple[str, Mapping[str, str]]],

@@ -143,7 +143,7 @@ class BagWriter:
         """Bytes metadata.yaml takes (its counts at their widest), for the reserve."""
         key = (len(self.topics), len(self._files))
         if self._yaml_room[0] != key:
-            self._yaml_room = (key, metadata_yaml_room(self._bag_info().to_yaml(), *key))
+            self._yaml_room = (key, metadata_yaml_room(self._bag_info().yaml_length(), *key))
         return self._yaml_room[1]
 
     def _pending_records(self, file: McapFile) -> list[tuple[str, dict[str, str]]]:
