@@ -298,7 +298,12 @@ def rig_run(domain: int, seconds: float, *, one_process: bool, record: bool,
     us per period, from the plant's start to its stop time. One process, recorded: the
     recorder a node of that process (``one_process_rig --record``, what ``clutch-rig
     --one-process`` runs), or with ``recorder_process`` a process of its own."""
-    from launch_scripts.rig import find_executable, plan_rig, write_params_file
+    from launch_scripts.rig import (
+        find_executable,
+        plan_rig,
+        recorder_priority,
+        write_params_file,
+    )
 
     plan = plan_rig("standard_launch", duration=seconds, record=record,
                     one_process=one_process,
@@ -319,8 +324,8 @@ def rig_run(domain: int, seconds: float, *, one_process: bool, record: bool,
             in_process = record and one_process and not recorder_process
             if record and not in_process:
                 start("recorder", [*find_executable("clutch_bag", "recorder"), "-o",
-                                   str(Path(work) / "bag"), "--ros-args", "-p",
-                                   "use_sim_time:=true"])
+                                   str(Path(work) / "bag"), *recorder_priority("lockstep"),
+                                   "--ros-args", "-p", "use_sim_time:=true"])
             if one_process:
                 bag = ["--record", str(Path(work) / "bag")] if in_process else []
                 start("plant", [*find_executable("launch_scripts", "one_process_rig"), *bag,

@@ -81,8 +81,8 @@ ARGUMENTS = (
 
 def _rig(context):
     from launch_scripts.rig import (
-        RECORDER_FIFO,
         plan_from_launch_arguments,
+        recorder_priority,
         rig_processes,
         write_launch_parameters,
     )
@@ -103,9 +103,7 @@ def _rig(context):
         if process.node is not None:
             node["name"] = process.node
         if process.role == "recorder":
-            recorder = ["-o", value["bag"]]
-            if plan.mode == "realtime":  # below the nodes' SCHED_FIFO 80, as clutch-rig does
-                recorder += ["--priority", f"fifo:{RECORDER_FIFO}"]
+            recorder = ["-o", value["bag"], *recorder_priority(plan.mode)]  # as clutch-rig
             actions.append(Node(**node, arguments=recorder,
                                 ros_arguments=["-p", f"use_sim_time:={sim_time}"]))
         elif process.role == "foxglove":

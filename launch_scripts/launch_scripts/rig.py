@@ -71,6 +71,10 @@ from clutch_msgs_config.lifetime import (
 EXIT_CONFIG = 2
 EXIT_RUN_FAILED = 1
 RECORDER_FIFO = 70  # realtime: the recorder's SCHED_FIFO priority (clutch-record --priority)
+# lockstep: the recorder's nice value. The plant waits for it (flow control: nothing is lost
+# at any priority), so it takes the CPU the state/command ping-pong leaves, instead of
+# taking it from the two nodes (at the recorder's default, nice -10, it did)
+RECORDER_LOCKSTEP_NICE = 10
 CAN_INTERFACES = ("virtual",)  # clutch-rig --can: the emulated bench on python-can's virtual bus
 CAN_BRIDGE_NODE = "clutch_can_bridge"  # clutch_can.bridge_node.BRIDGE_NODE
 CAN_CHANNEL = "clutch_rig"  # the virtual bus of the can-bench process
@@ -183,6 +187,14 @@ class RigProcess:
     package: str
     executable: str
     node: str | None = None
+
+
+def recorder_priority(mode: str) -> list[str]:
+    """The recorder's ``--priority`` argument in a rig of ``mode``: in real time below the
+    nodes' SCHED_FIFO 80 and above the rest; in lockstep below the two nodes."""
+    if mode == "realtime":
+        return ["--priority", f"fifo:{RECORDER_FIFO}"]
+    return ["--priority", str(RECORDER_LOCKSTEP_NICE)]
 
 
 def rig_processes(plan: RigPlan) -> tuple[RigProcess, ...]:
@@ -555,9 +567,7 @@ def _run(options: argparse.Namespace, plan: RigPlan, run_dir: Path, params_file:
         for process in rig_processes(plan):
             command = find_executable(process.package, process.executable)
             if process.role == "recorder":
-                command += ["-o", str(bag_dir)]
-                if plan.mode == "realtime":  # below the nodes' SCHED_FIFO 80, above the rest
-                    command += ["--priority", f"fifo:{RECORDER_FIFO}"]
+                command += ["-o", str(bag_dir), *recorder_priority(plan.mode)]
                 recorder_process = rig.start("recorder", [*command, "--ros-args", *sim]
                                              if sim else command, console_stderr=True)
             elif process.role == "foxglove":
