@@ -66,7 +66,7 @@ no torque); it cannot turn backwards (omega_e >= 0).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import make_dataclass
 
 import numpy as np
@@ -442,22 +442,23 @@ Sample = make_dataclass("Sample", [(f.label, bool if f.unit == "bool" else float
 Sample.__module__ = __name__
 Sample.__doc__ = ("One plant sample (SI units, temperature in degC): the columns of "
                   "interface.STATE_FIELDS but the node's own (seq, commands_stale).")
+# where ``Driveline.sample`` reads a field: its slot in the rig's state, output and status
+# vectors laid end to end (one list per sample); a derived field is computed from that list
+_OFFSETS = {"state": 0, "output": N_STATES, "status": N_STATES + N_OUT}
 _LAYOUTS = {"state": X, "output": OUT, "status": STATUS}
-_DERIVED = {"slip_speed": lambda rows: (rows["state"][X.engine_speed]
-                                        - rows["state"][X.clutch_speed])}
+_DERIVED = {"slip_speed": lambda flat: flat[X.engine_speed] - flat[X.clutch_speed]}
+_PLAIN, _FLAG, _DERIVED_FIELD = 0, 1, 2
 
 
-def _reader(field):
-    """How ``Driveline.sample`` reads one field from the rig's vectors as lists."""
+def _reading(field) -> tuple[int, int, Callable | None]:
+    """(kind, slot, function) of one sample field for ``Driveline.sample``."""
     if field.source == "derived":
-        return _DERIVED[field.label]
-    vector, slot = field.source, getattr(_LAYOUTS[field.source], field.label)
-    if field.unit == "bool":
-        return lambda rows: rows[vector][slot] > 0.5
-    return lambda rows: rows[vector][slot]
+        return _DERIVED_FIELD, -1, _DERIVED[field.label]
+    slot = _OFFSETS[field.source] + getattr(_LAYOUTS[field.source], field.label)
+    return (_FLAG if field.unit == "bool" else _PLAIN), slot, None
 
 
-_SAMPLE_READERS = tuple(_reader(f) for f in SAMPLE_FIELDS if f.source != "time")
+_SAMPLE_READINGS = tuple(_reading(f) for f in SAMPLE_FIELDS if f.source != "time")
 
 
 def _per_rig(value, n: int, what: str) -> list:
@@ -651,6 +652,7 @@ class Driveline:
 
     def sample(self, rig: int = 0) -> Sample:
         """The published quantities of one rig."""
-        rows = {"state": self.x[rig].tolist(), "output": self.out[rig].tolist(),
-                "status": self.status[rig].tolist()}
-        return Sample(self.time, *(read(rows) for read in _SAMPLE_READERS))
+        flat = self.x[rig].tolist() + self.out[rig].tolist() + self.status[rig].tolist()
+        return Sample(self.time, *[flat[slot] if kind == _PLAIN else flat[slot] > 0.5
+                                   if kind == _FLAG else derive(flat)
+                                   for kind, slot, derive in _SAMPLE_READINGS])
