@@ -119,3 +119,32 @@ def test_a_full_disk_ends_the_one_process_rig_in_words(procs, tmp_path):
     assert "the nodes' process ended with it" in result.stderr
     assert "Traceback" not in result.stderr
     assert bag.counts[itf.STATE_TOPIC] > 100 and bag.metadata["clutch_rig/recorder"]["stopped"]
+
+
+def test_topics_to_be_handed_over_get_no_dds_reader_unless_they_are_not(procs, tmp_path):
+    # a topic the nodes of the process hand over has no DDS subscription at any time; one
+    # announced but not handed over (a real-time rig publishes no /clock) is subscribed
+    import rclpy
+
+    from clutch_bag.recorder import RecorderNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=procs.domain)
+    try:
+        announced = [itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CLOCK_TOPIC]
+        recorder = RecorderNode(tmp_path / "bag", in_process=announced, context=context)
+        try:
+            def readers(topic: str) -> int:
+                return len(recorder.get_subscriptions_info_by_topic(topic))
+
+            assert [readers(t) for t in announced] == [0, 0, 0]
+            assert readers(itf.CONTROLLER_STATUS_TOPIC) == 1  # not announced: over DDS
+            recorder.take_in_process([itf.STATE_TOPIC, itf.COMMAND_TOPIC], sim_time=True)
+            assert [readers(t) for t in announced] == [0, 0, 1]
+            assert recorder.in_process == {itf.STATE_TOPIC, itf.COMMAND_TOPIC}
+        finally:
+            recorder.close()
+            recorder.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    assert itf.STATE_TOPIC in read_bag(tmp_path / "bag").topics

@@ -181,11 +181,13 @@ class RecorderNode(Node):
                  regex: str | None = None, all_topics: bool = False,
                  chunk_size: int = 256 * 1024, compression: str = "zstd",
                  split_size: int = 0, split_duration: float = 0.0,
-                 priority: str = DEFAULT_PRIORITY, in_process: Collection[str] = ()) -> None:
+                 priority: str = DEFAULT_PRIORITY, in_process: Collection[str] = (),
+                 context=None) -> None:
         """``in_process``: topics a node of this process will hand over (``take_in_process``):
         their DDS subscriptions wait for it, and discovery (the nodes' parameters over their
-        services) starts on the first timer, after the nodes have handed theirs over."""
-        super().__init__(RECORDER_NODE)
+        services) starts on the first timer, after the nodes have handed theirs over.
+        ``context``: the rclpy context (default: the global one)."""
+        super().__init__(RECORDER_NODE, context=context)
         self.priority = raise_priority(priority)
         self.writer = BagWriter(output, chunk_size=chunk_size, compression=compression,
                                 split_size=split_size, split_duration=split_duration)
