@@ -38,7 +38,7 @@ NO_KILL_NONE, NO_KILL_ENGINE_LIMIT, NO_KILL_CLUTCH_OPEN, NO_KILL_RECOVERING, NO_
 MODEL_FIELDS = ("engine_inertia", "reflected_inertia", "engine_damping", "ratio",
                 "engine_torque_max", "engine_torque_min", "clutch_torque_max", "mass",
                 "wheel_radius", "rolling_resistance", "road_grade", "rolling_speed_band",
-                "air_density", "drag_area")
+                "air_density", "drag_area", "friction_ratio")
 SETTING_FIELDS: tuple[str, ...] = tuple(Settings.SPECS)
 # commands the controller remembers for its sensor-delay prediction (at 1 kHz: 80 ms, above
 # the longest observer.sensor_delay the schema allows)
@@ -119,6 +119,7 @@ X = kernel_layout("ControlState", (
     "ahead_engine",             # rad/s, engine speed change over the believed sensor delay
     "ahead_side",               # rad/s, clutch side's change over it
     "prev_ahead_slip",          # rad/s, ahead_engine - ahead_side at the last sample
+    "friction_released",        # 0..1, share of the friction compensation let go (stuck)
 ))
 
 # the command row: the command's torques and the controller-status signals the step computes

@@ -33,7 +33,13 @@ from clutch_controller.limits import (
     no_kill_report,
     write_command,
 )
-from clutch_controller.observers import estimates, observe_slip, slip_observer_on
+from clutch_controller.observers import (
+    believed_transmitted,
+    estimates,
+    friction_command,
+    observe_slip,
+    slip_observer_on,
+)
 from clutch_controller.phases import (
     begin_drive_away,
     begin_observing,
@@ -232,10 +238,16 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     if terminal_due(c, x, demand, dt, enabled):
         limited = begin_terminal(c, x, slip_ref, slope, load_eff, engine_error, dt)
     clutch = guard_ceiling(x, _clutch_command(c, x, limited, dt, starting, enabled))
+    # the capacity that transmits it at the believed friction of the slip (the law goes on
+    # with the torque transmitted)
+    sent = guard_ceiling(x, friction_command(
+        c, x, clutch, engine_speed - clutch_speed,
+        x[X.lock_timer] > 0.0 or x[X.phase] == LOCKED, dt))
 
     # the engine: its own loop's acceleration (v1), or, in the terminal phase, the clutch
     # side's (as planned: no noise) plus v2, so that d(slip)/dt = v2
     terminal = x[X.phase] == TERMINAL and enabled
+    clutch = believed_transmitted(c, x, clutch)
     if terminal:
         side_rate = (clutch - x[X.hold_load]) / j1
         v1 = v2 + side_rate
@@ -264,7 +276,7 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     # a clutch at its floor closes the slip faster than asked, not slower
     governor(x, v2, v2_applied, slipping and not terminal and demand - limited > 1e-9
              and v2 < -1e-9)
-    write_command(x, u, torque, clutch, slip_ref, x[X.engine_ref], v1, v2)
+    write_command(x, u, torque, sent, slip_ref, x[X.engine_ref], v1, v2)
     u[U.engine_disturbance] = engine_error
     u[U.clutch_disturbance] = clutch_error
     no_kill_report(c, x, u, enabled)

@@ -21,6 +21,81 @@ from clutch_msgs_config.numba_cache import stamp_module_kernels
 OBSERVER_STEP = 1.5e-3     # s, longest observer update (w_o dt well inside its stable range)
 HISTORY_TOLERANCE = 1e-7   # s, a delay this close to a command's start is taken as that start
 TERMINAL_LOOKAHEAD = 0.1   # s, low-pass on the disc slip's rate; how far ahead it is judged
+STEEPEST_FALL = 1.0 / math.sqrt(2.0)  # slip / omega_s where the believed curve falls fastest
+
+
+@kernel
+def believed_friction(c, slip):
+    """mu(slip)/mu_k as the controller believes it (``slip`` in rad/s): 1 + (mu_s/mu_k - 1)
+    exp(-(slip/omega_s)^2), exactly 1 without a believed Stribeck curve."""
+    speed = c[C.friction_belief_stribeck_speed]
+    if not speed > 0.0:
+        return 1.0
+    return 1.0 + (c[C.friction_ratio] - 1.0) * math.exp(-(slip / speed) ** 2)
+
+
+@kernel
+def believed_friction_fall(c, slip):
+    """-d(mu/mu_k)/d|slip| of the believed curve at ``slip`` (s/rad, >= 0 when mu falls)."""
+    speed = c[C.friction_belief_stribeck_speed]
+    if not speed > 0.0:
+        return 0.0
+    share = abs(slip) / speed
+    return (c[C.friction_ratio] - 1.0) * 2.0 * share / speed * math.exp(-share * share)
+
+
+@kernel
+def friction_share(c, x):
+    """The believed mu(slip)/mu_k the clutch command is compensated for, at the low-passed
+    disc slip, with the share let go while the clutch seems stuck taken out (1: none)."""
+    return 1.0 + (1.0 - x[X.friction_released]) * (believed_friction(c, x[X.lock_slip]) - 1.0)
+
+
+@kernel
+def compensated_friction(c, slip):
+    """The believed mu(slip)/mu_k the clutch command is divided by: the curve up to mu_s/mu_k
+    over (1 + static_margin) (a clutch that sticks does so with its static capacity that
+    much above the torque it carried)."""
+    return min(believed_friction(c, slip),
+               c[C.friction_ratio] / (1.0 + c[C.friction_belief_static_margin]))
+
+
+@kernel
+def believed_transmitted(c, x, torque):
+    """The clutch torque (N*m) the controller believes the compensated command for
+    ``torque`` (N*m) transmits at the low-passed disc slip: up to (1 + static_margin) times
+    it as the slip closes (the engine carries that too); ``torque`` without a curve."""
+    if not c[C.friction_belief_stribeck_speed] > 0.0:
+        return torque
+    slip = x[X.lock_slip]
+    return torque * believed_friction(c, slip) / compensated_friction(c, slip)
+
+
+@kernel
+def friction_command(c, x, transmitted, measured_slip, stuck, dt):
+    """The capacity command (N*m) under which the clutch transmits ``transmitted`` (N*m) at
+    the believed friction curve: divided by mu(slip)/mu_k at the low-passed disc slip, plus
+    damping_gain times the believed fall of the transmitted torque per rad/s of slip, on the
+    measured slip's (rad/s) deviation from that low-pass (it damps the disc where the curve
+    undamps it). While the clutch seems ``stuck`` (and once locked) the compensation is let
+    go (time constant stick_release), so the static capacity rises to mu_s/mu_k times the
+    torque carried; unchanged without a believed curve."""
+    if not c[C.friction_belief_stribeck_speed] > 0.0:
+        return transmitted
+    if dt > 0.0:
+        target = 1.0 if stuck else 0.0
+        x[X.friction_released] += dt / (c[C.friction_belief_stick_release] + dt) * (
+            target - x[X.friction_released])
+    mean = x[X.lock_slip]
+    factor = compensated_friction(c, mean)
+    sign = 1.0 if mean >= 0.0 else -1.0
+    # the steepest fall from there up: the judder the slipping phase excites is damped
+    # before the slip reaches the steep part of the curve
+    steepest = min(abs(mean), c[C.friction_belief_stribeck_speed] * STEEPEST_FALL)
+    damping = c[C.friction_belief_damping_gain] * transmitted * sign * \
+        believed_friction_fall(c, steepest) / (factor * factor) * (measured_slip - mean)
+    keep = 1.0 - x[X.friction_released]
+    return max(transmitted + keep * (transmitted / factor + damping - transmitted), 0.0)
 
 
 @kernel
@@ -176,7 +251,8 @@ def update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, l
     x[X.obs_engine_input] = lagged(engine_before, engine_command, c[C.observer_engine_lag], dt)
     x[X.obs_clutch_input] = lagged(clutch_before, clutch_command, c[C.observer_clutch_lag], dt)
     engine_mean = 0.5 * (engine_before + x[X.obs_engine_input])
-    clutch_mean = 0.5 * (clutch_before + x[X.obs_clutch_input])
+    # the torque the applied capacity transmits at the believed friction of the slip now
+    clutch_mean = 0.5 * (clutch_before + x[X.obs_clutch_input]) * friction_share(c, x)
     side_before = (jt * x[X.obs_driveline_speed] - je * x[X.obs_engine_speed]) / j1
     load_before = load_torque(c, (x[X.obs_driveline_speed] if locked else side_before)
                               / c[C.ratio])

@@ -361,6 +361,29 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "low-pass on the engine's torque error d_e in the terminal phase's engine torque "
           "(the slip observer makes up its lag; only with observer.terminal_bandwidth > 0)",
           "s", min=1e-3, max=1.0),
+    _spec("friction_belief.stribeck_speed", 0.0, OBSERVER_LAW + "the slip speed over which "
+          "the controller believes the friction coefficient falls from mu_s = "
+          "vehicle.friction_ratio * mu_k at zero slip to mu_k, mu(slip) = mu_k (1 + "
+          "(friction_ratio - 1) exp(-(slip/this)^2)) (the plant's clutch.stribeck_speed): the "
+          "clutch command is divided by the believed mu(slip)/mu_k so the transmitted torque "
+          "follows the law's, the observers model the torque it transmits, and the stuck "
+          "clutch gets its static margin back (0: mu = mu_k, nothing is compensated)",
+          "rad/s", min=0.0, max=100.0),
+    _spec("friction_belief.damping_gain", 4.0, OBSERVER_LAW + "with a believed Stribeck "
+          "curve: the clutch command also moves with the disc slip's deviation from its "
+          "low-pass (observer.slip_filter), by this multiple of the believed fall of the "
+          "transmitted torque per rad/s of slip, so the disc's slip is damped where the "
+          "friction's negative slope undamps the first driveline mode (0: off)", "1",
+          min=0.0, max=20.0),
+    _spec("friction_belief.static_margin", 0.03, OBSERVER_LAW + "with a believed Stribeck "
+          "curve: the compensation stops at mu_s/mu_k over (1 + this), so the clutch sticks "
+          "with its static capacity this share above the torque it carried", "1", min=0.0,
+          max=1.0),
+    _spec("friction_belief.stick_release", 0.02, OBSERVER_LAW + "with a believed Stribeck "
+          "curve: once the slip is inside the lock band (it seems stuck) the compensation "
+          "fades out with this time constant, so the static capacity rises to friction_ratio "
+          "times the torque the clutch carries and it does not break free", "s",
+          min=1e-3, max=1.0),
     _spec("drive_away_acceleration", 20.0, OBSERVER_LAW + "the clutch-side acceleration the "
           "terminal hold aims at, kept within [0.5, 2] times this; the engine and the car go "
           "on at that acceleration through lock-up, fading with a 0.5 s time constant after it",

@@ -44,3 +44,8 @@ plant:
     # (Guzzella & Onder, Introduction to Modeling and Control of IC Engine Systems, 2010):
     # 0.047 s for V_m = 0.3 V_d, eta_v = 0.8 at 100 rad/s
     torque_lag: 0.05              # s
+controller:
+  friction_belief:
+    # the controller is told the lining's curve (mu_s/mu_k is vehicle.friction_ratio, shared):
+    # it compensates its clutch command for it (docs/controllers.md, "Friction compensation")
+    stribeck_speed: 10.0          # rad/s, the plant's clutch.stribeck_speed
