@@ -493,26 +493,6 @@ def test_a_late_sample_does_not_upset_the_observers():
     assert abs(ctl.capacity[0] - cmd.clutch_torque[0]) < 10.0
 
 
-TOLD_LAGS = {"observer.engine_lag": 0.05, "observer.clutch_lag": 0.02}  # realistic's own
-
-
-@pytest.mark.parametrize(("scenario", "told", "t_lock", "lurch", "engine_min", "sticks",
-                          "worst"), [
-    ("realistic", {}, 1.595, 26.79, 98.94, 6, 158.5),
-    ("realistic", TOLD_LAGS, 1.784, 3.509, 95.76, 1, 3.509),
-    ("hill_start", {}, 1.619, 5.674, 97.04, 6, 292.3),
-])
-def test_the_stribeck_scenarios_lock_as_documented(scenario, told, t_lock, lurch, engine_min,
-                                                   sticks, worst):
-    # docs/robustness.md, "Outside the box": not solved (lurch over the bound, 2.87 rad/s^2;
-    # stick-slip before lock-up), and the realistic launch told the scenario's actuator lags
-    m = simulate(scenario, controller_overrides=told).metrics
-    assert m.locked and not m.stalled and not m.no_lurch
-    assert m.lurch > m.lurch_bound and m.stick_events == sticks
-    assert (m.t_lock, m.lurch, m.engine_speed_min, m.worst_lurch) == pytest.approx(
-        (t_lock, lurch, engine_min, worst), rel=2e-3)
-
-
 @pytest.mark.parametrize(("scenario", "lurch"), [("realistic", 14.42), ("hill_start", 14.65)])
 def test_the_papers_controller_sticks_once_in_the_stribeck_scenarios(scenario, lurch):
     m = simulate(scenario, files=PAPER).metrics

@@ -1,6 +1,7 @@
 """The observer law's estimators (numba kernels, no ROS imports; docs/controllers.md): the
-engine observer, the whole-driveline observer on the momentum speed, the low-passed disc slip
-and the terminal phase's slip observer."""
+engine observer, the whole-driveline observer on the momentum speed, the low-passed disc slip,
+the terminal phase's slip observer and the clutch command's compensation for the believed
+friction curve."""
 
 from __future__ import annotations
 

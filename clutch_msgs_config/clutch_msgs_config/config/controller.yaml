@@ -58,6 +58,11 @@ clutch_controller:
       terminal_slip: 5.0  # rad/s
       terminal_bandwidth: 8.0  # rad/s
       terminal_engine_filter: 0.05  # s
+    friction_belief:
+      stribeck_speed: 0.0  # rad/s
+      damping_gain: 4.0
+      static_margin: 0.03
+      stick_release: 0.02  # s
     drive_away_acceleration: 20.0  # rad/s^2
     feedback_timeout: 0.1  # s
     frozen_feedback_timeout: 0.5  # s
