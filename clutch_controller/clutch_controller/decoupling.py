@@ -63,7 +63,8 @@ MAX_SPEED = 2000.0  # rad/s (19,000 rpm): a speed sample beyond is refused as a 
 MAX_SAMPLE_GAP = 1.0
 # every module whose code or values the compiled step bakes in (its numba cache stamp)
 CONTROLLER_SOURCES = (*KERNEL_BASE, "clutch_controller.limits", "clutch_controller.observers",
-                      "clutch_controller.phases", "clutch_controller.paper_law",
+                      "clutch_controller.phases", "clutch_controller.gear_schedule",
+                      "clutch_controller.paper_law",
                       "clutch_controller.observer_law", "clutch_controller.decoupling",
                       "clutch_msgs_config.vehicle")
 

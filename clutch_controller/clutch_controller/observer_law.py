@@ -272,4 +272,5 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
 
 stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_controller.limits",
                                  "clutch_controller.observers", "clutch_controller.phases",
+                                 "clutch_controller.gear_schedule",
                                  "clutch_msgs_config.vehicle"))

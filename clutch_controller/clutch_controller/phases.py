@@ -28,6 +28,7 @@ from clutch_controller.layout import (
     X,
     step_part,
 )
+from clutch_controller.gear_schedule import hold_ceiling
 from clutch_controller.observers import TERMINAL_LOOKAHEAD, slip_observer_on, slip_observer_start
 from clutch_controller.pid import kernel, pid_reset
 from clutch_msgs_config.numba_cache import stamp_module_kernels
@@ -178,6 +179,8 @@ def begin_terminal(c, x, slip_ref, slope, load, engine_error, dt):
     x[X.hold_torque] = max(min(x[X.hold_start] + 0.5 * x[X.hold_rate] * c[C.mode_period],
                                load + HOLD_ACCEL_MAX * j1 * drive_away),
                            load + HOLD_ACCEL_MIN * j1 * drive_away, 0.0)
+    # and within what the engine of this gear carries with a reserve
+    x[X.hold_torque] = hold_ceiling(c, x, x[X.hold_torque], load, engine_error)
     x[X.hold_accel] = (x[X.hold_torque] - load) / j1
     # from here the reference is (s + delta) exp(-gamma_t t) - delta with the rate gamma_t
     # that continues its slope (at most gamma)
@@ -192,4 +195,5 @@ def begin_terminal(c, x, slip_ref, slope, load, engine_error, dt):
 
 
 stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_controller.observers",
+                                 "clutch_controller.gear_schedule",
                                  "clutch_controller.limits", "clutch_msgs_config.vehicle"))

@@ -361,6 +361,11 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "low-pass on the engine's torque error d_e in the terminal phase's engine torque "
           "(the slip observer makes up its lag; only with observer.terminal_bandwidth > 0)",
           "s", min=1e-3, max=1.0),
+    _spec("observer.hold_engine_reserve", 30.0, OBSERVER_LAW + "the terminal hold is kept "
+          "to the clutch torque at which the engine, at its full torque less J_e times this, "
+          "carries the clutch side's acceleration in the engaged gear (J_1 from the gear): "
+          "the engine keeps this acceleration in reserve to close the slip (0: no ceiling)",
+          "rad/s^2", min=0.0, max=500.0),
     _spec("drive_away_acceleration", 20.0, OBSERVER_LAW + "the clutch-side acceleration the "
           "terminal hold aims at, kept within [0.5, 2] times this; the engine and the car go "
           "on at that acceleration through lock-up, fading with a 0.5 s time constant after it",
