@@ -15,13 +15,38 @@ gear on the slipping phase ends with the engine at full torque and a hold above 
 engine-priority limit then cuts the clutch torque on every sample with the noise on v1 and
 d_e, and each cut kicks the light disc. The ceiling keeps the hold at T_cl,max with
 a_r = ``observer.hold_engine_reserve``.
+
+The slip reference's tail asks the clutch side for the acceleration gamma (s + delta) (the
+reference's slope; s the slip, delta the undershoot), so the clutch torque falls at about
+J_1 gamma^2 (s + delta) as the slip closes: in second gear nearly three times first gear's
+rate. The engine carries that fall through its torque-error estimate d_e, which lags it; a
+friction error makes d_e proportional to the clutch torque, so the lag becomes a torque
+error on the engine that closes the slip faster than planned. The observer law lowers gamma
+where J_1 gamma^2 (s_t + delta) at the terminal slip s_t would exceed
+``slip_reference.tail_torque_rate``: gamma_g = min(gamma, sqrt(rate / (J_1 (s_t + delta)))).
 """
 
 from __future__ import annotations
 
-from clutch_controller.layout import KERNEL_BASE, C, X
+import math
+
+from clutch_controller.layout import KERNEL_BASE, LAW_DISTURBANCE_OBSERVER, C, X
 from clutch_controller.pid import kernel
 from clutch_msgs_config.numba_cache import stamp_module_kernels
+
+
+@kernel
+def reference_gamma(c):
+    """The slip reference's decay rate (1/s): slip_reference.gamma, for the observer law at
+    most the rate whose tail lets the clutch torque fall at slip_reference.tail_torque_rate
+    in this gear (0: gamma as it is)."""
+    gamma = c[C.slip_reference_gamma]
+    rate = c[C.slip_reference_tail_torque_rate]
+    tail = c[C.reflected_inertia] * (c[C.observer_terminal_slip]
+                                     + c[C.slip_reference_undershoot])
+    if c[C.law] != LAW_DISTURBANCE_OBSERVER or not rate > 0.0 or not tail > 0.0:
+        return gamma
+    return min(gamma, math.sqrt(rate / tail))
 
 
 @kernel

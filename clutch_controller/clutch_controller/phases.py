@@ -28,7 +28,7 @@ from clutch_controller.layout import (
     X,
     step_part,
 )
-from clutch_controller.gear_schedule import hold_ceiling
+from clutch_controller.gear_schedule import hold_ceiling, reference_gamma
 from clutch_controller.observers import TERMINAL_LOOKAHEAD, slip_observer_on, slip_observer_start
 from clutch_controller.pid import kernel, pid_reset
 from clutch_msgs_config.numba_cache import stamp_module_kernels
@@ -57,7 +57,7 @@ def slip_reference(c, x, dt):
     paper's w_sl0 exp(-gamma t)), or the smooth shape, its clock at the governor's rate; from
     the terminal phase on, the exponential at the terminal rate."""
     undershoot = c[C.slip_reference_undershoot]
-    gamma = c[C.slip_reference_gamma]
+    gamma = reference_gamma(c)
     if x[X.terminal_gamma] > 0.0:  # the terminal phase closes the slip exponentially, gently
         gamma = x[X.terminal_gamma]
     elif c[C.slip_reference_shape] == SHAPE_SMOOTH:
@@ -186,7 +186,7 @@ def begin_terminal(c, x, slip_ref, slope, load, engine_error, dt):
     # that continues its slope (at most gamma)
     undershoot = c[C.slip_reference_undershoot]
     x[X.terminal_gamma] = min(max(-slope / max(slip_ref + undershoot, 1e-6), 0.1),
-                              c[C.slip_reference_gamma])
+                              reference_gamma(c))
     capacity = terminal_torque(c, x)
     x[X.capacity] = capacity
     if slip_observer_on(c):

@@ -277,6 +277,11 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "so it crosses 0 in finite time (0: the paper's slip0 exp(-gamma t), which only "
           "approaches it)", "rad/s", min=0.0, max=50.0),
     _spec("slip_reference.feedforward", True, "add the reference slope to v2"),
+    _spec("slip_reference.tail_torque_rate", 150.0, OBSERVER_LAW + "gamma is lowered in a "
+          "gear whose reflected inertia J_1 would make the clutch torque fall faster than this "
+          "as the slip closes: gamma_g = min(gamma, sqrt(rate / (J_1 (observer.terminal_slip "
+          "+ undershoot)))) (first gear of the shipped vehicle: 140 N*m/s at gamma 6.4, "
+          "unchanged; 0: gamma in every gear)", "N*m/s", min=0.0, max=1e5),
     _spec("engine_speed_reference", 100.0, "engine speed to hold during the engagement",
           "rad/s", min=0.0, max=1000.0),
     _spec("engine_speed_min", 90.0, "lower limit of the engine-speed command (no-kill)",
