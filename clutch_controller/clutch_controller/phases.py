@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+from clutch_controller.gear_schedule import hold_ceiling, reference_gamma
 from clutch_controller.layout import (
     ENGINE_PID,
     KERNEL_BASE,
@@ -28,7 +29,6 @@ from clutch_controller.layout import (
     X,
     step_part,
 )
-from clutch_controller.gear_schedule import hold_ceiling, reference_gamma
 from clutch_controller.observers import TERMINAL_LOOKAHEAD, slip_observer_on, slip_observer_start
 from clutch_controller.pid import kernel, pid_reset
 from clutch_msgs_config.numba_cache import stamp_module_kernels

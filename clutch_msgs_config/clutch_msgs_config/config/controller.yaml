@@ -32,6 +32,7 @@ clutch_controller:
       gamma: 6.4  # 1/s
       undershoot: 0.5  # rad/s
       feedforward: true
+      tail_torque_rate: 150.0  # N*m/s
     engine_speed_reference: 100.0  # rad/s
     engine_speed_min: 90.0  # rad/s
     engine_drag_compensation: true
@@ -58,6 +59,7 @@ clutch_controller:
       terminal_slip: 5.0  # rad/s
       terminal_bandwidth: 8.0  # rad/s
       terminal_engine_filter: 0.05  # s
+      hold_engine_reserve: 30.0  # rad/s^2
     drive_away_acceleration: 20.0  # rad/s^2
     feedback_timeout: 0.1  # s
     frozen_feedback_timeout: 0.5  # s
