@@ -13,6 +13,7 @@ from numba import njit
 
 from clutch_controller.layout import (
     KERNEL_BASE,
+    LAW_DISTURBANCE_OBSERVER,
     LOCKED,
     NO_KILL_CLUTCH_OPEN,
     NO_KILL_ENGINE_LIMIT,
@@ -92,7 +93,11 @@ def measured_guard(c, x, engine_speed, sent, dt, enabled):
     the law's model believes (``sent``: the clutch capacity command of the last step, N*m):
     the speed low-passed, its rate, the prediction stall_guard_horizon plus the believed
     clutch lag ahead against the guard level engine_speed_min + stall_guard.margin. Below it
-    the supervisor takes over: the engine torque floor goes to engine_torque_max, the clutch
+    the supervisor takes over: the engine torque floor goes to engine_torque_max (with
+    stall_guard.lift_floor, observer law, no believed sensor delay, a measured speed still a
+    margin above the level and a prediction less than a margin below it: the torque that
+    carries the clutch under the ceiling and lifts the prediction back to the level within the
+    horizon), the clutch
     capacity goes under a ceiling that starts from the capacity the clutch applies (the sent
     command through the believed lag: what is still on its way is not let through) less the
     torque the measured deceleration says the engine lacks (J_e a), and that a PI on the
@@ -138,6 +143,17 @@ def measured_guard(c, x, engine_speed, sent, dt, enabled):
             x[X.guard_ceiling] -= c[C.clamp_rate] * dt
         x[X.guard_ceiling] = min(max(x[X.guard_ceiling], 0.0), c[C.clutch_torque_max])
         x[X.guard_engine_floor] = torque_max
+        if (c[C.stall_guard_lift_floor] > 0.5 and c[C.law] == LAW_DISTURBANCE_OBSERVER
+                and not c[C.observer_sensor_delay] > 0.0 and error < c[C.stall_guard_margin]
+                and x[X.guard_speed] > level + c[C.stall_guard_margin]):
+            # still a margin above the level, only predicted below it: the engine torque that
+            # carries the clutch under the ceiling and lifts the prediction back to the level
+            # within the horizon (its error d_e in), not full torque, which flares the engine
+            # (a measured speed known to be late, observer.sensor_delay, is not trusted so)
+            lift = c[C.engine_inertia] * max(error, 0.0) / max(horizon, 1e-3)
+            x[X.guard_engine_floor] = min(torque_max, x[X.guard_ceiling] + c[C.engine_damping]
+                                          * x[X.guard_speed] - x[X.obs_engine_disturbance]
+                                          + lift)
         if error < 0.0 and x[X.guard_ceiling] >= x[X.guard_demand]:
             acting = False  # the law's own clutch no longer pulls the engine down
     elif dt > 0.0:

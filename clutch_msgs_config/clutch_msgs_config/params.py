@@ -308,6 +308,15 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "engine_speed_min + this (engine torque to engine_torque_max, the clutch capacity "
           "under a PI ceiling on that speed; also a locked clutch)", "rad/s",
           min=0.0, max=50.0),
+    _spec("stall_guard.lift_floor", False, OBSERVER_LAW + "no-kill supervisor: while the "
+          "low-passed measured engine speed is still stall_guard.margin above the guard level "
+          "and only its prediction is below it (by less than stall_guard.margin), the engine "
+          "torque floor is the torque that carries the clutch under the ceiling and lifts the "
+          "prediction back to the level within stall_guard_horizon, not engine_torque_max "
+          "(which flares the engine on a dip it need not catch); not with an "
+          "observer.sensor_delay, whose measured speed is known to be late; off by default: "
+          "with a lower gear believed than engaged it keeps the car from locking, "
+          "docs/controllers.md)"),
     _spec("stall_guard.p", 15.0, "no-kill supervisor: proportional gain of its clutch "
           "capacity ceiling on the predicted engine speed below the guard level",
           "N*m*s/rad", min=0.0, max=100.0),

@@ -43,6 +43,7 @@ clutch_controller:
     stall_guard_horizon: 0.1  # s
     stall_guard:
       margin: 2.0  # rad/s
+      lift_floor: false
       p: 15.0  # N*m*s/rad
       i: 20.0  # N*m/rad
       filter: 0.02  # s
