@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 
+from clutch_controller.gear_schedule import hold_ceiling, reference_gamma
 from clutch_controller.layout import (
     ENGINE_PID,
     KERNEL_BASE,
@@ -56,7 +57,7 @@ def slip_reference(c, x, dt):
     paper's w_sl0 exp(-gamma t)), or the smooth shape, its clock at the governor's rate; from
     the terminal phase on, the exponential at the terminal rate."""
     undershoot = c[C.slip_reference_undershoot]
-    gamma = c[C.slip_reference_gamma]
+    gamma = reference_gamma(c)
     if x[X.terminal_gamma] > 0.0:  # the terminal phase closes the slip exponentially, gently
         gamma = x[X.terminal_gamma]
     elif c[C.slip_reference_shape] == SHAPE_SMOOTH:
@@ -178,12 +179,14 @@ def begin_terminal(c, x, slip_ref, slope, load, engine_error, dt):
     x[X.hold_torque] = max(min(x[X.hold_start] + 0.5 * x[X.hold_rate] * c[C.mode_period],
                                load + HOLD_ACCEL_MAX * j1 * drive_away),
                            load + HOLD_ACCEL_MIN * j1 * drive_away, 0.0)
+    # and within what the engine of this gear carries with a reserve
+    x[X.hold_torque] = hold_ceiling(c, x, x[X.hold_torque], load, engine_error)
     x[X.hold_accel] = (x[X.hold_torque] - load) / j1
     # from here the reference is (s + delta) exp(-gamma_t t) - delta with the rate gamma_t
     # that continues its slope (at most gamma)
     undershoot = c[C.slip_reference_undershoot]
     x[X.terminal_gamma] = min(max(-slope / max(slip_ref + undershoot, 1e-6), 0.1),
-                              c[C.slip_reference_gamma])
+                              reference_gamma(c))
     capacity = terminal_torque(c, x)
     x[X.capacity] = capacity
     if slip_observer_on(c):
@@ -192,4 +195,5 @@ def begin_terminal(c, x, slip_ref, slope, load, engine_error, dt):
 
 
 stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_controller.observers",
+                                 "clutch_controller.gear_schedule",
                                  "clutch_controller.limits", "clutch_msgs_config.vehicle"))

@@ -277,6 +277,11 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "so it crosses 0 in finite time (0: the paper's slip0 exp(-gamma t), which only "
           "approaches it)", "rad/s", min=0.0, max=50.0),
     _spec("slip_reference.feedforward", True, "add the reference slope to v2"),
+    _spec("slip_reference.tail_torque_rate", 150.0, OBSERVER_LAW + "gamma is lowered in a "
+          "gear whose reflected inertia J_1 would make the clutch torque fall faster than this "
+          "as the slip closes: gamma_g = min(gamma, sqrt(rate / (J_1 (observer.terminal_slip "
+          "+ undershoot)))) (first gear of the shipped vehicle: 140 N*m/s at gamma 6.4, "
+          "unchanged; 0: gamma in every gear)", "N*m/s", min=0.0, max=1e5),
     _spec("engine_speed_reference", 100.0, "engine speed to hold during the engagement",
           "rad/s", min=0.0, max=1000.0),
     _spec("engine_speed_min", 90.0, "lower limit of the engine-speed command (no-kill)",
@@ -303,6 +308,15 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "engine_speed_min + this (engine torque to engine_torque_max, the clutch capacity "
           "under a PI ceiling on that speed; also a locked clutch)", "rad/s",
           min=0.0, max=50.0),
+    _spec("stall_guard.lift_floor", False, OBSERVER_LAW + "no-kill supervisor: while the "
+          "low-passed measured engine speed is still stall_guard.margin above the guard level "
+          "and only its prediction is below it (by less than stall_guard.margin), the engine "
+          "torque floor is the torque that carries the clutch under the ceiling and lifts the "
+          "prediction back to the level within stall_guard_horizon, not engine_torque_max "
+          "(which flares the engine on a dip it need not catch); not with an "
+          "observer.sensor_delay, whose measured speed is known to be late; off by default: "
+          "with a lower gear believed than engaged it keeps the car from locking, "
+          "docs/controllers.md)"),
     _spec("stall_guard.p", 15.0, "no-kill supervisor: proportional gain of its clutch "
           "capacity ceiling on the predicted engine speed below the guard level",
           "N*m*s/rad", min=0.0, max=100.0),
@@ -384,6 +398,11 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "fades out with this time constant, so the static capacity rises to friction_ratio "
           "times the torque the clutch carries and it does not break free", "s",
           min=1e-3, max=1.0),
+    _spec("observer.hold_engine_reserve", 30.0, OBSERVER_LAW + "the terminal hold is kept "
+          "to the clutch torque at which the engine, at its full torque less J_e times this, "
+          "carries the clutch side's acceleration in the engaged gear (J_1 from the gear): "
+          "the engine keeps this acceleration in reserve to close the slip (0: no ceiling)",
+          "rad/s^2", min=0.0, max=500.0),
     _spec("drive_away_acceleration", 20.0, OBSERVER_LAW + "the clutch-side acceleration the "
           "terminal hold aims at, kept within [0.5, 2] times this; the engine and the car go "
           "on at that acceleration through lock-up, fading with a 0.5 s time constant after it",

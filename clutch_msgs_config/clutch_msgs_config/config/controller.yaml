@@ -32,6 +32,7 @@ clutch_controller:
       gamma: 6.4  # 1/s
       undershoot: 0.5  # rad/s
       feedforward: true
+      tail_torque_rate: 150.0  # N*m/s
     engine_speed_reference: 100.0  # rad/s
     engine_speed_min: 90.0  # rad/s
     engine_drag_compensation: true
@@ -42,6 +43,7 @@ clutch_controller:
     stall_guard_horizon: 0.1  # s
     stall_guard:
       margin: 2.0  # rad/s
+      lift_floor: false
       p: 15.0  # N*m*s/rad
       i: 20.0  # N*m/rad
       filter: 0.02  # s
@@ -58,6 +60,7 @@ clutch_controller:
       terminal_slip: 5.0  # rad/s
       terminal_bandwidth: 8.0  # rad/s
       terminal_engine_filter: 0.05  # s
+      hold_engine_reserve: 30.0  # rad/s^2
     friction_belief:
       stribeck_speed: 0.0  # rad/s
       damping_gain: 4.0
