@@ -220,7 +220,8 @@ def test_a_bag_cut_at_ten_percent_says_what_the_end_misses(run, tmp_path):
 
 def _without_first_states(source: Path, target: Path, first: int) -> None:
     """The bag as a recorder started at state ``first`` writes it: every message from that
-    state's log time on, the parameter records."""
+    state's log time on but the states before it (a recorder on sim time that lags stamps
+    several states with one /clock), the parameter records."""
     reader = BagReader(source)
     messages = list(reader.messages())
     start = next(m.log_time_ns for m in messages if m.topic == itf.STATE_TOPIC
@@ -230,9 +231,11 @@ def _without_first_states(source: Path, target: Path, first: int) -> None:
             if name.startswith("clutch_rig/parameters/"):
                 writer.add_metadata(name, data)
         for message in messages:
-            if message.log_time_ns >= start:
-                writer.add_topic(message.topic, message.msgtype, reader.qos[message.topic])
-                writer.write(message.topic, message.log_time_ns, message.data)
+            if message.log_time_ns < start or (message.topic == itf.STATE_TOPIC
+                                               and _seq_and_time(message.data)[0] < first):
+                continue
+            writer.add_topic(message.topic, message.msgtype, reader.qos[message.topic])
+            writer.write(message.topic, message.log_time_ns, message.data)
 
 
 @pytest.mark.parametrize("how", ["left_out", "first_chunk_damaged"])

@@ -173,9 +173,10 @@ def test_a_setting_for_one_node_moves_the_lockstep_rig_as_offline(procs, tmp_pat
     # written for the controller, the mass is the plant's too over DDS: the rig's trace is the
     # offline run of a 1800 kg car for both nodes (one process: the fastest lockstep rig)
     _, report = run_rig(procs, tmp_path, "--set", "clutch_controller:vehicle.mass=1800",
-                        "--duration", "2.0", "--one-process")
+                        "--duration", "2.5", "--one-process")
     both = {"vehicle.mass": 1800.0}
-    offline = simulate(plant_overrides=both, controller_overrides=both, duration=2.0)
+    offline = simulate(plant_overrides=both, controller_overrides=both, duration=2.5)
+    assert offline.metrics.t_lock is not None  # locked: t_lock compared, not two Nones
     assert report.metrics.t_lock == pytest.approx(offline.metrics.t_lock, rel=0.02)
     np.testing.assert_array_equal(report.trace["time"], offline.trace["time"])
     for name in ("engine_speed", "clutch_speed", "wheel_speed", "clutch_torque"):
