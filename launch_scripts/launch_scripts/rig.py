@@ -71,10 +71,11 @@ from clutch_msgs_config.lifetime import (
 EXIT_CONFIG = 2
 EXIT_RUN_FAILED = 1
 RECORDER_FIFO = 70  # realtime: the recorder's SCHED_FIFO priority (clutch-record --priority)
-# lockstep: the recorder's nice value. The plant waits for it (flow control: nothing is lost
-# at any priority), so it takes the CPU the state/command ping-pong leaves, instead of
-# taking it from the two nodes (at the recorder's default, nice -10, it did)
-RECORDER_LOCKSTEP_NICE = 10
+# lockstep: the recorder keeps the nodes' priority. The plant waits for it (flow control:
+# nothing is lost at any priority); above the nodes (its default, nice -10) it took the CPU
+# from the state/command ping-pong that bounds a run, below them (nice +10) a busy machine
+# starved it and the plant waited for it (docs/recording.md)
+RECORDER_LOCKSTEP_PRIORITY = "none"
 CAN_INTERFACES = ("virtual",)  # clutch-rig --can: the emulated bench on python-can's virtual bus
 CAN_BRIDGE_NODE = "clutch_can_bridge"  # clutch_can.bridge_node.BRIDGE_NODE
 CAN_CHANNEL = "clutch_rig"  # the virtual bus of the can-bench process
@@ -191,10 +192,10 @@ class RigProcess:
 
 def recorder_priority(mode: str) -> list[str]:
     """The recorder's ``--priority`` argument in a rig of ``mode``: in real time below the
-    nodes' SCHED_FIFO 80 and above the rest; in lockstep below the two nodes."""
+    nodes' SCHED_FIFO 80 and above the rest; in lockstep the nodes' own."""
     if mode == "realtime":
         return ["--priority", f"fifo:{RECORDER_FIFO}"]
-    return ["--priority", str(RECORDER_LOCKSTEP_NICE)]
+    return ["--priority", RECORDER_LOCKSTEP_PRIORITY]
 
 
 def rig_processes(plan: RigPlan) -> tuple[RigProcess, ...]:
