@@ -18,7 +18,7 @@ import sys
 import threading
 
 from clutch_msgs_config.console import quiet_on_closed_stdout
-from clutch_msgs_config.lifetime import die_with_parent
+from clutch_msgs_config.lifetime import die_with_parent, exit_now
 
 
 def _load(loaded: dict) -> None:
@@ -54,4 +54,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+    exit_now(main())  # the report is written: no teardown of numba, matplotlib and plotly

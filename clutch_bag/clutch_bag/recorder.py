@@ -83,9 +83,9 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from clutch_bag.bag import INFINITE, BagError, BagWriteError, BagWriter, qos_dict
 from clutch_msgs_config import interface as itf
-from clutch_msgs_config.lifetime import die_with_parent
+from clutch_msgs_config.lifetime import die_with_parent, exit_now
 from clutch_msgs_config.realtime import set_fifo, thread_ids
-from clutch_msgs_config.ros_params import exit_now, publish_diagnostics, run_node
+from clutch_msgs_config.ros_params import publish_diagnostics, run_node
 from clutch_msgs_config.serialized import multiarray_data_offset
 
 RECORDER_NODE = "clutch_recorder"

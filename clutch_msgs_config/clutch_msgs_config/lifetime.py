@@ -166,3 +166,13 @@ def _watch(read_end: int, node: int, stop_within: float) -> None:
 
 def _name() -> str:
     return os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "process"
+
+
+def exit_now(code: int) -> None:
+    """End a process whose work is done and files closed: flush the standard streams and
+    ``os._exit``, skipping the interpreter's teardown (with numba, matplotlib or the DDS
+    libraries loaded it takes 0.3-0.5 s, which every rig run paid at its end)."""
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError, AttributeError):  # a closed reader
+            stream.flush()
+    os._exit(code)

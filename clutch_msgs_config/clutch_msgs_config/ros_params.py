@@ -32,6 +32,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_service import ParameterService
 
 from clutch_msgs_config.config import ConfigError, node_params
+from clutch_msgs_config.lifetime import exit_now  # the nodes' end (re-exported)
 from clutch_msgs_config.params import check_consistency
 from clutch_msgs_config.schema import ParamSpec, check_value, coerce, kind_fits
 from clutch_msgs_config.throttled_log import ThrottledLog
@@ -612,17 +613,6 @@ def publish_diagnostics(node, publisher, status, values) -> None:
     msg = DiagnosticArray(status=[status])
     msg.header.stamp = node.get_clock().now().to_msg()
     publisher.publish(msg)
-
-
-def exit_now(code: int) -> None:
-    """End a node process once rclpy is shut down and its files are closed: flush the
-    standard streams and ``os._exit``, skipping the interpreter's teardown (with numba and
-    the DDS libraries loaded it takes ~0.3 s, which every rig start and stop paid)."""
-    import os
-
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
 
 
 def node_main(node_factory: Callable[[], Any], node_name: str,

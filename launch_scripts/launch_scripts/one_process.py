@@ -44,8 +44,8 @@ from pathlib import Path
 
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.interface import CONTROLLER_NODE, PLANT_NODE
-from clutch_msgs_config.lifetime import die_with_parent
-from clutch_msgs_config.ros_params import exit_now, run_nodes
+from clutch_msgs_config.lifetime import die_with_parent, exit_now
+from clutch_msgs_config.ros_params import run_nodes
 
 PROCESS_NAME = "one_process_rig"
 
