@@ -137,10 +137,12 @@ class _Figures:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
-            with contextlib.suppress(OSError, ValueError):
-                self.pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context(
-                    "fork"))
-                self.future = self.pool.submit(plot, reports, out_dir)
+            pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
+            try:
+                self.future = pool.submit(plot, reports, out_dir)
+                self.pool = pool
+            except (OSError, RuntimeError):  # no child to be had: drawn here
+                pool.shutdown(wait=False)
 
     def result(self) -> list[Path]:
         if self.pool is None:

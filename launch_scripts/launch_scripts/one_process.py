@@ -119,11 +119,18 @@ class RecordedPublisher:
         return getattr(self.publisher, name)
 
 
+# the sample topics a node publishes through one publisher attribute: topic -> (node, name)
+# (the plant's signals and flags are its tables signal_pubs and flag_pubs)
+SAMPLE_PUBLISHERS = {itf.STATE_TOPIC: ("plant", "state_pub"),
+                     itf.COMMAND_TOPIC: ("controller", "command_pub"),
+                     itf.CONTROLLER_STATUS_TOPIC: ("controller", "status_pub"),
+                     itf.CLOCK_TOPIC: ("plant", "clock_pub")}
+
+
 def sample_topics() -> list[str]:
     """The topics a recorder of this process may take from the nodes' publishers (those the
     plant and the controller publish every sample)."""
-    return [itf.STATE_TOPIC, itf.COMMAND_TOPIC, itf.CONTROLLER_STATUS_TOPIC, itf.CLOCK_TOPIC,
-            *itf.SIGNAL_TOPICS.values(), *itf.FLAG_TOPICS.values()]
+    return [*SAMPLE_PUBLISHERS, *itf.SIGNAL_TOPICS.values(), *itf.FLAG_TOPICS.values()]
 
 
 def record_in_process(plant, controller, recorder) -> list[str]:
@@ -131,11 +138,9 @@ def record_in_process(plant, controller, recorder) -> list[str]:
     sample topics (state, /clock, signals, flags, command, controller status) straight from
     their publishers, and their parameters in force; the topics so taken (those the recorder
     records)."""
-    publishers = {itf.STATE_TOPIC: (plant, "state_pub"),
-                  itf.COMMAND_TOPIC: (controller, "command_pub"),
-                  itf.CONTROLLER_STATUS_TOPIC: (controller, "status_pub")}
-    if plant.clock_pub is not None:
-        publishers[itf.CLOCK_TOPIC] = (plant, "clock_pub")
+    nodes = {"plant": plant, "controller": controller}
+    publishers = {topic: (nodes[role], name) for topic, (role, name) in SAMPLE_PUBLISHERS.items()
+                  if getattr(nodes[role], name) is not None}  # no /clock in real time
     take = recorder.take_in_process(
         [*publishers, *(itf.SIGNAL_TOPICS[n] for n in plant.signal_pubs),
          *(itf.FLAG_TOPICS[n] for n in plant.flag_pubs)], sim_time=plant.lockstep)
