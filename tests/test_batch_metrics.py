@@ -147,3 +147,25 @@ def test_plant_columns_with_gaps_are_judged_as_each_run_alone():
     _same(batch_launch_metrics(trace, vehicles, [90.0] * 4), per_run)
     assert per_run[1].slip_rate_source != per_run[0].slip_rate_source
     assert per_run[3].stalled
+
+
+@pytest.mark.parametrize("length", [1, 2, 3, 4, 300, 1707, 4000])
+def test_the_judder_input_is_numpys_quadratic_residual_times_a_hann_window(length):
+    """``hann_detrended`` (compiled, one pass) against numpy's own least squares
+    (``np.polyfit``) and window (``np.hanning``) on an uneven time axis, to round-off."""
+    import warnings
+
+    from clutch_analysis.batch_metrics import hann_detrended
+
+    rng = np.random.default_rng(length)
+    time = 10.0 + np.cumsum(rng.uniform(0.0005, 0.0015, length + 20))
+    values = rng.normal(size=length + 20) + 40.0 * (time - 10.0) ** 2
+    start, stop = 7, 7 + length
+    t, y = time[start:stop], values[start:stop]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # polyfit of three points or fewer: rank warning
+        trend = np.polyval(np.polyfit(t - t[0], y, min(2, length - 1)), t - t[0])
+    expected = (y - trend) * np.hanning(length)
+    weighted, weight = hann_detrended(time, values, start, stop)
+    assert np.allclose(weighted, expected, rtol=0.0, atol=1e-9 * np.max(np.abs(y)))
+    assert weight == pytest.approx(np.sum(np.hanning(length)), rel=1e-12, abs=1e-12)

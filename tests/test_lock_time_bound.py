@@ -80,3 +80,26 @@ def test_a_bang_bang_open_loop_launch_locks_at_the_floor():
     for floor, w, m in zip(floors, start, metrics, strict=True):
         assert m.t_lock == pytest.approx(floor, rel=0.015)
         assert m.engine_speed_min == pytest.approx(w, abs=0.05)
+
+
+def test_the_bound_without_the_quadrature_is_the_bound_with_it():
+    """Where the floor is short enough to leave first gear's 3 s (``_floor_is_short``, no
+    quadrature), the bound is what max(3 s, 2 t_min) of the quadrature gives, over random
+    vehicles of every gear, and the shortcut does take some of them (lower gears)."""
+    from clutch_msgs_config.vehicle import _floor_is_short
+
+    rng = np.random.default_rng(7)
+    taken = 0
+    for _ in range(400):
+        vehicle = VehicleParams(gear=int(rng.integers(1, 6)), mass=float(rng.uniform(500, 3000)),
+                                road_grade=float(rng.uniform(-0.3, 0.3)),
+                                rolling_resistance=float(rng.uniform(0.0, 0.05)),
+                                drag_area=float(rng.uniform(0.0, 2.0)),
+                                engine_torque_max=float(rng.uniform(50.0, 300.0)))
+        speed = float(rng.uniform(0.0, 200.0))
+        floor = minimum_lock_time(vehicle, speed)
+        expected = max(FIRST_GEAR_LOCK_TIME, LOCK_TIME_FACTOR * floor) \
+            if math.isfinite(floor) else None
+        assert lock_time_bound(vehicle, speed) == expected
+        taken += _floor_is_short(vehicle, speed)
+    assert 50 < taken < 350

@@ -7,9 +7,10 @@ trace as a batch of one). The per-sample arithmetic is numpy over the whole (N, 
 (element-wise, so each run's numbers do not depend on the others in the batch); the
 searches along a run (lock-up, every stick and its slip rate, the quantised-slip test, the
 slip window of the judder spectrum, the extrema in windows around lock-up) are one compiled
-pass per run (``scan_runs``); the judder spectra of the batch are one numpy FFT call. Each
-run's figures are bit-identical to those of the same run judged alone, a batch of one
-(tests/test_batch_metrics.py compares every field over a batch of varied runs).
+pass per run (``scan_runs``), and so are the wheel balance (``wheel_balance``) and each run's
+judder trend and window (``hann_detrended``); the judder spectra of the batch are one numpy
+FFT call. Each run's figures are bit-identical to those of the same run judged alone, a
+batch of one (tests/test_batch_metrics.py compares every field over a batch of varied runs).
 """
 
 from __future__ import annotations
@@ -217,16 +218,77 @@ def scan_runs(stuck, slip, engine, time, plant_rate, has_plant, plate, has_plate
                                                      skip)
 
 
+_road_load = njit(_nrt=False, inline="always")(road_load_torque)
+
+
+@njit(cache=True, nogil=True)
+def wheel_balance(torque, wheel, rows, wheel_radius, weight, rolling, climbing, drag, inv_band,
+                  inertia, out):
+    """``out[r] = r_w (T_w - r_w F_road(omega_w)) / J_v`` (m/s^2) for each run ``r`` of
+    ``rows``: the vehicle acceleration from the wheel balance, the plant's road load
+    (``road_load_torque``) on every sample."""
+    for r in rows:
+        for k in range(wheel.shape[1]):
+            road = _road_load(wheel[r, k], wheel_radius[r], weight[r], rolling[r],
+                              climbing[r], drag[r], inv_band[r])
+            out[r, k] = wheel_radius[r] * (torque[r, k] - road) / inertia[r]
+
+
+@njit(cache=True, nogil=True)
+def hann_detrended(time, values, start, stop):
+    """``values[start:stop]`` less its least-squares quadratic in time, times a Hann window
+    (``np.hanning``'s, to round-off), and the window's sum: the judder spectrum's input of
+    one run. The fit is on the time scaled to [-1, 1] (normal equations of 1, u, u^2, well
+    conditioned there); the window's cosine by rotation, one step per sample."""
+    m = stop - start
+    t_first = time[start]
+    half = 0.5 * (time[stop - 1] - t_first)
+    scale = half if half > 0.0 else 1.0
+    s0 = s1 = s2 = s3 = s4 = r0 = r1 = r2 = 0.0
+    for i in range(m):
+        u = (time[start + i] - t_first - half) / scale
+        y = values[start + i]
+        u2 = u * u
+        s0 += 1.0
+        s1 += u
+        s2 += u2
+        s3 += u2 * u
+        s4 += u2 * u2
+        r0 += y
+        r1 += y * u
+        r2 += y * u2
+    c0 = c1 = c2 = 0.0  # a quadratic through three points or fewer leaves no residual
+    if m > 3:
+        a = np.array([[s0, s1, s2], [s1, s2, s3], [s2, s3, s4]])
+        r = np.array([r0, r1, r2])
+        for col in range(3):  # Gaussian elimination; the matrix is symmetric positive definite
+            for row in range(col + 1, 3):
+                factor = a[row, col] / a[col, col]
+                for k in range(col, 3):
+                    a[row, k] -= factor * a[col, k]
+                r[row] -= factor * r[col]
+        c2 = r[2] / a[2, 2]
+        c1 = (r[1] - a[1, 2] * c2) / a[1, 1]
+        c0 = (r[0] - a[0, 1] * c1 - a[0, 2] * c2) / a[0, 0]
+    out = np.empty(m)
+    step = 2.0 * np.pi / (m - 1) if m > 1 else 0.0
+    cos_step, sin_step = np.cos(step), np.sin(step)
+    cos_i, sin_i = 1.0, 0.0  # cos and sin of step * i
+    weight = 0.0
+    for i in range(m):
+        u = (time[start + i] - t_first - half) / scale
+        window = 0.5 - 0.5 * cos_i if m > 1 else 1.0
+        residual = values[start + i] - (c0 + (c1 + c2 * u) * u) if m > 3 else 0.0
+        out[i] = residual * window
+        weight += window
+        cos_i, sin_i = cos_i * cos_step - sin_i * sin_step, sin_i * cos_step + cos_i * sin_step
+    return out, weight
+
+
 stamp_module_kernels(globals(), ("clutch_analysis.metric_definitions",))
 
 
 @lru_cache(maxsize=64)
-def _hann(length: int) -> tuple[np.ndarray, float]:
-    """``np.hanning(length)`` and its sum (many runs of a sweep share a length)."""
-    window = np.hanning(length)
-    return window, float(np.sum(window))
-
-
 @lru_cache(maxsize=16)
 def _band(n_fft: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The frequencies (Hz) of an ``n_fft``-point spectrum and its judder band mask."""
@@ -247,12 +309,9 @@ def _judder(time: np.ndarray, wheel_accel: np.ndarray, windows: np.ndarray, dt: 
     for r, (start, stop) in enumerate(windows):
         if stop - start < needed:
             continue
-        t_seg = time[start:stop] - time[start]
-        seg = wheel_accel[r, start:stop]
-        residual = seg - np.polyval(np.polyfit(t_seg, seg, 2), t_seg)
-        window, weight = _hann(len(residual))
-        n_fft = max(FFT_MIN, 1 << int(np.ceil(np.log2(len(residual)))))
-        groups.setdefault(n_fft, []).append((r, residual * window, weight))
+        weighted, weight = hann_detrended(time, wheel_accel[r], int(start), int(stop))
+        n_fft = max(FFT_MIN, 1 << int(np.ceil(np.log2(len(weighted)))))
+        groups.setdefault(n_fft, []).append((r, weighted, weight))
     for n_fft, rows in groups.items():
         freqs, band = _band(n_fft, dt)
         if not np.any(band):
@@ -308,11 +367,10 @@ def _acceleration(trace: Mapping[str, np.ndarray], wheel: np.ndarray, time: np.n
         torque = _rows(trace, "wheel_torque", n, samples)
         good = np.all(np.isfinite(torque), axis=1)
         if np.any(good):
-            g = good
-            road = road_load_torque(wheel[g], col["wheel_radius"][g], col["weight"][g],
-                                    col["rolling"][g], col["climbing"][g], col["drag"][g],
-                                    col["inv_band"][g])
-            accel[g] = col["wheel_radius"][g] * (torque[g] - road) / col["vehicle_inertia"][g]
+            wheel_balance(np.ascontiguousarray(torque), np.ascontiguousarray(wheel),
+                          np.flatnonzero(good), *(col[name][:, 0] for name in (
+                              "wheel_radius", "weight", "rolling", "climbing", "drag",
+                              "inv_band", "vehicle_inertia")), accel)
     if not np.all(good):
         b = ~good
         accel[b] = col["wheel_radius"][b] * np.gradient(

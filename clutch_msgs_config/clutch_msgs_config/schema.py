@@ -204,16 +204,6 @@ def field_name(spec: ParamSpec, prefix: str | tuple[str, ...] = "") -> str:
     return name.replace(".", "_")
 
 
-def _value_of(spec: ParamSpec, value: Any) -> Any:
-    """A ROS parameter value as the dataclass holds it: lists as tuples of floats, numbers
-    of a float spec as floats; anything else (a batch's array) unchanged."""
-    if spec.kind is list and isinstance(value, list | tuple):
-        return tuple(float(v) for v in value)
-    if spec.kind is float and isinstance(value, int | float) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
 def values_dataclass(specs: Iterable[ParamSpec], *, prefix: str | tuple[str, ...] = ""
                      ) -> Callable[[type[T]], type[T]]:
     """Class decorator: make the class a frozen dataclass with one field per spec (in the
@@ -241,6 +231,7 @@ def values_dataclass(specs: Iterable[ParamSpec], *, prefix: str | tuple[str, ...
         cls.SPECS = by_field  # type: ignore[attr-defined]
         cls.PARAMS = {s.name: f for f, s in by_field.items()}  # type: ignore[attr-defined]
         cls.from_values = classmethod(_from_values)  # type: ignore[attr-defined]
+        cls._KINDS = tuple((s.name, f, s.kind) for f, s in by_field.items())  # type: ignore
         return dataclasses.dataclass(frozen=True)(cls)
 
     return decorate
@@ -248,9 +239,18 @@ def values_dataclass(specs: Iterable[ParamSpec], *, prefix: str | tuple[str, ...
 
 def _from_values(cls, values: Mapping[str, Any]):
     """Build from ROS parameter values such as ``{'vehicle.mass': 1200.0}`` (missing keys
-    keep their defaults)."""
-    return cls(**{name: _value_of(cls.SPECS[name], values[key])
-                  for key, name in cls.PARAMS.items() if key in values})
+    keep their defaults): lists as tuples of floats, numbers of a float spec as floats,
+    anything else (a batch's array) unchanged."""
+    fields: dict[str, Any] = {}
+    for key, name, kind in cls._KINDS:
+        if key in values:
+            value = values[key]
+            if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
+                value = float(value)
+            elif kind is list and isinstance(value, list | tuple):
+                value = tuple(float(v) for v in value)
+            fields[name] = value
+    return cls(**fields)
 
 
 # --------------------------------------------------------------------------- kernel layouts

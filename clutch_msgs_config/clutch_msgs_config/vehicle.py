@@ -152,6 +152,28 @@ def _minimum_lock_time(engine_speed: float, inertia: float, surplus: float, rati
     return float(np.sum(0.5 * (rate[1:] + rate[:-1]) * np.diff(speed)))
 
 
+def _floor_is_short(vehicle: VehicleParams, engine_speed: float) -> bool:
+    """True when ``LOCK_TIME_FACTOR * minimum_lock_time`` cannot exceed
+    ``FIRST_GEAR_LOCK_TIME``, known without the quadrature: with a road load that does not
+    fall with speed (rolling resistance and drag not negative) the integrand J_1 / net(w)
+    grows with w, so every trapezoid of the quadrature is at most its right end's value and
+    the sum at most w_e J_1 / net(w_e). A sweep's lower gears (t_min ~0.4 s in first) skip
+    the 4001-point quadrature; the bound is the same number either way."""
+    terms = road_load_terms(vehicle.mass, vehicle.rolling_resistance, vehicle.road_grade,
+                            vehicle.rolling_speed_band, vehicle.air_density, vehicle.drag_area)
+    if engine_speed <= 0.0:
+        return True
+    if not all(term >= 0.0 for term in (terms[0], terms[1], terms[3], terms[4])):
+        return False  # a load that may fall with speed: the quadrature decides
+    ratio = vehicle.ratio
+    net = (vehicle.engine_torque_max - vehicle.engine_damping * engine_speed
+           - road_load_torque(engine_speed / ratio, vehicle.wheel_radius, *terms) / ratio)
+    if net <= 0.0:
+        return False
+    most = engine_speed * vehicle.reflected_inertia / net  # s, over the quadrature's sum
+    return LOCK_TIME_FACTOR * most <= FIRST_GEAR_LOCK_TIME * (1.0 - 1e-9)
+
+
 def lock_time_bound(vehicle: VehicleParams, engine_speed_min: float) -> float | None:
     """The lock-up target of ``vehicle``'s gear in s: max(FIRST_GEAR_LOCK_TIME,
     LOCK_TIME_FACTOR * t_min) with t_min the ``minimum_lock_time`` to ``engine_speed_min``
@@ -159,6 +181,8 @@ def lock_time_bound(vehicle: VehicleParams, engine_speed_min: float) -> float | 
     infinite (no launch possible). The factor 2 is the time a lock-up with no lurch needs
     at the same peak torque: the clutch-side acceleration falling linearly from its full
     value to zero at lock-up (d slip/dt -> 0) gains half the speed of a constant one."""
+    if _floor_is_short(vehicle, engine_speed_min):
+        return FIRST_GEAR_LOCK_TIME
     floor = minimum_lock_time(vehicle, engine_speed_min)
     if not math.isfinite(floor):
         return None
