@@ -59,6 +59,7 @@ from clutch_controller.decoupling import (
 from clutch_controller.pid import Gains
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.lifetime import die_with_parent
+from clutch_msgs_config.publishers import ReadersOnlyPublisher
 from clutch_msgs_config.realtime import collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.serialized import PackedMultiArray
@@ -115,10 +116,11 @@ class ControllerNode(Node):
 
         qos = itf.ros_qos(itf.CONTROL_QOS)
         published = itf.ros_qos(itf.PUBLISH_QOS)
-        self.command_pub = self.create_publisher(Float64MultiArray, itf.COMMAND_TOPIC,
-                                                 published)
-        self.status_pub = self.create_publisher(Float64MultiArray,
-                                                itf.CONTROLLER_STATUS_TOPIC, published)
+        # the sample publishers send only while a reader is matched (publishers.py)
+        self.command_pub = ReadersOnlyPublisher(self.create_publisher(
+            Float64MultiArray, itf.COMMAND_TOPIC, published))
+        self.status_pub = ReadersOnlyPublisher(self.create_publisher(
+            Float64MultiArray, itf.CONTROLLER_STATUS_TOPIC, published))
         self.diag_pub = self.create_publisher(DiagnosticArray, itf.DIAGNOSTICS_TOPIC, 10)
         self.state_sub = self.create_subscription(Float64MultiArray, itf.STATE_TOPIC,
                                                   self.on_state, qos)

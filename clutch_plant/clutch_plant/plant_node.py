@@ -51,6 +51,7 @@ from std_srvs.srv import Trigger
 
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.lifetime import die_with_parent
+from clutch_msgs_config.publishers import ReadersOnlyPublisher
 from clutch_msgs_config.realtime import LatencyStats, collect_if_disabled
 from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
 from clutch_msgs_config.serialized import PackedMultiArray, packed_clock, packed_float64
@@ -118,8 +119,9 @@ class PlantNode(Node):
         self._last_log: dict[str, float] = {}
 
         control_qos = itf.ros_qos(itf.CONTROL_QOS)
-        self.state_pub = self.create_publisher(Float64MultiArray, itf.STATE_TOPIC,
-                                               itf.ros_qos(itf.PUBLISH_QOS))
+        # the sample publishers send only while a reader is matched (publishers.py)
+        self.state_pub = ReadersOnlyPublisher(self.create_publisher(
+            Float64MultiArray, itf.STATE_TOPIC, itf.ros_qos(itf.PUBLISH_QOS)))
         # the state published as bytes serialized once per layout (clutch_msgs_config.serialized)
         self.state_packer = PackedMultiArray(itf.STATE_LABELS)
         self.state_msg = self.state_packer.message
@@ -129,13 +131,12 @@ class PlantNode(Node):
         self.signal_every = max(1, round(values["control_rate"] / rate)) if rate > 0 else 1
         if values["publish_signals"]:
             signal_qos = itf.ros_qos(itf.SIGNAL_QOS)
-            self.signal_pubs = {name: self.create_publisher(Float64, topic, signal_qos)
-                                for name, topic in itf.SIGNAL_TOPICS.items()}
-            self.flag_pubs = {name: self.create_publisher(Bool, topic, signal_qos)
-                              for name, topic in itf.FLAG_TOPICS.items()}
-        self.clock_pub = (self.create_publisher(ClockMsg, itf.CLOCK_TOPIC,
-                                                itf.ros_qos(itf.CLOCK_QOS))
-                          if self.lockstep else None)
+            self.signal_pubs = {name: ReadersOnlyPublisher(self.create_publisher(
+                Float64, topic, signal_qos)) for name, topic in itf.SIGNAL_TOPICS.items()}
+            self.flag_pubs = {name: ReadersOnlyPublisher(self.create_publisher(
+                Bool, topic, signal_qos)) for name, topic in itf.FLAG_TOPICS.items()}
+        self.clock_pub = (ReadersOnlyPublisher(self.create_publisher(
+            ClockMsg, itf.CLOCK_TOPIC, itf.ros_qos(itf.CLOCK_QOS))) if self.lockstep else None)
         # /clock and the Float64 signals go out as bytes too (clutch_msgs_config.serialized)
         self.clock_packer = packed_clock()
         self.float64_packer = packed_float64()
