@@ -25,10 +25,10 @@ import json
 import os
 import sys
 from collections.abc import Sequence
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from clutch_analysis import html_report
+from clutch_analysis.forked import InChild
 from clutch_analysis.report_plots import plot
 from clutch_analysis.report_text import format_comparison, format_report
 from clutch_analysis.run_report import RunReport, analyse, no_kill_note
@@ -124,37 +124,6 @@ def preload_plotting() -> None:
         fig.to_html(full_html=False, include_plotlyjs=False)
 
 
-class _Figures:
-    """``plot(reports, out_dir)`` in a forked child while this process writes the HTML page,
-    where a second CPU is free (the figures are most of a short run's report time); else
-    here, when the result is asked for. ``result()`` gives the figures' paths or raises
-    what ``plot`` raised."""
-
-    def __init__(self, reports: Sequence[RunReport], out_dir: Path) -> None:
-        self.reports, self.out_dir = reports, out_dir
-        self.pool = None
-        if len(os.sched_getaffinity(0)) > 1 and hasattr(os, "fork"):
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"))
-            try:
-                self.future = pool.submit(plot, reports, out_dir)
-                self.pool = pool
-            except (OSError, RuntimeError):  # no child to be had: drawn here
-                pool.shutdown(wait=False)
-
-    def result(self) -> list[Path]:
-        if self.pool is None:
-            return plot(self.reports, self.out_dir)
-        try:
-            return self.future.result()
-        except BrokenProcessPool:  # the child died (killed, out of memory): draw here
-            return plot(self.reports, self.out_dir)
-        finally:
-            self.pool.shutdown()
-
-
 def _writable(folder: Path) -> bool:
     return folder.is_dir() and os.access(folder, os.W_OK) and not _read_only(folder)
 
@@ -198,7 +167,8 @@ def main(args: list[str] | None = None) -> int:
     stage = "report.json"
     try:
         write_json(json_path, reports)
-        figures = None if options.no_plots else _Figures(reports, out_dir)
+        # drawn in a forked child while this process writes the page (forked.py)
+        figures = None if options.no_plots else InChild(plot, reports, out_dir)
         page_error: Exception | None = None
         if not options.no_html:  # while the figures are drawn
             try:

@@ -354,12 +354,21 @@ def main(args: list[str] | None = None) -> int:
         print(f"clutch-sweep: {exc}", file=sys.stderr)
         return 2
     print(format_table(axes, points, metrics))
-    figures = write_outputs(axes, points, metrics, Path(options.out))
     from clutch_analysis import html_report
+    from clutch_analysis.forked import InChild
 
-    page = html_report.write_sweep([a.name for a in axes],
-                                   [{a.name: p[a] for a in axes} for p in points], metrics,
-                                   Path(options.out) / "sweep.html", plotted=PLOTTED)
+    try:
+        Path(options.out).mkdir(parents=True, exist_ok=True)
+        drawn = InChild(write_outputs, axes, points, metrics, Path(options.out))  # beside
+        page = html_report.write_sweep([a.name for a in axes],  # the page
+                                       [{a.name: p[a] for a in axes} for p in points],
+                                       metrics, Path(options.out) / "sweep.html",
+                                       plotted=PLOTTED)
+        figures = drawn.result()
+    except OSError as exc:
+        print(f"clutch-sweep: outputs not written: {exc.filename or options.out}: "
+              f"{exc.strerror or exc}; the table above is complete", file=sys.stderr)
+        return 1
     print(f"\n{len(points)} runs in {elapsed:.1f} s; {Path(options.out) / 'sweep.csv'}, "
           f"{len(figures)} plots, {page}")
     return 0
