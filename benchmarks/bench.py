@@ -42,6 +42,7 @@ import math
 import os
 import platform
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -138,6 +139,7 @@ def two_processes_without_recorder(seconds: float) -> float:
         return _plant_speed(out.stdout + out.stderr)
 
 
+COMMAND_REPEATS = 3  # runs of each command length (make run too), their median taken
 RIG_COMMANDS = {  # row key -> clutch-rig arguments (lockstep standard launch)
     "two_processes": (),
     "two_processes_no_record": ("--no-record",),
@@ -156,17 +158,23 @@ def _command_wall(command: list[str], check: str) -> float:
     return wall
 
 
-def rig_command(args: tuple[str, ...], short: float, long: float) -> float:
+def rig_command(args: tuple[str, ...], short: float, long: float, repeats: int = 1) -> float:
     """``clutch-rig ARGS`` end to end as a user runs it, in simulated s per wall s: a
     ``long`` run minus a ``short`` one (start-up, discovery, stop, report and offline
     comparison cancel; what each further simulated second costs remains, recorder and the
-    report's share of a longer bag included)."""
+    report's share of a longer bag included), each the median of ``repeats`` runs taken in
+    turn (one slow short run would otherwise inflate the figure, one slow long run deflate
+    it)."""
     check = "no report" if "--no-record" in args else "offline simulator"
+    walls: dict[float, list[float]] = {short: [], long: []}
     with tempfile.TemporaryDirectory(prefix="bench-command-") as work:
-        walls = [_command_wall([str(LIB / "launch_scripts" / "clutch-rig"), "--duration",
-                                f"{seconds:g}", "--runs-dir", work, "--domain-id",
-                                str(DOMAIN), *args], check) for seconds in (short, long)]
-    return (long - short) / (walls[1] - walls[0]) if walls[1] > walls[0] else NAN
+        for _ in range(repeats):
+            for seconds in (short, long):
+                walls[seconds].append(_command_wall(
+                    [str(LIB / "launch_scripts" / "clutch-rig"), "--duration", f"{seconds:g}",
+                     "--runs-dir", work, "--domain-id", str(DOMAIN), *args], check))
+    extra = statistics.median(walls[long]) - statistics.median(walls[short])
+    return (long - short) / extra if extra > 0 else NAN
 
 
 def offline_command(short: float, long: float) -> float:
@@ -181,8 +189,9 @@ def command_rows(quick: bool) -> dict[str, float]:
     """Every command of the table end to end (``rig_command``, ``offline_command`` and
     ``bench_commands.sweep_command``'s end to end and simulation-only rates)."""
     short, long = (1.0, 6.0) if quick else (2.0, 12.0)
+    repeats = 1 if quick else COMMAND_REPEATS
     rows = {name: _measure(f"command: clutch-rig {' '.join(args)}".rstrip(),
-                           lambda args=args: rig_command(args, short, long), NAN)
+                           lambda args=args: rig_command(args, short, long, repeats), NAN)
             for name, args in RIG_COMMANDS.items()}
     rows["offline"] = _measure("command: clutch-sim", lambda: offline_command(
         10.0, 110.0 if quick else 310.0), NAN)
@@ -196,12 +205,17 @@ def command_rows(quick: bool) -> dict[str, float]:
     return rows
 
 
-def make_run() -> float:
-    """Wall time of ``clutch-rig`` on the standard launch, as ``make run`` runs it."""
-    with tempfile.TemporaryDirectory(prefix="bench-run-") as work:
-        return _command_wall([str(LIB / "launch_scripts" / "clutch-rig"), *MAKE_RUN_ARGS,
-                              "--runs-dir", work, "--domain-id", str(DOMAIN)],
-                             "offline simulator")
+def make_run(repeats: int = 1) -> float:
+    """Wall time of ``clutch-rig`` on the standard launch, as ``make run`` runs it: the
+    median of ``repeats`` runs (each printed)."""
+    walls = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory(prefix="bench-run-") as work:
+            walls.append(_command_wall([str(LIB / "launch_scripts" / "clutch-rig"),
+                                        *MAKE_RUN_ARGS, "--runs-dir", work, "--domain-id",
+                                        str(DOMAIN)], "offline simulator"))
+    print(f"  make run walls: {', '.join(f'{w:.2f}' for w in walls)} s", flush=True)
+    return statistics.median(walls)
 
 
 def _measure(name: str, call, default):
@@ -265,7 +279,8 @@ def measure(quick: bool) -> dict:
         "one_process_no_recorder_x": _measure(
             "lockstep, one process, no recorder",
             lambda: one_process_without_recorder(seconds), NAN)}
-    figures["make_run_s"] = _measure("make run", make_run, NAN)
+    figures["make_run_s"] = _measure(
+        "make run", lambda: make_run(1 if quick else COMMAND_REPEATS), NAN)
     figures["commands"] = command_rows(quick)
     rt_seconds = 5.0 if quick else 10.0
     figures["realtime"] = {
@@ -449,10 +464,12 @@ ABOUT_ROWS = """\
 - **lockstep, one process (recorded)**: the recorder is a node of that process, taking the
   sample topics straight from their publishers (`one_process_rig --record`).
 - **make run**: `clutch-rig --one-process` on the standard launch from start to its report
-  and the offline comparison, as `make run` runs it once the environment exists.
+  and the offline comparison, as `make run` runs it once the environment exists (the median
+  of three runs).
 - **command end to end**: each command as a user types it, timed by difference (`clutch-rig
   --duration 12` minus `--duration 2`; `clutch-sim --duration 310` minus 10; `clutch-sweep`
-  1,000 runs minus 100, `benchmarks/bench_commands.py`): start-up, discovery, stop, report and
+  1,000 runs minus 100, `benchmarks/bench_commands.py`; each clutch-rig length the median of
+  three runs taken in turn): start-up, discovery, stop, report and
   offline comparison cancel, what a further simulated second costs remains, beside the piece
   of the command measured above (its ratio: how much of the piece's speed the command keeps).
 - **real time**: `clutch-rig --mode realtime`, quiet and under the built-in load (a busy loop
