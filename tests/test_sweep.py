@@ -138,6 +138,17 @@ def test_cli_writes_csv_and_plots(tmp_path, capsys):
     assert "unknown parameter" in capsys.readouterr().err
 
 
+def test_an_output_folder_that_cannot_be_made_is_one_line(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    assert main(["--param", "slip_reference.gamma=4,6", "--duration", "0.5",
+                 "--out", str(blocker / "sweep")]) == 1
+    captured = capsys.readouterr()
+    assert "outputs not written" in captured.err and "Traceback" not in captured.err
+    assert len(captured.err.strip().splitlines()) == 1
+    assert "slip_reference.gamma" in captured.out  # the table was printed
+
+
 def test_params_file_is_swept_as_clutch_sim_runs_it(tmp_path, capsys):
     # --params-file goes over the shipped files (here the paper's controller), the axes over it
     paper = str(preset_file("paper"))
