@@ -69,21 +69,33 @@ def test_the_believed_curve_and_the_command_that_transmits_the_torque():
     x[X.lock_slip] = 8.0
     assert friction_command(c, x, 30.0, 8.5, False, 1e-3) > command
     # stuck, the compensation is let go: the command goes back to the torque
-    for _ in range(500):
+    for _ in range(int(20 * c[C.friction_belief_stick_release] / 1e-3)):
         released = friction_command(c, x, 30.0, 0.0, True, 1e-3)
     assert released == pytest.approx(30.0, rel=1e-6)
 
 
 @pytest.mark.parametrize(("scenario", "told", "t_lock", "worst"), [
-    ("realistic", {}, 1.880, 2.732),
-    ("realistic", TOLD_LAGS, 1.828, 3.375),
-    ("hill_start", {}, 1.874, 3.341),
+    ("realistic", {}, 1.966, 1.287),
+    ("realistic", TOLD_LAGS, 1.860, 2.842),
+    ("hill_start", {}, 1.915, 2.440),
 ])
 def test_the_stribeck_scenarios_lock_with_one_stick(scenario, told, t_lock, worst):
-    # without the compensation: 6 sticks each, worst lurch 158.5 and 292.3 rad/s^2. Under the
-    # bound (2.87 rad/s^2) only realistic with its believed lags: the others end on a rebound
-    # of the plant's stick band (docs/robustness.md, "At the edges")
+    # without the compensation: 6 sticks each, worst lurch 158.5 and 292.3 rad/s^2; with it
+    # and the terminal phase closing towards 0.5 rad/s of undershoot (slip_reference's) one
+    # stick each at 2.73 and 3.34 rad/s^2 (docs/robustness.md, "At the edges")
     m = simulate(scenario, controller_overrides=told).metrics
     assert m.locked and not m.stalled and m.stick_events == 1 and m.worst_lurch == m.lurch
-    assert (m.worst_lurch < m.lurch_bound) == (scenario == "realistic" and not told)
+    assert m.worst_lurch < m.lurch_bound
     assert (m.t_lock, m.worst_lurch) == pytest.approx((t_lock, worst), rel=2e-3)
+
+
+def test_a_slow_final_approach_keeps_the_hill_start_under_the_bound():
+    # the plant's stick band merges the disc into the engine at 0.1 rad/s of slip: the first
+    # contact breaks free and the disc sticks again, at the faster rate the faster it closed
+    # (docs/controllers.md, "Friction compensation"); closing towards slip_reference's 0.5
+    # rad/s of undershoot the hill start's stick is over the bound
+    fast = simulate("hill_start", controller_overrides={
+        "friction_belief.terminal_undershoot": 0.5}).metrics
+    slow = simulate("hill_start").metrics
+    assert fast.stick_events == slow.stick_events == 1
+    assert fast.worst_lurch > fast.lurch_bound > slow.worst_lurch

@@ -39,6 +39,7 @@ from clutch_controller.observers import (
     friction_command,
     observe_slip,
     slip_observer_on,
+    terminal_undershoot,
 )
 from clutch_controller.phases import (
     begin_drive_away,
@@ -92,7 +93,7 @@ def _loops(c, x, dt, engine_est, slip, slip_ref, slope, engine_ref_rate, closing
         # the slip closes towards -undershoot at gamma_t from where it *is* (not from where
         # a clock says it should be): the rate at which it reaches zero is gamma_t
         # undershoot whatever went before; the observer's error estimate is made up
-        v2 = -x[X.terminal_gamma] * (x[X.slip_estimate] + c[C.slip_reference_undershoot]) - \
+        v2 = -x[X.terminal_gamma] * (x[X.slip_estimate] + terminal_undershoot(c)) - \
             x[X.slip_rate_error]
     if x[X.phase] == LOCKED:
         v2 = 0.0

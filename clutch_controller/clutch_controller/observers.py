@@ -36,6 +36,15 @@ def believed_friction(c, slip):
 
 
 @kernel
+def terminal_undershoot(c):
+    """The undershoot (rad/s) the terminal phase closes the slip towards: with a believed
+    Stribeck curve friction_belief.terminal_undershoot, else slip_reference.undershoot."""
+    if c[C.friction_belief_stribeck_speed] > 0.0:
+        return c[C.friction_belief_terminal_undershoot]
+    return c[C.slip_reference_undershoot]
+
+
+@kernel
 def believed_friction_fall(c, slip):
     """-d(mu/mu_k)/d|slip| of the believed curve at ``slip`` (s/rad, >= 0 when mu falls)."""
     speed = c[C.friction_belief_stribeck_speed]

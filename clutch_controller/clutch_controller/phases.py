@@ -29,7 +29,12 @@ from clutch_controller.layout import (
     X,
     step_part,
 )
-from clutch_controller.observers import TERMINAL_LOOKAHEAD, slip_observer_on, slip_observer_start
+from clutch_controller.observers import (
+    TERMINAL_LOOKAHEAD,
+    slip_observer_on,
+    slip_observer_start,
+    terminal_undershoot,
+)
 from clutch_controller.pid import kernel, pid_reset
 from clutch_msgs_config.numba_cache import stamp_module_kernels
 
@@ -60,6 +65,7 @@ def slip_reference(c, x, dt):
     gamma = reference_gamma(c)
     if x[X.terminal_gamma] > 0.0:  # the terminal phase closes the slip exponentially, gently
         gamma = x[X.terminal_gamma]
+        undershoot = terminal_undershoot(c)
     elif c[C.slip_reference_shape] == SHAPE_SMOOTH:
         # the step response of three equal first-order lags: slope and curvature start at 0
         # (the clutch torque rises without a step of its rate), the tail decays as
@@ -184,7 +190,7 @@ def begin_terminal(c, x, slip_ref, slope, load, engine_error, dt):
     x[X.hold_accel] = (x[X.hold_torque] - load) / j1
     # from here the reference is (s + delta) exp(-gamma_t t) - delta with the rate gamma_t
     # that continues its slope (at most gamma)
-    undershoot = c[C.slip_reference_undershoot]
+    undershoot = terminal_undershoot(c)
     x[X.terminal_gamma] = min(max(-slope / max(slip_ref + undershoot, 1e-6), 0.1),
                               reference_gamma(c))
     capacity = terminal_torque(c, x)

@@ -393,11 +393,17 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "curve: the compensation stops at mu_s/mu_k over (1 + this), so the clutch sticks "
           "with its static capacity this share above the torque it carried", "1", min=0.0,
           max=1.0),
-    _spec("friction_belief.stick_release", 0.02, OBSERVER_LAW + "with a believed Stribeck "
+    _spec("friction_belief.stick_release", 0.1, OBSERVER_LAW + "with a believed Stribeck "
           "curve: once the slip is inside the lock band (it seems stuck) the compensation "
           "fades out with this time constant, so the static capacity rises to friction_ratio "
           "times the torque the clutch carries and it does not break free", "s",
           min=1e-3, max=1.0),
+    _spec("friction_belief.terminal_undershoot", 0.1, OBSERVER_LAW + "with a believed "
+          "Stribeck curve: the undershoot the terminal phase closes the slip towards (in "
+          "place of slip_reference.undershoot), so the disc reaches the stick band slowly: "
+          "its first contact there breaks free and the disc sticks again at the rate it "
+          "closes with (docs/controllers.md, \"Friction compensation\")", "rad/s", min=0.0,
+          max=100.0),
     _spec("observer.hold_engine_reserve", 30.0, OBSERVER_LAW + "the terminal hold is kept "
           "to the clutch torque at which the engine, at its full torque less J_e times this, "
           "carries the clutch side's acceleration in the engaged gear (J_1 from the gear): "

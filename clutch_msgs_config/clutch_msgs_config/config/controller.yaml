@@ -65,7 +65,8 @@ clutch_controller:
       stribeck_speed: 0.0  # rad/s
       damping_gain: 4.0
       static_margin: 0.03
-      stick_release: 0.02  # s
+      stick_release: 0.1  # s
+      terminal_undershoot: 0.1  # rad/s
     drive_away_acceleration: 20.0  # rad/s^2
     feedback_timeout: 0.1  # s
     frozen_feedback_timeout: 0.5  # s
