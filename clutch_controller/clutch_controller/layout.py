@@ -119,6 +119,7 @@ X = kernel_layout("ControlState", (
     "ahead_engine",             # rad/s, engine speed change over the believed sensor delay
     "ahead_side",               # rad/s, clutch side's change over it
     "prev_ahead_slip",          # rad/s, ahead_engine - ahead_side at the last sample
+    "late_slip",                # rad/s, measured disc slip low-passed, not carried forward
     "friction_released",        # 0..1, share of the friction compensation let go (stuck)
 ))
 

@@ -200,8 +200,11 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     if waiting:
         waiting, slip_ref, slope = wait_or_engage(c, x, engine_est, side_est, hold)
     # lock-up is judged on the disc's slip, which sticks: low-passed, or observed
-    locked = lock_up(c, x, x[X.slip_estimate] if observed else x[X.lock_slip], slip_ref,
-                     False, dt, enabled and not waiting)
+    lock_slip = x[X.slip_estimate] if observed else x[X.lock_slip]
+    if c[C.observer_sensor_delay] > 0.0 and c[C.observer_late_lock] > 0.5:
+        # the clamp is not undone: the measured slip itself, late as it is, must be in the band
+        lock_slip = max(abs(lock_slip), abs(x[X.late_slip]))
+    locked = lock_up(c, x, lock_slip, slip_ref, False, dt, enabled and not waiting)
     engine_ref_rate = 0.0
     if locked:  # one rigid driveline: its speed and its torque error
         engine_est = x[X.obs_driveline_speed]

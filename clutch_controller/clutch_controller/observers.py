@@ -151,6 +151,7 @@ def start_observers(x, u, engine_speed, clutch_speed, driveline_speed):
     x[X.ahead_engine] = 0.0
     x[X.ahead_side] = 0.0
     x[X.prev_ahead_slip] = 0.0
+    x[X.late_slip] = engine_speed - clutch_speed
 
 
 @kernel
@@ -289,6 +290,8 @@ def update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, l
         - x[X.lock_slip])
     x[X.lock_slip_rate] += dt / (TERMINAL_LOOKAHEAD + dt) * (
         (x[X.lock_slip] - before) / dt - x[X.lock_slip_rate])
+    x[X.late_slip] += dt / (c[C.observer_slip_filter] + dt) * (
+        engine_speed - clutch_speed - x[X.late_slip])
 
 
 @step_part

@@ -350,6 +350,10 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "that were in force that long ago, and their estimates are carried forward over it "
           "with the commands sent since (a Smith predictor; the no-kill supervisor stays on "
           "the measured speed as it comes); 0: no delay", "s", min=0.0, max=0.06),
+    _spec("observer.late_lock", True, OBSERVER_LAW + "with an observer.sensor_delay, "
+          "lock-up is declared only once the measured disc slip itself (late, not carried "
+          "forward) is inside the lock band too: a prediction off by an actuator lag the "
+          "model does not have cannot clamp a disc still slipping"),
     _spec("observer.clutch_command_filter", 0.01, OBSERVER_LAW + "time constant of each of "
           "two low-pass stages on the clutch capacity command (0: none)", "s", min=0.0,
           max=0.2),
