@@ -455,8 +455,13 @@ class _ReportProcess:
 
 
 def _offline_worker_setup(inherited: Sequence[int]) -> None:
-    """The offline worker ends with the rig, leaves Ctrl-C to it, and closes the ``inherited``
-    descriptors that are not its own (the report worker's input: its end is the rig's)."""
+    """The offline worker ends with the rig, leaves Ctrl-C to it, closes the ``inherited``
+    descriptors that are not its own (the report worker's input: its end is the rig's) and
+    runs at SCHED_IDLE, on CPU time the rig's start-up and run leave free (it is wanted only
+    after the bag's report; ``_Offline.result`` asks for normal priority then)."""
+    if hasattr(os, "SCHED_IDLE"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     set_parent_death_signal()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for sig in (signal.SIGTERM, signal.SIGHUP):
@@ -482,6 +487,10 @@ class _Offline:
                                        plan.sets, plan.duration)
 
     def result(self) -> str:
+        if not self.future.done() and hasattr(os, "SCHED_OTHER"):
+            for pid in list(getattr(self.pool, "_processes", None) or {}):
+                with contextlib.suppress(OSError):  # where permitted (root, RLIMIT_NICE)
+                    os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
         try:
             return self.future.result()
         except Exception as exc:  # the bag's report stands; say why the comparison is missing

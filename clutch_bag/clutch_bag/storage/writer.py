@@ -71,6 +71,19 @@ class _Topic:
     channel_id: int = 0
 
 
+_QOS_TEXTS: dict[str, str] = {}  # repr of a QoS profile list -> its YAML text
+
+
+def _qos_text(qos: list[dict[str, Any]]) -> str:
+    """``dump_yaml(qos)``, made once per distinct profile list (a rig's 17 topics have four:
+    PyYAML's emitter was most of a recorder's start)."""
+    key = repr(qos)
+    text = _QOS_TEXTS.get(key)
+    if text is None:
+        text = _QOS_TEXTS[key] = dump_yaml(qos)
+    return text
+
+
 class BagWriter:
     """Write a bag folder. Use as a context manager; ``close`` finalises files and metadata.
 
@@ -208,7 +221,7 @@ class BagWriter:
                             data=msgdef.encode())
             file.schemas[topic.msgtype] = schema
             self._section.add(schema)
-        metadata = {"offered_qos_profiles": dump_yaml(topic.qos),
+        metadata = {"offered_qos_profiles": _qos_text(topic.qos),
                     "topic_type_hash": topic.type_hash}
         topic.channel_id = len(file.channels) + 1
         channel = Channel(id=topic.channel_id, topic=topic.name, message_encoding="cdr",
