@@ -20,6 +20,7 @@ from clutch_controller.layout import (
     NO_KILL_NONE,
     NO_KILL_OFF,
     NO_KILL_RECOVERING,
+    SLIPPING,
     C,
     U,
     X,
@@ -88,12 +89,28 @@ def guard_deficit(c, x, engine_speed, enabled):
 
 
 @kernel
-def measured_guard(c, x, engine_speed, sent, dt, enabled):
+def headroom_credit(c, x, engine_sent):
+    """How far (rad/s) the engine can still lift its own predicted speed (observer law): the
+    share stall_guard.headroom of the acceleration its torque headroom gives, (T_e,max less
+    ``engine_sent``, the engine torque last sent, N*m) / J_e, over the supervisor's
+    prediction from the believed engine lag on; 0 for the paper's law."""
+    share = c[C.stall_guard_headroom]
+    if not share > 0.0 or c[C.law] != LAW_DISTURBANCE_OBSERVER or x[X.phase] != SLIPPING:
+        return 0.0
+    span = c[C.stall_guard_horizon] + c[C.observer_clutch_lag] - c[C.observer_engine_lag]
+    headroom = max(c[C.engine_torque_max] - engine_sent, 0.0)
+    return share * headroom / c[C.engine_inertia] * max(span, 0.0)
+
+
+@kernel
+def measured_guard(c, x, engine_speed, sent, engine_sent, dt, enabled):
     """The no-kill supervisor on the measured engine speed (rad/s) after ``dt`` s, whatever
-    the law's model believes (``sent``: the clutch capacity command of the last step, N*m):
+    the law's model believes (``sent``, ``engine_sent``: the clutch capacity and engine torque
+    commands of the last step, N*m):
     the speed low-passed, its rate, the prediction stall_guard_horizon plus the believed
     clutch lag ahead against the guard level engine_speed_min + stall_guard.margin. Below it
-    the supervisor takes over: the engine torque floor goes to engine_torque_max (with
+    by more than the engine's own headroom lifts it (``headroom_credit``) the supervisor takes
+    over: the engine torque floor goes to engine_torque_max (with
     stall_guard.lift_floor, observer law, no believed sensor delay, a measured speed still a
     margin above the level and a prediction less than a margin below it: the torque that
     carries the clutch under the ceiling and lifts the prediction back to the level within the
@@ -125,7 +142,11 @@ def measured_guard(c, x, engine_speed, sent, dt, enabled):
     acting = x[X.guard_active] > 0.5
     if not (enabled and horizon > 0.0):
         acting = False
-    elif not acting and error > 0.0:
+    elif not acting and error > 0.0 and (
+            x[X.guard_speed] <= level + c[C.stall_guard_margin]
+            or error > headroom_credit(c, x, engine_sent)):
+        # a measured dip (within a margin of the level), or a predicted one the engine's own
+        # torque headroom cannot stop: the supervisor takes over
         acting = True
         # from the clutch as it is applied, less the torque the engine's fall says it lacks
         x[X.guard_ceiling] = max(min(x[X.capacity], x[X.guard_applied])

@@ -219,7 +219,8 @@ def observer_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     drag_eff = drag - engine_error
     deficit = _estimated_guard(c, x, engine_est, engine_error, load, locked_before, enabled)
     # on the measurement (and the clutch command sent last), not the model
-    measured_guard(c, x, engine_speed, u[U.clutch_torque], dt, enabled)
+    measured_guard(c, x, engine_speed, u[U.clutch_torque], u[U.engine_torque], dt,
+                   enabled)
     x[X.prev_engine_speed] = engine_speed
     x[X.prev_clutch_speed] = clutch_speed
     x[X.prev_driveline_speed] = driveline_speed

@@ -47,7 +47,8 @@ def paper_law(c, x, u, dt, engine_speed, clutch_speed, wheel_speed):
     j1 = c[C.reflected_inertia]
 
     deficit = stall_guard(c, x, engine_speed, dt, enabled)
-    measured_guard(c, x, engine_speed, u[U.clutch_torque], dt, enabled)
+    measured_guard(c, x, engine_speed, u[U.clutch_torque], u[U.engine_torque], dt,
+                   enabled)
     clutch = clutch_limits(c, x, load + j1 * (v1 - v2), v1, drag, deficit, dt, enabled)
     torque, v1_applied = engine_torque(c, x, clutch, load, v1, drag)
 

@@ -317,6 +317,12 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "observer.sensor_delay, whose measured speed is known to be late; off by default: "
           "with a lower gear believed than engaged it keeps the car from locking, "
           "docs/controllers.md)"),
+    _spec("stall_guard.headroom", 0.5, OBSERVER_LAW + "no-kill supervisor: the share of the "
+          "engine's torque headroom (engine_torque_max less the engine torque last sent, "
+          "over the engine inertia, from observer.engine_lag on) its prediction credits "
+          "before it takes over: a dip the engine can still stop by itself is the law's, "
+          "not a rescue (0: the prediction on the measured rate alone)", "1",
+          min=0.0, max=1.0),
     _spec("stall_guard.p", 15.0, "no-kill supervisor: proportional gain of its clutch "
           "capacity ceiling on the predicted engine speed below the guard level",
           "N*m*s/rad", min=0.0, max=100.0),
