@@ -52,7 +52,10 @@ def reference_gamma(c):
 @kernel
 def hold_ceiling(c, x, hold, load, engine_error):
     """The terminal hold (N*m) kept to what the engine carries with its reserve
-    (``load`` = T_L - d_c and ``engine_error`` = d_e in N*m; reserve 0: as it is)."""
+    (``load`` = T_L - d_c and ``engine_error`` = d_e in N*m; reserve 0: as it is). Above the
+    hold's start T_0 (``X.hold_start``) the clutch may transmit observer.hold_clutch_margin
+    more than the command's rise: the torque errors d_c, d_e are learnt at T_0, and a
+    friction error scales the torque with the command where an offset does not."""
     reserve = c[C.observer_hold_engine_reserve]
     if not reserve > 0.0:
         return hold
@@ -60,6 +63,9 @@ def hold_ceiling(c, x, hold, load, engine_error):
     drag = c[C.engine_damping] * x[X.obs_engine_speed]
     surplus = c[C.engine_torque_max] + engine_error - drag - je * reserve
     ceiling = (j1 * surplus + je * load) / (je + j1)
+    start = x[X.hold_start]
+    if ceiling > start:
+        ceiling = start + (ceiling - start) / (1.0 + c[C.observer_hold_clutch_margin])
     return max(min(hold, ceiling), 0.0)
 
 

@@ -409,6 +409,11 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "carries the clutch side's acceleration in the engaged gear (J_1 from the gear): "
           "the engine keeps this acceleration in reserve to close the slip (0: no ceiling)",
           "rad/s^2", min=0.0, max=500.0),
+    _spec("observer.hold_clutch_margin", 0.6, OBSERVER_LAW + "the terminal hold's ceiling "
+          "(observer.hold_engine_reserve > 0) allows for a clutch that transmits this share "
+          "more than the command's rise above the hold's start, where the torque errors were "
+          "learnt (a friction error scales the torque with the command; 0: the errors held "
+          "as they were at the start)", "1", min=0.0, max=5.0),
     _spec("drive_away_acceleration", 20.0, OBSERVER_LAW + "the clutch-side acceleration the "
           "terminal hold aims at, kept within [0.5, 2] times this; the engine and the car go "
           "on at that acceleration through lock-up, fading with a 0.5 s time constant after it",
