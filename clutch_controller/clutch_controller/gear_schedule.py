@@ -69,4 +69,17 @@ def hold_ceiling(c, x, hold, load, engine_error):
     return max(min(hold, ceiling), 0.0)
 
 
+@kernel
+def clamp_rate(c):
+    """The capacity's ramp after lock-up (N*m/s): clamp_rate, for the observer law scaled
+    down with the gear's total ratio below clamp_reference_ratio. The lurch bound
+    C = 0.063 m/s^2 i / r_w shrinks with i, and the clamp closes what slip is left when
+    lock-up is declared: the same ramp grabs the disc with the same slip rate in every gear."""
+    rate = c[C.clamp_rate]
+    reference = c[C.clamp_reference_ratio]
+    if c[C.law] != LAW_DISTURBANCE_OBSERVER or not reference > 0.0:
+        return rate
+    return rate * min(c[C.ratio] / reference, 1.0)
+
+
 stamp_module_kernels(globals(), KERNEL_BASE)

@@ -25,6 +25,7 @@ from clutch_controller.layout import (
     U,
     X,
 )
+from clutch_controller.gear_schedule import clamp_rate
 from clutch_controller.pid import kernel
 from clutch_msgs_config.numba_cache import stamp_module_kernels
 from clutch_msgs_config.vehicle import road_load_terms, road_load_torque
@@ -211,7 +212,7 @@ def clutch_limits(c, x, demand, v1, drag, deficit, dt, enabled):
         torque = min(torque, capacity + c[C.clutch_rate_max] * dt)
     torque = min(max(torque, 0.0), torque_max)
     if x[X.phase] == LOCKED:
-        torque = min(max(capacity, torque) + c[C.clamp_rate] * dt, torque_max)
+        torque = min(max(capacity, torque) + clamp_rate(c) * dt, torque_max)
     elif not enabled:
         torque = 0.0
     x[X.guard_demand] = torque
@@ -281,4 +282,5 @@ def no_kill_report(c, x, u, enabled):
     u[U.no_kill_limit] = code
 
 
-stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_msgs_config.vehicle"))
+stamp_module_kernels(globals(), (*KERNEL_BASE, "clutch_controller.gear_schedule",
+                                 "clutch_msgs_config.vehicle"))

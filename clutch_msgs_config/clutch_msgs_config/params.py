@@ -299,6 +299,10 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "rate; a faster rise kicks the 7-8 Hz driveline mode)", "N*m/s", min=1.0, max=1e6),
     _spec("clamp_rate", 500.0, "capacity ramp after lock-up, towards clutch_torque_max",
           "N*m/s", min=1.0, max=1e6),
+    _spec("clamp_reference_ratio", 13.65, OBSERVER_LAW + "below this total ratio (gear "
+          "times final drive) the capacity's ramp after lock-up is clamp_rate scaled by the "
+          "gear's ratio over this, as the lurch bound is (0: clamp_rate in every gear; the "
+          "default is the shipped vehicle's first gear)", "1", min=0.0, max=100.0),
     _spec("stall_guard_horizon", 0.1, "no-kill guard: if the engine speed, extrapolated this "
           "far ahead, falls below engine_speed_min, the clutch torque is cut so the engine "
           "can recover (0: off)", "s", min=0.0, max=2.0),
