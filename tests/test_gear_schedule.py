@@ -47,6 +47,7 @@ def test_the_hold_ceiling_leaves_the_engine_its_reserve_at_the_common_accelerati
     c = _controller(4).params[0]
     x = np.zeros_like(_controller(4).state[0])
     x[X.obs_engine_speed] = 100.0
+    x[X.hold_start] = 1e3  # the hold falls from its start: no clutch margin on the way
     load, engine_error = 5.0, 2.0
     ceiling = hold_ceiling(c, x, 1e3, load, engine_error)
     je, j1 = c[C.engine_inertia], c[C.reflected_inertia]
@@ -55,6 +56,12 @@ def test_the_hold_ceiling_leaves_the_engine_its_reserve_at_the_common_accelerati
     assert math.isclose(engine + je * c[C.observer_hold_engine_reserve],
                         c[C.engine_torque_max])
     assert hold_ceiling(c, x, 50.0, load, engine_error) == 50.0  # a lower hold is kept
+    # rising from its start T_0 the clutch may transmit (1 + margin) times the command's rise
+    x[X.hold_start] = 40.0
+    margin = c[C.observer_hold_clutch_margin]
+    assert margin > 0.0
+    assert math.isclose(hold_ceiling(c, x, 1e3, load, engine_error),
+                        40.0 + (ceiling - 40.0) / (1.0 + margin))
     c[C.observer_hold_engine_reserve] = 0.0
     assert hold_ceiling(c, x, 1e3, load, engine_error) == 1e3
 

@@ -2,7 +2,8 @@
 that only its prediction puts below the guard level gets the engine torque that lifts the
 prediction back, not full torque. Box draws with a clutch stronger than believed and a long
 lag, where the full-torque floor flared the engine into a cycle that never locked, now lock.
-Offline, no ROS."""
+Run with the headroom credit off (``stall_guard.headroom`` 0), which by default keeps the
+supervisor from tripping on these dips at all (tests/test_gear_edges.py). Offline, no ROS."""
 
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ def _launch(axis: str, value, index: int, lift: bool):
     name = axis.removeprefix("vehicle.")
     duration = value_duration(dataclasses.replace(VehicleParams(), **{name: value}), 4.0)
     return run_cases([case], duration=duration, show_progress=False,
-                     sets={"clutch_controller": {"stall_guard.lift_floor": lift}})[0].metrics
+                     sets={"clutch_controller": {"stall_guard.lift_floor": lift,
+                                                 "stall_guard.headroom": 0.0}})[0].metrics
 
 
 def test_strong_clutch_long_lag_draws_lock_with_the_lifting_floor_and_not_without():

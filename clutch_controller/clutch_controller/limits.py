@@ -11,6 +11,7 @@ import math
 
 from numba import njit
 
+from clutch_controller.gear_schedule import clamp_rate
 from clutch_controller.layout import (
     KERNEL_BASE,
     LAW_DISTURBANCE_OBSERVER,
@@ -25,7 +26,6 @@ from clutch_controller.layout import (
     U,
     X,
 )
-from clutch_controller.gear_schedule import clamp_rate
 from clutch_controller.pid import kernel
 from clutch_msgs_config.numba_cache import stamp_module_kernels
 from clutch_msgs_config.vehicle import road_load_terms, road_load_torque

@@ -40,10 +40,12 @@ clutch_controller:
     lock_dwell: 0.1  # s
     clutch_rate_max: 300.0  # N*m/s
     clamp_rate: 500.0  # N*m/s
+    clamp_reference_ratio: 13.65
     stall_guard_horizon: 0.1  # s
     stall_guard:
       margin: 2.0  # rad/s
       lift_floor: false
+      headroom: 0.5
       p: 15.0  # N*m*s/rad
       i: 20.0  # N*m/rad
       filter: 0.02  # s
@@ -61,6 +63,7 @@ clutch_controller:
       terminal_bandwidth: 8.0  # rad/s
       terminal_engine_filter: 0.05  # s
       hold_engine_reserve: 30.0  # rad/s^2
+      hold_clutch_margin: 0.6
     friction_belief:
       stribeck_speed: 0.0  # rad/s
       damping_gain: 4.0
