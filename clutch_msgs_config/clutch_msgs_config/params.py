@@ -321,7 +321,7 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "observer.sensor_delay, whose measured speed is known to be late; off by default: "
           "with a lower gear believed than engaged it keeps the car from locking, "
           "docs/controllers.md)"),
-    _spec("stall_guard.headroom", 0.25, OBSERVER_LAW + "no-kill supervisor: the share of the "
+    _spec("stall_guard.headroom", 0.1, OBSERVER_LAW + "no-kill supervisor: the share of the "
           "engine's torque headroom (engine_torque_max less the engine torque last sent, "
           "over the engine inertia, from observer.engine_lag on) its prediction credits "
           "before it takes over: a dip the engine can still stop by itself is the law's, "

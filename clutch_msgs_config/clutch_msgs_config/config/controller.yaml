@@ -45,7 +45,7 @@ clutch_controller:
     stall_guard:
       margin: 2.0  # rad/s
       lift_floor: false
-      headroom: 0.25
+      headroom: 0.1
       p: 15.0  # N*m*s/rad
       i: 20.0  # N*m/rad
       filter: 0.02  # s
