@@ -52,7 +52,10 @@ def reference_gamma(c):
 @kernel
 def hold_ceiling(c, x, hold, load, engine_error):
     """The terminal hold (N*m) kept to what the engine carries with its reserve
-    (``load`` = T_L - d_c and ``engine_error`` = d_e in N*m; reserve 0: as it is)."""
+    (``load`` = T_L - d_c and ``engine_error`` = d_e in N*m; reserve 0: as it is). Above the
+    hold's start T_0 (``X.hold_start``) the clutch may transmit observer.hold_clutch_margin
+    more than the command's rise: the torque errors d_c, d_e are learnt at T_0, and a
+    friction error scales the torque with the command where an offset does not."""
     reserve = c[C.observer_hold_engine_reserve]
     if not reserve > 0.0:
         return hold
@@ -60,7 +63,23 @@ def hold_ceiling(c, x, hold, load, engine_error):
     drag = c[C.engine_damping] * x[X.obs_engine_speed]
     surplus = c[C.engine_torque_max] + engine_error - drag - je * reserve
     ceiling = (j1 * surplus + je * load) / (je + j1)
+    start = x[X.hold_start]
+    if ceiling > start:
+        ceiling = start + (ceiling - start) / (1.0 + c[C.observer_hold_clutch_margin])
     return max(min(hold, ceiling), 0.0)
+
+
+@kernel
+def clamp_rate(c):
+    """The capacity's ramp after lock-up (N*m/s): clamp_rate, for the observer law scaled
+    down with the gear's total ratio below clamp_reference_ratio. The lurch bound
+    C = 0.063 m/s^2 i / r_w shrinks with i, and the clamp closes what slip is left when
+    lock-up is declared: the same ramp grabs the disc with the same slip rate in every gear."""
+    rate = c[C.clamp_rate]
+    reference = c[C.clamp_reference_ratio]
+    if c[C.law] != LAW_DISTURBANCE_OBSERVER or not reference > 0.0:
+        return rate
+    return rate * min(c[C.ratio] / reference, 1.0)
 
 
 stamp_module_kernels(globals(), KERNEL_BASE)

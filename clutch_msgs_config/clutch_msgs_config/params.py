@@ -299,6 +299,10 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "rate; a faster rise kicks the 7-8 Hz driveline mode)", "N*m/s", min=1.0, max=1e6),
     _spec("clamp_rate", 500.0, "capacity ramp after lock-up, towards clutch_torque_max",
           "N*m/s", min=1.0, max=1e6),
+    _spec("clamp_reference_ratio", 13.65, OBSERVER_LAW + "below this total ratio (gear "
+          "times final drive) the capacity's ramp after lock-up is clamp_rate scaled by the "
+          "gear's ratio over this, as the lurch bound is (0: clamp_rate in every gear; the "
+          "default is the shipped vehicle's first gear)", "1", min=0.0, max=100.0),
     _spec("stall_guard_horizon", 0.1, "no-kill guard: if the engine speed, extrapolated this "
           "far ahead, falls below engine_speed_min, the clutch torque is cut so the engine "
           "can recover (0: off)", "s", min=0.0, max=2.0),
@@ -317,6 +321,12 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "observer.sensor_delay, whose measured speed is known to be late; off by default: "
           "with a lower gear believed than engaged it keeps the car from locking, "
           "docs/controllers.md)"),
+    _spec("stall_guard.headroom", 0.1, OBSERVER_LAW + "no-kill supervisor: the share of the "
+          "engine's torque headroom (engine_torque_max less the engine torque last sent, "
+          "over the engine inertia, from observer.engine_lag on) its prediction credits "
+          "before it takes over: a dip the engine can still stop by itself is the law's, "
+          "not a rescue (0: the prediction on the measured rate alone)", "1",
+          min=0.0, max=1.0),
     _spec("stall_guard.p", 15.0, "no-kill supervisor: proportional gain of its clutch "
           "capacity ceiling on the predicted engine speed below the guard level",
           "N*m*s/rad", min=0.0, max=100.0),
@@ -413,6 +423,11 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "carries the clutch side's acceleration in the engaged gear (J_1 from the gear): "
           "the engine keeps this acceleration in reserve to close the slip (0: no ceiling)",
           "rad/s^2", min=0.0, max=500.0),
+    _spec("observer.hold_clutch_margin", 0.6, OBSERVER_LAW + "the terminal hold's ceiling "
+          "(observer.hold_engine_reserve > 0) allows for a clutch that transmits this share "
+          "more than the command's rise above the hold's start, where the torque errors were "
+          "learnt (a friction error scales the torque with the command; 0: the errors held "
+          "as they were at the start)", "1", min=0.0, max=5.0),
     _spec("drive_away_acceleration", 20.0, OBSERVER_LAW + "the clutch-side acceleration the "
           "terminal hold aims at, kept within [0.5, 2] times this; the engine and the car go "
           "on at that acceleration through lock-up, fading with a 0.5 s time constant after it",
