@@ -123,6 +123,7 @@ X = kernel_layout("ControlState", (
     "friction_released",        # 0..1, share of the friction compensation let go (stuck)
     # the clutch lag estimator (observer.lag_estimation)
     "est_clutch_lag",           # s, estimated clutch capacity lag
+    "lag_clutch_input",         # N*m, applied clutch capacity at the estimated lag
     "lag_sensitivity",          # N*m/s, d(modelled applied capacity)/d(clutch lag)
     "lag_time",                 # s the estimator has run this engagement
     Block("lag_filters", 14),   # its state-variable filters, friction error and covariance

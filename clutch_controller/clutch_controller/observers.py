@@ -119,9 +119,9 @@ def friction_command(c, x, transmitted, measured_slip, stuck, dt):
 
 @kernel
 def believed_lags(c, x):
-    """The engine and clutch actuator lags (s) the observers assume: observer.engine_lag, and
-    the online estimate of the clutch lag with observer.lag_estimation (else
-    observer.clutch_lag)."""
+    """The engine and clutch actuator lags (s) the sensor-delay prediction assumes:
+    observer.engine_lag, and the online estimate of the clutch lag with
+    observer.lag_estimation (else observer.clutch_lag)."""
     if c[C.observer_lag_estimation] > 0.5:
         return c[C.observer_engine_lag], x[X.est_clutch_lag]
     return c[C.observer_engine_lag], c[C.observer_clutch_lag]
@@ -158,7 +158,7 @@ def estimate_clutch_lag(c, x, dt, clutch_before, engine_speed, engine_torque, cl
     is the friction error (an error growing with the clutch torque, otherwise read as a
     lag)."""
     x[X.lag_sensitivity] = lagged(x[X.lag_sensitivity],
-                                  -(x[X.obs_clutch_input] - clutch_before) / dt,
+                                  -(x[X.lag_clutch_input] - clutch_before) / dt,
                                   x[X.est_clutch_lag], dt)
     fast = dt / (LAG_FILTER + dt)
     slow = dt / (LAG_DETREND + dt)
@@ -252,6 +252,7 @@ def start_observers(c, x, u, engine_speed, clutch_speed, driveline_speed):
     x[X.prev_ahead_slip] = 0.0
     x[X.late_slip] = engine_speed - clutch_speed
     start_lag_estimate(c, x, engine_speed)
+    x[X.lag_clutch_input] = u[U.clutch_torque]
 
 
 @kernel
@@ -300,6 +301,8 @@ def predict_ahead(c, x, delay, locked):
     load = load_torque(c, (driveline if locked else side) / c[C.ratio])
     engine_input, clutch_input = x[X.obs_engine_input], x[X.obs_clutch_input]
     engine_lag, clutch_lag = believed_lags(c, x)
+    if c[C.observer_lag_estimation] > 0.5:  # the capacity applied at the estimated lag
+        clutch_input = x[X.lag_clutch_input]
     # the entries inside the delay, oldest first; before the history: the first commands
     count, covered = 0, 0.0
     while count < int(x[X.history_count]) and covered < delay - HISTORY_TOLERANCE:
@@ -351,9 +354,8 @@ def update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, l
         remember_commands(x, dt, engine_command, clutch_command)
         engine_command, clutch_command = delayed_commands(x, delay)
     engine_before, clutch_before = x[X.obs_engine_input], x[X.obs_clutch_input]
-    engine_lag, clutch_lag = believed_lags(c, x)
-    x[X.obs_engine_input] = lagged(engine_before, engine_command, engine_lag, dt)
-    x[X.obs_clutch_input] = lagged(clutch_before, clutch_command, clutch_lag, dt)
+    x[X.obs_engine_input] = lagged(engine_before, engine_command, c[C.observer_engine_lag], dt)
+    x[X.obs_clutch_input] = lagged(clutch_before, clutch_command, c[C.observer_clutch_lag], dt)
     engine_mean = 0.5 * (engine_before + x[X.obs_engine_input])
     # the torque the applied capacity transmits at the believed friction of the slip now
     clutch_share = friction_share(c, x)
@@ -362,9 +364,13 @@ def update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, l
     load_before = load_torque(c, (x[X.obs_driveline_speed] if locked else side_before)
                               / c[C.ratio])
     drag_before = c[C.engine_damping] * x[X.obs_engine_speed]
-    if c[C.observer_lag_estimation] > 0.5 and not locked:  # the engine carries the clutch
-        estimate_clutch_lag(c, x, dt, clutch_before, engine_speed,
-                            engine_mean - drag_before - clutch_mean, clutch_mean, clutch_share)
+    if c[C.observer_lag_estimation] > 0.5:  # the capacity applied at the estimated lag
+        applied_before = x[X.lag_clutch_input]
+        x[X.lag_clutch_input] = lagged(applied_before, clutch_command, x[X.est_clutch_lag], dt)
+        if not locked:  # the engine carries the clutch torque only while it slips
+            applied = 0.5 * (applied_before + x[X.lag_clutch_input]) * clutch_share
+            estimate_clutch_lag(c, x, dt, applied_before, engine_speed,
+                                engine_mean - drag_before - applied, applied, clutch_share)
     zeta = c[C.observer_damping]
     steps = max(int(math.ceil(dt / OBSERVER_STEP - 1e-9)), 1)
     h = dt / steps
