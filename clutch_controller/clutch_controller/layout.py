@@ -121,12 +121,6 @@ X = kernel_layout("ControlState", (
     "prev_ahead_slip",          # rad/s, ahead_engine - ahead_side at the last sample
     "late_slip",                # rad/s, measured disc slip low-passed, not carried forward
     "friction_released",        # 0..1, share of the friction compensation let go (stuck)
-    # the clutch lag estimator (observer.lag_estimation)
-    "est_clutch_lag",           # s, estimated clutch capacity lag
-    "lag_clutch_input",         # N*m, applied clutch capacity at the estimated lag
-    "lag_sensitivity",          # N*m/s, d(modelled applied capacity)/d(clutch lag)
-    "lag_time",                 # s the estimator has run this engagement
-    Block("lag_filters", 14),   # its state-variable filters, friction error and covariance
 ))
 
 # the command row: the command's torques and the controller-status signals the step computes

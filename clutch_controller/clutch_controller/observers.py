@@ -23,15 +23,6 @@ OBSERVER_STEP = 1.5e-3     # s, longest observer update (w_o dt well inside its 
 HISTORY_TOLERANCE = 1e-7   # s, a delay this close to a command's start is taken as that start
 TERMINAL_LOOKAHEAD = 0.1   # s, low-pass on the disc slip's rate; how far ahead it is judged
 STEEPEST_FALL = 1.0 / math.sqrt(2.0)  # slip / omega_s where the believed curve falls fastest
-# the lag estimator (observer.lag_estimation)
-LAG_FILTER = 0.05          # s, state-variable filter: the speeds' derivative and the torques
-LAG_DETREND = 0.2          # s, slow low-pass taken out of the errors and regressors (offsets)
-LAG_MAX = 0.1              # s, the estimates are kept in 0..LAG_MAX
-LAG_SLOTS = 14             # layout.X.lag_filters: the filters and the fit
-LAG_MEMORY = 1.0           # s, the least squares forget over this
-LAG_NOISE = 2.0            # N*m, the filtered engine equation's error the fit expects
-LAG_PRIOR = 0.02           # s, the clutch lag's prior spread (its covariance's ceiling)
-FRICTION_PRIOR = 0.3       # 1, the friction error's prior spread
 
 
 @kernel
@@ -118,87 +109,6 @@ def friction_command(c, x, transmitted, measured_slip, stuck, dt):
 
 
 @kernel
-def believed_lags(c, x):
-    """The engine and clutch actuator lags (s) the sensor-delay prediction assumes:
-    observer.engine_lag, and the online estimate of the clutch lag with
-    observer.lag_estimation (else observer.clutch_lag)."""
-    if c[C.observer_lag_estimation] > 0.5:
-        return c[C.observer_engine_lag], x[X.est_clutch_lag]
-    return c[C.observer_engine_lag], c[C.observer_clutch_lag]
-
-
-@kernel
-def start_lag_estimate(c, x, engine_speed):
-    """The clutch lag estimate starts from observer.clutch_lag each engagement, its speed
-    filter on the measured engine speed (rad/s)."""
-    x[X.est_clutch_lag] = c[C.observer_clutch_lag]
-    x[X.lag_sensitivity] = 0.0
-    x[X.lag_time] = 0.0
-    for k in range(LAG_SLOTS):
-        x[X.lag_filters + k] = 0.0
-    x[X.lag_filters] = engine_speed
-    x[X.lag_filters + 11] = LAG_PRIOR * LAG_PRIOR
-    x[X.lag_filters + 13] = FRICTION_PRIOR * FRICTION_PRIOR
-
-
-@kernel
-def estimate_clutch_lag(c, x, dt, clutch_before, engine_speed, engine_torque, clutch_torque,
-                        clutch_share):
-    """One update of the clutch lag estimate (s) from the engine equation while slipping,
-    J_e dw_e/dt = the model's engine torque (N*m: engine minus drag minus the clutch torque
-    ``clutch_torque`` it transmits) + an error, on the measured engine speed (rad/s).
-
-    Its error through the state-variable filter 1/(1 + LAG_FILTER s)^2 (the speed's
-    low-passed derivative against the model torque; the second stage keeps the speed noise,
-    which the commands answer at once, out of the fit), with its slow trend (the offsets)
-    taken out, is fitted by recursive least squares (memory LAG_MEMORY) on two regressors
-    through the same filters: minus the transmitted torque's sensitivity to the lag (for a
-    lag y of time constant tau, tau ds/dt = -(dy/dt + s)), whose coefficient corrects the
-    estimate (the model runs on it), and minus the clutch torque itself, whose coefficient
-    is the friction error (an error growing with the clutch torque, otherwise read as a
-    lag)."""
-    x[X.lag_sensitivity] = lagged(x[X.lag_sensitivity],
-                                  -(x[X.lag_clutch_input] - clutch_before) / dt,
-                                  x[X.est_clutch_lag], dt)
-    fast = dt / (LAG_FILTER + dt)
-    slow = dt / (LAG_DETREND + dt)
-    f = X.lag_filters  # speed, torque, error, trend; sensitivity, clutch torque (3 each); fit
-    if x[X.lag_time] <= 0.0:  # the first sample: the torque filters start on the torques
-        x[f + 1] = engine_torque
-        x[f + 7] = x[f + 8] = x[f + 9] = clutch_torque
-    x[f] += fast * (engine_speed - x[f])
-    x[f + 1] += fast * (engine_torque - x[f + 1])
-    x[f + 2] += fast * (c[C.engine_inertia] * (engine_speed - x[f]) / LAG_FILTER
-                        - x[f + 1] - x[f + 2])
-    x[f + 3] += slow * (x[f + 2] - x[f + 3])
-    error = x[f + 2] - x[f + 3]
-    x[f + 4] += fast * (x[X.lag_sensitivity] * clutch_share - x[f + 4])
-    x[f + 5] += fast * (x[f + 4] - x[f + 5])
-    x[f + 6] += slow * (x[f + 5] - x[f + 6])
-    x[f + 7] += fast * (clutch_torque - x[f + 7])
-    x[f + 8] += fast * (x[f + 7] - x[f + 8])
-    x[f + 9] += slow * (x[f + 8] - x[f + 9])
-    # the engine carries minus the clutch torque
-    r1, r2 = -(x[f + 5] - x[f + 6]), -(x[f + 8] - x[f + 9])
-    p11, p12, p22 = x[f + 11], x[f + 12], x[f + 13]
-    pr1, pr2 = p11 * r1 + p12 * r2, p12 * r1 + p22 * r2
-    forget = 1.0 - dt / LAG_MEMORY
-    denominator = forget * LAG_NOISE * LAG_NOISE + r1 * pr1 + r2 * pr2
-    k1, k2 = pr1 / denominator, pr2 / denominator
-    innovation = error - x[f + 10] * r2  # the lag's part is in the model already
-    x[X.lag_time] += dt
-    if x[X.lag_time] <= LAG_DETREND:  # the filters settle on the engagement first
-        return
-    x[X.est_clutch_lag] = min(max(x[X.est_clutch_lag] + k1 * innovation, 0.0), LAG_MAX)
-    x[f + 10] += k2 * innovation
-    # the covariance, kept within the prior (no wind-up while nothing excites it)
-    x[f + 11] = min((p11 - k1 * pr1) / forget, LAG_PRIOR * LAG_PRIOR)
-    x[f + 13] = min((p22 - k2 * pr2) / forget, FRICTION_PRIOR * FRICTION_PRIOR)
-    bound = 0.99 * math.sqrt(x[f + 11] * x[f + 13])
-    x[f + 12] = min(max((p12 - k1 * pr2) / forget, -bound), bound)
-
-
-@kernel
 def observer_step(x, speed_slot, disturbance_slot, drift_slot, torque, inertia, bandwidth,
                   damping, ramp, measured, dt):
     """One step of the speed / disturbance observer of J dw/dt = u + d (rad/s, N*m): the
@@ -230,7 +140,7 @@ def driveline_momentum_speed(c, engine_speed, clutch_speed, wheel_speed):
 
 
 @kernel
-def start_observers(c, x, u, engine_speed, clutch_speed, driveline_speed):
+def start_observers(x, u, engine_speed, clutch_speed, driveline_speed):
     """The observers start on the measured speeds (rad/s) and the last commands (N*m)."""
     x[X.observers_started] = 1.0
     x[X.obs_engine_speed] = engine_speed
@@ -251,8 +161,6 @@ def start_observers(c, x, u, engine_speed, clutch_speed, driveline_speed):
     x[X.ahead_side] = 0.0
     x[X.prev_ahead_slip] = 0.0
     x[X.late_slip] = engine_speed - clutch_speed
-    start_lag_estimate(c, x, engine_speed)
-    x[X.lag_clutch_input] = u[U.clutch_torque]
 
 
 @kernel
@@ -300,9 +208,6 @@ def predict_ahead(c, x, delay, locked):
     side = (jt * driveline - je * engine) / j1
     load = load_torque(c, (driveline if locked else side) / c[C.ratio])
     engine_input, clutch_input = x[X.obs_engine_input], x[X.obs_clutch_input]
-    engine_lag, clutch_lag = believed_lags(c, x)
-    if c[C.observer_lag_estimation] > 0.5:  # the capacity applied at the estimated lag
-        clutch_input = x[X.lag_clutch_input]
     # the entries inside the delay, oldest first; before the history: the first commands
     count, covered = 0, 0.0
     while count < int(x[X.history_count]) and covered < delay - HISTORY_TOLERANCE:
@@ -322,8 +227,8 @@ def predict_ahead(c, x, delay, locked):
             clutch_command = x[X.history_clutch + slot]
         if h <= 0.0:
             continue
-        engine_after = lagged(engine_input, engine_command, engine_lag, h)
-        clutch_after = lagged(clutch_input, clutch_command, clutch_lag, h)
+        engine_after = lagged(engine_input, engine_command, c[C.observer_engine_lag], h)
+        clutch_after = lagged(clutch_input, clutch_command, c[C.observer_clutch_lag], h)
         engine_mean = 0.5 * (engine_input + engine_after)
         clutch_mean = 0.5 * (clutch_input + clutch_after)
         engine_input, clutch_input = engine_after, clutch_after
@@ -358,19 +263,11 @@ def update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, l
     x[X.obs_clutch_input] = lagged(clutch_before, clutch_command, c[C.observer_clutch_lag], dt)
     engine_mean = 0.5 * (engine_before + x[X.obs_engine_input])
     # the torque the applied capacity transmits at the believed friction of the slip now
-    clutch_share = friction_share(c, x)
-    clutch_mean = 0.5 * (clutch_before + x[X.obs_clutch_input]) * clutch_share
+    clutch_mean = 0.5 * (clutch_before + x[X.obs_clutch_input]) * friction_share(c, x)
     side_before = (jt * x[X.obs_driveline_speed] - je * x[X.obs_engine_speed]) / j1
     load_before = load_torque(c, (x[X.obs_driveline_speed] if locked else side_before)
                               / c[C.ratio])
     drag_before = c[C.engine_damping] * x[X.obs_engine_speed]
-    if c[C.observer_lag_estimation] > 0.5:  # the capacity applied at the estimated lag
-        applied_before = x[X.lag_clutch_input]
-        x[X.lag_clutch_input] = lagged(applied_before, clutch_command, x[X.est_clutch_lag], dt)
-        if not locked:  # the engine carries the clutch torque only while it slips
-            applied = 0.5 * (applied_before + x[X.lag_clutch_input]) * clutch_share
-            estimate_clutch_lag(c, x, dt, applied_before, engine_speed,
-                                engine_mean - drag_before - applied, applied, clutch_share)
     zeta = c[C.observer_damping]
     steps = max(int(math.ceil(dt / OBSERVER_STEP - 1e-9)), 1)
     h = dt / steps
@@ -413,7 +310,7 @@ def estimates(c, x, u, dt, engine_speed, clutch_speed, wheel_speed, starting, lo
     d_e and d_c = S - d_e (N*m), and the measured driveline momentum speed (rad/s)."""
     driveline_speed = driveline_momentum_speed(c, engine_speed, clutch_speed, wheel_speed)
     if starting:
-        start_observers(c, x, u, engine_speed, clutch_speed, driveline_speed)
+        start_observers(x, u, engine_speed, clutch_speed, driveline_speed)
     elif dt > 0.0:
         update_observers(c, x, u, dt, engine_speed, clutch_speed, driveline_speed, locked)
     if c[C.observer_engine_bandwidth] <= 0.0:  # observer off: the measurement, no estimate

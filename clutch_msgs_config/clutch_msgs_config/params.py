@@ -350,12 +350,6 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "that were in force that long ago, and their estimates are carried forward over it "
           "with the commands sent since (a Smith predictor; the no-kill supervisor stays on "
           "the measured speed as it comes); 0: no delay", "s", min=0.0, max=0.06),
-    _spec("observer.lag_estimation", False, OBSERVER_LAW + "the observers and the sensor-delay "
-          "predictor use a clutch actuator lag estimated "
-          "online while the clutch slips, from observer.clutch_lag each engagement: "
-          "recursive least squares of the engine equation's filtered error on the clutch "
-          "torque's sensitivity to its lag and on the clutch torque (a friction error); "
-          "off: observer.clutch_lag (docs/controllers.md, Clutch lag estimation)"),
     _spec("observer.late_lock", True, OBSERVER_LAW + "with an observer.sensor_delay, "
           "lock-up is declared only once the measured disc slip itself (late, not carried "
           "forward) is inside the lock band too: a prediction off by an actuator lag the "

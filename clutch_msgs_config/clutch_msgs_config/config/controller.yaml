@@ -55,7 +55,6 @@ clutch_controller:
       engine_lag: 0.025  # s
       clutch_lag: 0.025  # s
       sensor_delay: 0.0  # s
-      lag_estimation: false
       late_lock: true
       clutch_command_filter: 0.01  # s
       slip_filter: 0.02  # s
