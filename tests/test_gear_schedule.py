@@ -81,3 +81,19 @@ def test_box_draws_that_lurched_in_second_and_fourth_gear_now_meet_every_target(
         assert meets_targets(scheduled.metrics), (gear, index, scheduled.metrics)
         unscheduled = _launch(gear, index, OFF)
         assert not unscheduled.metrics.no_lurch, (gear, index, unscheduled.metrics)
+
+
+def test_a_stalled_terminal_slip_catches_up_in_second_gear():
+    # the box's corner 203 (engine and clutch -10 N*m, friction -30 %, 50 ms lag, noise
+    # 0.5 rad/s) in second gear: the weak clutch's slip stalls behind the terminal
+    # reference; the catch-up raises the terminal rate and the clutch locks within 3 s
+    from clutch_sim.closed_loop import simulate
+    from clutch_sim.robustness import corner_cases
+
+    case = corner_cases(200)[3]
+    plant = {**case.plant_overrides(), "vehicle.gear": 2}
+    t_lock = {rate: simulate("standard_launch", plant_overrides=plant, duration=4.0,
+                             controller_overrides={"observer.terminal_catch_up": rate}
+                             ).metrics.t_lock for rate in (0.0, 5.0)}
+    assert t_lock[0.0] > 3.0
+    assert t_lock[5.0] < 2.9

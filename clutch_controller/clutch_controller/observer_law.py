@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+from clutch_controller.gear_schedule import reference_gamma
 from clutch_controller.layout import (
     ENGINE_GAINS,
     ENGINE_PID,
@@ -77,6 +78,23 @@ def _drive_away(x, dt):
     return x[X.hold_accel]
 
 
+@kernel
+def _catch_up(c, x, dt):
+    """The terminal phase's stalled slip: while the observed slip lags the reference by more
+    than observer.terminal_catch_up_margin (rad/s), the terminal decay rate rises at
+    observer.terminal_catch_up (1/s^2), up to the gear's reference rate, in a gear above first whose
+    slip_reference.tail_torque_rate lowers gamma."""
+    rate = c[C.observer_terminal_catch_up]
+    ceiling = reference_gamma(c)
+    lag = x[X.slip_estimate] - x[X.slip_ref]
+    # only in a gear above clamp_reference_ratio's (first) whose tail limit lowers gamma
+    above_first = c[C.ratio] < c[C.clamp_reference_ratio]
+    if rate > 0.0 and above_first and ceiling < c[C.slip_reference_gamma] and \
+            lag > c[C.observer_terminal_catch_up_margin]:
+        x[X.terminal_gamma] = max(x[X.terminal_gamma],
+                                  min(x[X.terminal_gamma] + rate * dt, ceiling))
+
+
 @step_part
 def _loops(c, x, dt, engine_est, slip, slip_ref, slope, engine_ref_rate, closing, observed):
     """The engine- and slip-loop virtual inputs v1, v2 (rad/s^2) of this phase. The slip
@@ -90,6 +108,7 @@ def _loops(c, x, dt, engine_est, slip, slip_ref, slope, engine_ref_rate, closing
                   engine_ref_rate)
     v2 = pid_step(c, SLIP_GAINS, x, SLIP_PID, slip_ref - slip, dt, slope)
     if terminal and observed:
+        _catch_up(c, x, dt)
         # the slip closes towards -undershoot at gamma_t from where it *is* (not from where
         # a clock says it should be): the rate at which it reaches zero is gamma_t
         # undershoot whatever went before; the observer's error estimate is made up

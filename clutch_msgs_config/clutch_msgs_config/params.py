@@ -379,6 +379,16 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "within one period of the first driveline mode and holds, the engine closes the "
           "slip (on the observed disc slip, see observer.terminal_bandwidth; 0: never)",
           "rad/s", min=0.0, max=1000.0),
+    _spec("observer.terminal_catch_up", 5.0, OBSERVER_LAW + "in a gear above first (total "
+          "ratio below clamp_reference_ratio) whose slip_reference.tail_torque_rate lowers "
+          "gamma: while the terminal phase's observed slip lags its reference by more than "
+          "observer.terminal_catch_up_margin (a clutch weaker than it is told, the slip "
+          "stalling), the terminal decay rate rises at this rate, up to the gear's gamma_g "
+          "(0: it keeps the rate it began with)",
+          "1/s^2", min=0.0, max=1000.0),
+    _spec("observer.terminal_catch_up_margin", 1.0, OBSERVER_LAW + "the lag of the observed "
+          "slip behind the terminal reference above which observer.terminal_catch_up acts",
+          "rad/s", min=0.0, max=100.0),
     _spec("observer.terminal_bandwidth", 8.0, OBSERVER_LAW + "bandwidth of the terminal "
           "phase's slip observer (the measured disc slip and the slip rate the plan misses); "
           "the engine then closes the slip towards -undershoot from the observed slip, and "

@@ -61,6 +61,8 @@ clutch_controller:
       clutch_command_filter: 0.01  # s
       slip_filter: 0.02  # s
       terminal_slip: 5.0  # rad/s
+      terminal_catch_up: 5.0  # 1/s^2
+      terminal_catch_up_margin: 1.0  # rad/s
       terminal_bandwidth: 8.0  # rad/s
       terminal_engine_filter: 0.05  # s
       hold_engine_reserve: 30.0  # rad/s^2
