@@ -86,7 +86,7 @@ def test_the_bound_without_the_quadrature_is_the_bound_with_it():
     """Where the floor is short enough to leave first gear's 3 s (``_floor_is_short``, no
     quadrature), the bound is what max(3 s, 2 t_min) of the quadrature gives, over random
     vehicles of every gear, and the shortcut does take some of them (lower gears)."""
-    from clutch_msgs_config.vehicle import _floor_is_short
+    from clutch_msgs_config.vehicle import _floor_is_short, _lock_time_inputs
 
     rng = np.random.default_rng(7)
     taken = 0
@@ -101,5 +101,5 @@ def test_the_bound_without_the_quadrature_is_the_bound_with_it():
         expected = max(FIRST_GEAR_LOCK_TIME, LOCK_TIME_FACTOR * floor) \
             if math.isfinite(floor) else None
         assert lock_time_bound(vehicle, speed) == expected
-        taken += _floor_is_short(vehicle, speed)
+        taken += _floor_is_short(*_lock_time_inputs(vehicle, speed))
     assert 50 < taken < 350

@@ -288,7 +288,6 @@ def hann_detrended(time, values, start, stop):
 stamp_module_kernels(globals(), ("clutch_analysis.metric_definitions",))
 
 
-@lru_cache(maxsize=64)
 @lru_cache(maxsize=16)
 def _band(n_fft: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The frequencies (Hz) of an ``n_fft``-point spectrum and its judder band mask."""

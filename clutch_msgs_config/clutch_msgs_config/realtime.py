@@ -34,6 +34,38 @@ _pm_qos_requests: list = []  # the request holds while its file stays open (proc
 HISTOGRAM_EDGES_US = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
 
 
+def may_leave_idle() -> bool:
+    """Whether this process may go back from SCHED_IDLE to normal priority: CAP_SYS_NICE
+    (bit 23 of the effective capabilities), or an RLIMIT_NICE that allows its nice value."""
+    import resource
+
+    with contextlib.suppress(OSError, ValueError, IndexError, StopIteration):
+        with open("/proc/self/status") as status:
+            caps = next(line for line in status if line.startswith("CapEff:"))
+        if int(caps.split()[1], 16) >> 23 & 1:
+            return True
+    with contextlib.suppress(OSError, ValueError):
+        return resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20 - os.getpriority(
+            os.PRIO_PROCESS, 0)
+    return False
+
+
+def idle_while_unwanted() -> None:
+    """Run this process at SCHED_IDLE (only on CPU time nothing else wants) until
+    ``wanted_now``; not where it could not come back (``may_leave_idle``: an idle worker on a
+    busy machine could then wait minutes for CPU)."""
+    if hasattr(os, "SCHED_IDLE") and may_leave_idle():
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+
+
+def wanted_now(pid: int) -> None:
+    """Process ``pid`` back at normal priority, where permitted."""
+    if hasattr(os, "SCHED_OTHER"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+
+
 def thread_ids() -> list[int]:
     """Ids of this process's threads (Linux schedules each; [0]: this one, elsewhere)."""
     try:

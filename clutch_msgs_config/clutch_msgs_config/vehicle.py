@@ -131,12 +131,22 @@ def minimum_lock_time(vehicle: VehicleParams, engine_speed: float) -> float:
     surplus torque before the vehicle side reaches ``engine_speed`` (the car cannot be
     launched in this gear). Rigid: the damper and driveshaft compliance and the clutch
     capacity limit are left out, so are actuator lags (docs/model.md)."""
-    return _minimum_lock_time(
-        float(engine_speed), vehicle.reflected_inertia,
-        vehicle.engine_torque_max - vehicle.engine_damping * float(engine_speed),
-        vehicle.ratio, vehicle.wheel_radius,
-        road_load_terms(vehicle.mass, vehicle.rolling_resistance, vehicle.road_grade,
-                        vehicle.rolling_speed_band, vehicle.air_density, vehicle.drag_area))
+    return _minimum_lock_time(*_lock_time_inputs(vehicle, engine_speed))
+
+
+def _lock_time_inputs(vehicle: VehicleParams, engine_speed: float) -> tuple:
+    """(w_e rad/s, J_1 kg*m^2, T_max - b_e w_e N*m, i, r_w m, ``road_load_terms``): what the
+    lock-up time floor of ``vehicle`` to ``engine_speed`` depends on."""
+    return (float(engine_speed), vehicle.reflected_inertia,
+            vehicle.engine_torque_max - vehicle.engine_damping * float(engine_speed),
+            vehicle.ratio, vehicle.wheel_radius,
+            road_load_terms(vehicle.mass, vehicle.rolling_resistance, vehicle.road_grade,
+                            vehicle.rolling_speed_band, vehicle.air_density, vehicle.drag_area))
+
+
+def _net_torque(speed, surplus: float, ratio: float, wheel_radius: float, terms: tuple):
+    """N*m left to accelerate J_1 at the clutch-side ``speed`` (rad/s, scalar or array)."""
+    return surplus - road_load_torque(speed / ratio, wheel_radius, *terms) / ratio
 
 
 @lru_cache(maxsize=256)
@@ -145,32 +155,30 @@ def _minimum_lock_time(engine_speed: float, inertia: float, surplus: float, rati
     if engine_speed <= 0.0:
         return 0.0
     speed = np.linspace(0.0, engine_speed, LOCK_TIME_GRID)  # clutch side, rad/s
-    net = surplus - road_load_torque(speed / ratio, wheel_radius, *terms) / ratio
+    net = _net_torque(speed, surplus, ratio, wheel_radius, terms)
     if np.any(net <= 0.0):
         return math.inf
     rate = inertia / net  # s per rad/s of clutch-side speed
     return float(np.sum(0.5 * (rate[1:] + rate[:-1]) * np.diff(speed)))
 
 
-def _floor_is_short(vehicle: VehicleParams, engine_speed: float) -> bool:
+def _floor_is_short(engine_speed: float, inertia: float, surplus: float, ratio: float,
+                    wheel_radius: float, terms: tuple) -> bool:
     """True when ``LOCK_TIME_FACTOR * minimum_lock_time`` cannot exceed
-    ``FIRST_GEAR_LOCK_TIME``, known without the quadrature: with a road load that does not
-    fall with speed (rolling resistance and drag not negative) the integrand J_1 / net(w)
-    grows with w, so every trapezoid of the quadrature is at most its right end's value and
-    the sum at most w_e J_1 / net(w_e). A sweep's lower gears (t_min ~0.4 s in first) skip
-    the 4001-point quadrature; the bound is the same number either way."""
-    terms = road_load_terms(vehicle.mass, vehicle.rolling_resistance, vehicle.road_grade,
-                            vehicle.rolling_speed_band, vehicle.air_density, vehicle.drag_area)
+    ``FIRST_GEAR_LOCK_TIME``, known without the quadrature (``_lock_time_inputs``): with a
+    road load that does not fall with speed (weight, rolling resistance, drag and 1/band not
+    negative) the integrand J_1 / net(w) grows with w, so every trapezoid of the quadrature is
+    at most its right end's value and the sum at most w_e J_1 / net(w_e). A sweep's lower
+    gears (t_min ~0.4 s in first) skip the 4001-point quadrature; the bound is the same
+    number either way."""
     if engine_speed <= 0.0:
         return True
     if not all(term >= 0.0 for term in (terms[0], terms[1], terms[3], terms[4])):
         return False  # a load that may fall with speed: the quadrature decides
-    ratio = vehicle.ratio
-    net = (vehicle.engine_torque_max - vehicle.engine_damping * engine_speed
-           - road_load_torque(engine_speed / ratio, vehicle.wheel_radius, *terms) / ratio)
-    if net <= 0.0:
+    net = _net_torque(engine_speed, surplus, ratio, wheel_radius, terms)
+    if not net > 0.0:
         return False
-    most = engine_speed * vehicle.reflected_inertia / net  # s, over the quadrature's sum
+    most = engine_speed * inertia / net  # s, over the quadrature's sum
     return LOCK_TIME_FACTOR * most <= FIRST_GEAR_LOCK_TIME * (1.0 - 1e-9)
 
 
@@ -181,9 +189,10 @@ def lock_time_bound(vehicle: VehicleParams, engine_speed_min: float) -> float | 
     infinite (no launch possible). The factor 2 is the time a lock-up with no lurch needs
     at the same peak torque: the clutch-side acceleration falling linearly from its full
     value to zero at lock-up (d slip/dt -> 0) gains half the speed of a constant one."""
-    if _floor_is_short(vehicle, engine_speed_min):
+    inputs = _lock_time_inputs(vehicle, engine_speed_min)
+    if _floor_is_short(*inputs):
         return FIRST_GEAR_LOCK_TIME
-    floor = minimum_lock_time(vehicle, engine_speed_min)
+    floor = _minimum_lock_time(*inputs)
     if not math.isfinite(floor):
         return None
     return max(FIRST_GEAR_LOCK_TIME, LOCK_TIME_FACTOR * floor)

@@ -67,6 +67,7 @@ from clutch_msgs_config.lifetime import (
     child_preexec,
     set_parent_death_signal,
 )
+from clutch_msgs_config.realtime import idle_while_unwanted, wanted_now
 
 EXIT_CONFIG = 2
 EXIT_RUN_FAILED = 1
@@ -454,32 +455,12 @@ class _ReportProcess:
                 self.process.wait()
 
 
-def _may_leave_idle() -> bool:
-    """Whether this process may go back from SCHED_IDLE to normal priority: CAP_SYS_NICE
-    (bit 23 of the effective capabilities), or an RLIMIT_NICE that allows its nice value
-    (else an idle worker on a busy machine could wait minutes for CPU, so it stays at
-    normal priority)."""
-    import resource
-
-    with contextlib.suppress(OSError, ValueError, IndexError, StopIteration):
-        status = Path("/proc/self/status").read_text()
-        caps = next(line for line in status.splitlines() if line.startswith("CapEff:"))
-        if int(caps.split()[1], 16) >> 23 & 1:
-            return True
-    with contextlib.suppress(OSError, ValueError):
-        return resource.getrlimit(resource.RLIMIT_NICE)[0] >= 20 - os.getpriority(
-            os.PRIO_PROCESS, 0)
-    return False
-
-
 def _offline_worker_setup(inherited: Sequence[int]) -> None:
     """The offline worker ends with the rig, leaves Ctrl-C to it, closes the ``inherited``
     descriptors that are not its own (the report worker's input: its end is the rig's) and
     runs at SCHED_IDLE, on CPU time the rig's start-up and run leave free (it is wanted only
     after the bag's report; ``_Offline.result`` asks for normal priority then)."""
-    if hasattr(os, "SCHED_IDLE") and _may_leave_idle():
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    idle_while_unwanted()
     set_parent_death_signal()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for sig in (signal.SIGTERM, signal.SIGHUP):
@@ -505,10 +486,9 @@ class _Offline:
                                        plan.sets, plan.duration)
 
     def result(self) -> str:
-        if not self.future.done() and hasattr(os, "SCHED_OTHER"):
+        if not self.future.done():
             for pid in list(getattr(self.pool, "_processes", None) or {}):
-                with contextlib.suppress(OSError):  # where permitted (root, RLIMIT_NICE)
-                    os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
+                wanted_now(pid)
         try:
             return self.future.result()
         except Exception as exc:  # the bag's report stands; say why the comparison is missing
