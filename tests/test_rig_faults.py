@@ -118,7 +118,7 @@ def test_controller_killed_mid_engagement_plant_opens_clutch_then_resumes(procs,
     procs.start("controller2", "clutch_controller", "controller_node")
     assert probe.spin_until(lambda: listener.rows[-1]["clutch_stuck"] > 0.5
                             and listener.rows[-1]["commands_stale"] < 0.5, 30.0), \
-        procs.log("controller2")
+        (listener.rows[-1], procs.log("controller2"), procs.log("plant"))
     assert all(r["engine_stalled"] < 0.5 for r in listener.rows)
 
 
@@ -197,6 +197,13 @@ def test_a_frozen_controller_in_a_realtime_run_is_reported_and_the_run_re_engage
     assert m.engine_speed_min >= 90.0, out
 
 
+def _feedback_stale(listener) -> list[str]:
+    """The controller's ``feedback_stale`` values on /diagnostics, oldest first."""
+    return [kv.value for d in listener.diagnostics for s in d.status
+            if s.name.startswith("clutch_controller") for kv in s.values
+            if kv.key == "feedback_stale"]
+
+
 @pytest.mark.ros
 def test_plant_killed_controller_goes_safe_then_resumes(procs, probe):
     from std_msgs.msg import Float64MultiArray
@@ -214,11 +221,10 @@ def test_plant_killed_controller_goes_safe_then_resumes(procs, probe):
     assert probe.spin_until(lambda: any(c[0] == -1.0 for c in commands[count:]), 5.0)
     safe = [c for c in commands[count:] if c[0] == -1.0]
     assert all(c[2] == 0.0 for c in safe), "safe command: clutch open"
-    probe.spin_for(1.5)  # a diagnostics period
-    stale = [kv.value for d in listener.diagnostics for s in d.status
-             if s.name.startswith("clutch_controller") for kv in s.values
-             if kv.key == "feedback_stale"]
-    assert stale and stale[-1] == "True"
+    # its /diagnostics (a 1 s period) say so: waited for on a condition, as a loaded CI
+    # machine may deliver a period late; on a miss the controller's own log says why
+    assert probe.spin_until(lambda: _feedback_stale(listener)[-1:] == ["True"], 5.0), \
+        (_feedback_stale(listener), len(listener.diagnostics), procs.log("controller"))
     n = len(listener.rows)
     procs.start("plant2", "clutch_plant", "plant_node")
     assert probe.spin_until(lambda: len(listener.rows) > n
