@@ -2,7 +2,7 @@
 lockstep run holds the same messages, topic by topic in the same order, as the recorder
 process writes for the same one-process run, with the same QoS and parameter records; its
 log times are each sample's own sim time (the recorder process stamps a message with the
-/clock its time source has taken by the time it writes it: that sample's or a later one,
+last /clock it has taken over DDS by the time it writes it: that sample's or a later one,
 varying from run to run)."""
 
 from __future__ import annotations

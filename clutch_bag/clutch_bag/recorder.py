@@ -9,7 +9,11 @@ reliability and durability, and recorded with each publisher's offered QoS as th
 reports it (Fast DDS does not announce history and depth: they read 'unknown' and 0, as
 rosbag2 records them too). Messages are stored as received (serialized CDR, never decoded
 and re-encoded). The log time of a message is the recorder's ROS time at reception: sim
-time when run with ``-p use_sim_time:=true`` (lockstep rigs).
+time when run with ``-p use_sim_time:=true`` (lockstep rigs). With sim time and ``/clock``
+among the recorded topics that time is the last ``/clock`` the recorder took, which is what
+its time source would have set: the time source's own ``/clock`` reader is removed (one DDS
+message fewer per period; the node's ROS time, its /diagnostics stamps, is set from the
+recorded ``/clock`` once a diagnostics period).
 
 Loss accounting: every subscription counts the samples it never got from DDS, as gaps in
 each publisher's DDS publication sequence numbers (rmw message info, per publisher GID):
@@ -79,6 +83,7 @@ from rclpy.qos import (
 from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from rclpy.task import Future
+from rclpy.time import Time
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from clutch_bag.bag import INFINITE, BagError, BagWriteError, BagWriter, qos_dict
@@ -91,6 +96,7 @@ from clutch_msgs_config.serialized import multiarray_data_offset
 RECORDER_NODE = "clutch_recorder"
 RECORDER_METADATA = "clutch_rig/recorder"
 RECORDER_START_METADATA = "clutch_rig/recorder_start"   # its first state, written at once
+CLOCK_CDR = struct.Struct("<iI")  # rosgraph_msgs/Clock: sec, nanosec after the CDR header
 DEFAULT_TOPICS = (*itf.rig_topics(), itf.CLOCK_TOPIC, itf.DIAGNOSTICS_TOPIC,
                   itf.PARAMETER_EVENTS_TOPIC)
 KNOWN_TOPICS = {
@@ -203,6 +209,11 @@ class RecorderNode(Node):
         self._clock_handle = self.get_clock().handle
         # the log time of a message (ns): this node's ROS clock at its arrival
         self.log_time_ns: Callable[[], int] = lambda: self._clock_handle.get_now().nanoseconds
+        self._clock_ns = 0  # the last /clock recorded (ns): the log time on sim time
+        self._sim_time = (self.get_parameter("use_sim_time").value is True
+                          and self._wanted(itf.CLOCK_TOPIC))
+        if self._sim_time:
+            self.log_time_ns = lambda: self._clock_ns
         self._lost_logged: set[str] = set()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         from diagnostic_msgs.msg import DiagnosticArray
@@ -239,7 +250,11 @@ class RecorderNode(Node):
         self._answers_unmatched_since: float | None = None
         # topics taken from publishers of this process (take_in_process), not from DDS
         self.in_process: set[str] = set()
-        self._in_process_clock_ns = 0  # the last /clock so taken (ns): their log time
+        if self._sim_time:  # the time source's /clock reader: the recorded /clock sets it
+            ours = set(map(id, self.subscriptions_by_topic.values()))
+            for subscription in list(self.subscriptions):
+                if subscription.topic_name == itf.CLOCK_TOPIC and id(subscription) not in ours:
+                    self.destroy_subscription(subscription)
         self.create_timer(0.1, self._discover, clock=steady)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(0.05, self._report_progress, clock=steady)
@@ -307,6 +322,7 @@ class RecorderNode(Node):
         last_seq: dict[bytes, int] = {}     # publisher GID -> last publication seq
         track = self._on_sample if topic in SEQ_TOPICS else None
         counted = self._signals_written if topic in SIGNAL_TOPICS else None
+        sets_clock = self._sim_time and topic == itf.CLOCK_TOPIC
 
         def on_message(data, info=None, topic: str = topic) -> None:
             if info is None:   # the EventsExecutor hands (message, info) as one tuple
@@ -317,6 +333,9 @@ class RecorderNode(Node):
             if previous is not None and seq > previous + 1:
                 self._on_lost(topic, seq - previous - 1)
             last_seq[gid] = seq
+            if sets_clock:
+                sec, nsec = CLOCK_CDR.unpack_from(data, 4)  # after the 4-byte CDR header
+                self._clock_ns = sec * 1_000_000_000 + nsec
             try:
                 write(topic, self.log_time_ns(), data, info["source_timestamp"])
             except BagWriteError as exc:
@@ -357,12 +376,12 @@ class RecorderNode(Node):
         for topic, (msgtype, qos) in self._awaiting_hand_over.items():  # not handed over
             self._create_subscription(topic, message_class(msgtype), qos)
         self._awaiting_hand_over.clear()
+        sim_time = sim_time or self._sim_time
         if sim_time:
-            self.log_time_ns = lambda: self._in_process_clock_ns
+            self.log_time_ns = lambda: self._clock_ns
         log_time_ns = self.log_time_ns
         write = self.writer.write
         clock_topic = itf.CLOCK_TOPIC
-        clock = struct.Struct("<iI")
         counted = self._signals_written
         in_process = self.in_process
         from time import time_ns
@@ -374,8 +393,8 @@ class RecorderNode(Node):
                 return
             data = message if isinstance(message, bytes) else serialize_message(message)
             if topic == clock_topic and sim_time:
-                sec, nsec = clock.unpack_from(data, 4)  # after the 4-byte CDR header
-                self._in_process_clock_ns = sec * 1_000_000_000 + nsec
+                sec, nsec = CLOCK_CDR.unpack_from(data, 4)  # after the 4-byte CDR header
+                self._clock_ns = sec * 1_000_000_000 + nsec
             try:
                 write(topic, log_time_ns(), data, time_ns())
             except BagWriteError as exc:
@@ -564,6 +583,10 @@ class RecorderNode(Node):
         from diagnostic_msgs.msg import DiagnosticStatus
 
         status = DiagnosticStatus(name=f"{self.get_name()}: recorder", hardware_id="sim")
+        clock = self.get_clock()
+        if self._sim_time and clock.ros_time_is_active:  # no time source: the recorded /clock
+            clock.set_ros_time_override(Time(nanoseconds=self._clock_ns,
+                                             clock_type=ClockType.ROS_TIME))
         lost = sum(self.lost.values())
         if self.stopped:
             status.level, status.message = DiagnosticStatus.ERROR, self.stopped
