@@ -148,3 +148,28 @@ def test_topics_to_be_handed_over_get_no_dds_reader_unless_they_are_not(procs, t
     finally:
         rclpy.shutdown(context=context)
     assert itf.STATE_TOPIC in read_bag(tmp_path / "bag").topics
+
+
+@pytest.mark.parametrize(("sim_time", "topics", "clock_readers"), [
+    (True, None, 1),                      # the recording's reader sets the log time
+    (True, [itf.STATE_TOPIC], 1),         # /clock not recorded: the time source's reader
+    (False, None, 1),                     # wall time: the recording's reader only
+])
+def test_a_sim_time_recorder_reads_clock_once(tmp_path, sim_time, topics, clock_readers):
+    import rclpy
+    from conftest import fresh_domain
+
+    from clutch_bag.recorder import RecorderNode
+
+    context = rclpy.Context()
+    rclpy.init(args=["--ros-args", "-p", f"use_sim_time:={str(sim_time).lower()}"],
+               context=context, domain_id=fresh_domain())
+    try:
+        node = RecorderNode(tmp_path / "bag", topics=topics, context=context)
+        readers = [s for s in node.subscriptions if s.topic_name == itf.CLOCK_TOPIC]
+        assert len(readers) == clock_readers
+        assert (node.log_time_ns() == 0) is sim_time  # sim time: no /clock taken yet
+        node.writer.close()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
