@@ -110,16 +110,16 @@ P = KERNEL_LAYOUT  # the rig's parameter vector (clutch_msgs_config.vehicle.KERN
 N_PARAMS = N_KERNEL_PARAMS
 # the one road-load formula, compiled into the derivatives as if written there (numba inlines
 # it before LLVM sees it)
-_road_load_terms = njit(_nrt=False, inline="always")(road_load_terms)
-_road_load_torque = njit(_nrt=False, inline="always")(road_load_torque)
+_road_load_terms = njit(_nrt=False, inline="always", error_model="numpy")(road_load_terms)
+_road_load_torque = njit(_nrt=False, inline="always", error_model="numpy")(road_load_torque)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _thermal_factor(temperature, p):
     return 1.0 + p[P.fade_coefficient] * (temperature - p[P.reference_temperature])
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _kinetic_factor(abs_slip, temperature, p):
     """mu(slip, T) / mu_k while slipping (exactly 1 with the default parameters)."""
     mu_k = p[P.mu_kinetic]
@@ -130,7 +130,7 @@ def _kinetic_factor(abs_slip, temperature, p):
     return max(mu, 0.0) * (1.0 + p[P.friction_error]) / mu_k
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _static_factor(temperature, p):
     """mu(0, T) / mu_k: the static capacity over the commanded one (friction_ratio by
     default)."""
@@ -138,7 +138,7 @@ def _static_factor(temperature, p):
             * (1.0 + p[P.friction_error]))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _constants(p):
     """The rig's constant factors, computed once per period: 1/J_w and ``road_load_terms``,
     then the reciprocals 1/J_e, 1/J_c, 1/J_g, 1/i, 1/v_band (of the road load's terms), 1/R_th,
@@ -154,7 +154,7 @@ def _constants(p):
             1.0 / (je + jc))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _derivatives(x, p, constants, engine_torque, capacity, stuck, direction, dx):
     """Time derivatives of one rig's state for a fixed clutch mode; returns T_cl (N*m).
     ``constants`` is ``_constants(p)``."""
@@ -186,7 +186,7 @@ def _derivatives(x, p, constants, engine_torque, capacity, stuck, direction, dx)
     return tcl
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _stick_torque(x, p, engine_torque):
     je, jc = p[P.engine_inertia], p[P.clutch_inertia]
     t1 = p[P.damper_stiffness] * x[X.damper_twist] + p[P.damper_damping] * (
@@ -195,12 +195,12 @@ def _stick_torque(x, p, engine_torque):
             * (1.0 / (je + jc)))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _sign(value):
     return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _direction(slip, t_stick, broke_free, band):
     """Sign of the slipping friction torque on the clutch disc."""
     if abs(slip) >= band or (broke_free and slip != 0.0):
@@ -208,13 +208,13 @@ def _direction(slip, t_stick, broke_free, band):
     return _sign(t_stick)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _lag_decay(time_constant, dt):
     """exp(-dt / time_constant); 0 for no lag."""
     return np.exp(-dt / time_constant) if time_constant > 0.0 else 0.0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _follow(value, target, decay, rise, fall):
     """A first-order lag (decay = exp(-dt/tau)) towards ``target``, its change limited to
     [-fall, rise] (N*m per step); exactly ``target`` when neither acts."""
@@ -223,7 +223,7 @@ def _follow(value, target, decay, rise, fall):
     return target if change == step else value + change
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _rk4(xr, p, constants, engine_torque, capacity, stuck, direction, h, k1, k2, k3, k4, tmp):
     """One classical Runge-Kutta step of ``h`` seconds in a fixed clutch mode (in place)."""
     _derivatives(xr, p, constants, engine_torque, capacity, stuck, direction, k1)
@@ -258,7 +258,7 @@ def advance_rig(xr, status_r, demand_cmd, capacity_cmd, p, dt, substeps, out_r):
                      np.empty((N_SCRATCH, N_STATES)))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _try_stick(xr, status_r, p, t_stick, static_capacity):
     """The stick rule of a slipping clutch (module docstring); on sticking the speeds are
     merged (momentum conserved) and the slip rate at lock-up is recorded. True if stuck."""
@@ -280,7 +280,7 @@ def _try_stick(xr, status_r, p, t_stick, static_capacity):
     return True
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def advance_rig_into(xr, status_r, demand_cmd, capacity_cmd, p, dt, substeps, out_r,
                      scratch):
     """``advance_rig`` with its working memory passed in: ``scratch`` (N_SCRATCH, N_STATES),

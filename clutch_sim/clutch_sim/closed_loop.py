@@ -125,7 +125,7 @@ def _uniform(values: Sequence[Mapping[str, Any]], key: str) -> Any:
     return column[0]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _signal(code, xr, status_r, out_r, u_r, stepped, engine_cmd, clutch_cmd):
     """The value of trace signal ``code`` (its index in TRACE_SIGNALS) now."""
     if code == SIG_ENGINE_SPEED:
@@ -169,7 +169,7 @@ def _signal(code, xr, status_r, out_r, u_r, stepped, engine_cmd, clutch_cmd):
     return np.nan
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def run_rig(r, x, status, out, plant_params, step, substeps, period, samples, closed,
             control_params, control_state, commands, open_engine, open_clutch, sensed,
             sensor_params, sensor_state, rings, codes, trace, scratch, measured):
@@ -219,7 +219,7 @@ def run_rig(r, x, status, out, plant_params, step, substeps, period, samples, cl
 # two compilations: serial for a single run, threads over rigs for a batch. Two functions,
 # not one source compiled twice: numba's cache keys an entry by the function and its
 # signature, not by its options, so the two would load each other's machine code
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def run_batch(x, status, out, plant_params, step, substeps, period, samples, closed,
               control_params, control_state, commands, open_engine, open_clutch, sensed,
               sensor_params, sensor_state, rings, codes, trace, scratch, measured):
@@ -230,7 +230,7 @@ def run_batch(x, status, out, plant_params, step, substeps, period, samples, clo
                 sensor_params, sensor_state, rings, codes, trace, scratch, measured)
 
 
-@njit(cache=True, parallel=True, nogil=True)
+@njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def run_batch_parallel(x, status, out, plant_params, step, substeps, period, samples, closed,
                        control_params, control_state, commands, open_engine, open_clutch,
                        sensed, sensor_params, sensor_state, rings, codes, trace, scratch,
