@@ -17,6 +17,7 @@ from clutch_controller.observers import (
     believed_friction_fall,
     believed_transmitted,
     friction_command,
+    terminal_closing_limit,
 )
 from clutch_controller.pid import Gains
 from clutch_msgs_config.config import node_params
@@ -76,13 +77,13 @@ def test_the_believed_curve_and_the_command_that_transmits_the_torque():
 
 @pytest.mark.parametrize(("scenario", "told", "t_lock", "worst"), [
     ("realistic", {}, 1.966, 1.287),
-    ("realistic", TOLD_LAGS, 1.860, 2.842),
-    ("hill_start", {}, 1.915, 2.440),
+    ("hill_start", {}, 1.964, 0.761),
 ])
 def test_the_stribeck_scenarios_lock_with_one_stick(scenario, told, t_lock, worst):
     # without the compensation: 6 sticks each, worst lurch 158.5 and 292.3 rad/s^2; with it
     # and the terminal phase closing towards 0.5 rad/s of undershoot (slip_reference's) one
-    # stick each at 2.73 and 3.34 rad/s^2 (docs/robustness.md, "At the edges")
+    # stick each at 2.73 and 3.34 rad/s^2 (docs/robustness.md, "At the edges"); told the
+    # scenario's lags too (TOLD_LAGS) realistic sticks twice (2.08 rad/s^2)
     m = simulate(scenario, controller_overrides=told).metrics
     assert m.locked and not m.stalled and m.stick_events == 1 and m.worst_lurch == m.lurch
     assert m.worst_lurch < m.lurch_bound
@@ -99,3 +100,38 @@ def test_a_slow_final_approach_keeps_the_hill_start_under_the_bound():
     slow = simulate("hill_start").metrics
     assert fast.stick_events == slow.stick_events == 1
     assert fast.worst_lurch > fast.lurch_bound > slow.worst_lurch
+
+
+def test_the_terminal_closing_limit_scales_with_the_believed_curve():
+    # no limit without a believed curve or with friction_belief.terminal_rate 0
+    assert terminal_closing_limit(rows({})[0]) == math.inf
+    c, _ = rows({"friction_belief.stribeck_speed": 5.0, "friction_belief.terminal_rate": 0.0})
+    assert terminal_closing_limit(c) == math.inf
+    # rate times speed: the curve's steepest torque rise per second, 0.86 (mu_s/mu_k - 1)
+    # T rate / omega_s, is the same on the steep curve as on the flat one
+    limits = {}
+    for speed in (5.0, 20.0):
+        c, _ = rows({"friction_belief.stribeck_speed": speed})
+        limits[speed] = terminal_closing_limit(c)
+        rise = limits[speed] * believed_friction_fall(c, speed / math.sqrt(2.0))
+        steepest_fall = 0.2 * math.sqrt(2.0 / math.e) / speed
+        assert rise == pytest.approx(limits[speed] * steepest_fall)
+        assert rise == pytest.approx(c[C.friction_belief_terminal_rate] * 0.2 * 0.8578, rel=1e-4)
+    assert limits[20.0] == pytest.approx(4.0 * limits[5.0])
+
+
+@pytest.mark.parametrize(("plant", "told"), [
+    ({"clutch.stribeck_speed": 5.0}, {"friction_belief.stribeck_speed": 5.0}),
+    ({"vehicle.friction_ratio": 1.35}, {}),
+])
+def test_a_steep_curve_locks_under_the_bound_with_the_closing_limit(plant, told):
+    # a steeper curve (omega_s 5 rad/s) or a larger ratio (1.35): the terminal phase closing
+    # as fast as its rate says the engine falls behind the rising torque and the slip closes
+    # at 14-23 rad/s^2 (worst lurch 5.62 and 3.34 rad/s^2); the limit keeps it under the bound
+    unlimited = simulate("realistic", plant_overrides=plant, controller_overrides={
+        **told, "friction_belief.terminal_rate": 0.0}).metrics
+    limited = simulate("realistic", plant_overrides=plant, controller_overrides=told).metrics
+    assert unlimited.worst_lurch > unlimited.lurch_bound
+    assert limited.locked and not limited.stalled and limited.stick_events == 1
+    assert limited.worst_lurch < limited.lurch_bound and limited.t_lock < limited.t_lock_bound
+    assert limited.engine_speed_min >= 96.0

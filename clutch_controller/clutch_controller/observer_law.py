@@ -40,6 +40,7 @@ from clutch_controller.observers import (
     friction_command,
     observe_slip,
     slip_observer_on,
+    terminal_closing_limit,
     terminal_undershoot,
 )
 from clutch_controller.phases import (
@@ -114,6 +115,8 @@ def _loops(c, x, dt, engine_est, slip, slip_ref, slope, engine_ref_rate, closing
         # undershoot whatever went before; the observer's error estimate is made up
         v2 = -x[X.terminal_gamma] * (x[X.slip_estimate] + terminal_undershoot(c)) - \
             x[X.slip_rate_error]
+        # on a believed curve: no faster than the engine follows the torque it brings
+        v2 = max(v2, -terminal_closing_limit(c))
     if x[X.phase] == LOCKED:
         v2 = 0.0
     elif x[X.lock_timer] > 0.0:

@@ -45,6 +45,19 @@ def terminal_undershoot(c):
 
 
 @kernel
+def terminal_closing_limit(c):
+    """The fastest closing rate (rad/s^2, > 0) the terminal phase plans: with a believed
+    Stribeck curve friction_belief.terminal_rate times its speed (the curve's steepest torque
+    rise per second, ~0.86 (mu_s/mu_k - 1) T rate / omega_s, the same on every curve), else
+    none (inf)."""
+    speed = c[C.friction_belief_stribeck_speed]
+    rate = c[C.friction_belief_terminal_rate]
+    if speed > 0.0 and rate > 0.0:
+        return rate * speed
+    return math.inf
+
+
+@kernel
 def believed_friction_fall(c, slip):
     """-d(mu/mu_k)/d|slip| of the believed curve at ``slip`` (s/rad, >= 0 when mu falls)."""
     speed = c[C.friction_belief_stribeck_speed]

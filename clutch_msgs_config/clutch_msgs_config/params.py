@@ -428,6 +428,12 @@ CONTROLLER: tuple[ParamSpec, ...] = (
           "its first contact there breaks free and the disc sticks again at the rate it "
           "closes with (docs/controllers.md, \"Friction compensation\")", "rad/s", min=0.0,
           max=100.0),
+    _spec("friction_belief.terminal_rate", 2.5, OBSERVER_LAW + "with a believed Stribeck "
+          "curve: the terminal phase closes the slip no faster than this times "
+          "friction_belief.stribeck_speed (rad/s^2): the believed curve's torque rise per "
+          "second, T (-dmu/dslip)/mu_k times the closing rate, is then the same on a steep "
+          "curve as on a flat one, so the engine follows it (docs/controllers.md, \"Friction "
+          "compensation\"; 0: no limit)", "1/s", min=0.0, max=100.0),
     _spec("observer.hold_engine_reserve", 30.0, OBSERVER_LAW + "the terminal hold is kept "
           "to the clutch torque at which the engine, at its full torque less J_e times this, "
           "carries the clutch side's acceleration in the engaged gear (J_1 from the gear): "

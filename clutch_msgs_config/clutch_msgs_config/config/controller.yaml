@@ -73,6 +73,7 @@ clutch_controller:
       static_margin: 0.03
       stick_release: 0.1  # s
       terminal_undershoot: 0.1  # rad/s
+      terminal_rate: 2.5  # 1/s
     drive_away_acceleration: 20.0  # rad/s^2
     feedback_timeout: 0.1  # s
     frozen_feedback_timeout: 0.5  # s
