@@ -90,13 +90,12 @@ from clutch_bag.bag import INFINITE, BagError, BagWriteError, BagWriter, qos_dic
 from clutch_msgs_config import interface as itf
 from clutch_msgs_config.lifetime import die_with_parent, exit_now
 from clutch_msgs_config.realtime import set_fifo, thread_ids
-from clutch_msgs_config.ros_params import publish_diagnostics, run_node
-from clutch_msgs_config.serialized import multiarray_data_offset
+from clutch_msgs_config.ros_params import drop_time_source_reader, publish_diagnostics, run_node
+from clutch_msgs_config.serialized import clock_nanoseconds, multiarray_data_offset
 
 RECORDER_NODE = "clutch_recorder"
 RECORDER_METADATA = "clutch_rig/recorder"
 RECORDER_START_METADATA = "clutch_rig/recorder_start"   # its first state, written at once
-CLOCK_CDR = struct.Struct("<iI")  # rosgraph_msgs/Clock: sec, nanosec after the CDR header
 DEFAULT_TOPICS = (*itf.rig_topics(), itf.CLOCK_TOPIC, itf.DIAGNOSTICS_TOPIC,
                   itf.PARAMETER_EVENTS_TOPIC)
 KNOWN_TOPICS = {
@@ -250,11 +249,8 @@ class RecorderNode(Node):
         self._answers_unmatched_since: float | None = None
         # topics taken from publishers of this process (take_in_process), not from DDS
         self.in_process: set[str] = set()
-        if self._sim_time:  # the time source's /clock reader: the recorded /clock sets it
-            ours = set(map(id, self.subscriptions_by_topic.values()))
-            for subscription in list(self.subscriptions):
-                if subscription.topic_name == itf.CLOCK_TOPIC and id(subscription) not in ours:
-                    self.destroy_subscription(subscription)
+        if self._sim_time:  # the recorded /clock sets the time: no time-source reader
+            drop_time_source_reader(self, keep=self.subscriptions_by_topic.values())
         self.create_timer(0.1, self._discover, clock=steady)
         self.create_timer(1.0, self._diagnostics, clock=steady)
         self.create_timer(0.05, self._report_progress, clock=steady)
@@ -334,8 +330,7 @@ class RecorderNode(Node):
                 self._on_lost(topic, seq - previous - 1)
             last_seq[gid] = seq
             if sets_clock:
-                sec, nsec = CLOCK_CDR.unpack_from(data, 4)  # after the 4-byte CDR header
-                self._clock_ns = sec * 1_000_000_000 + nsec
+                self._clock_ns = clock_nanoseconds(data)
             try:
                 write(topic, self.log_time_ns(), data, info["source_timestamp"])
             except BagWriteError as exc:
@@ -393,8 +388,7 @@ class RecorderNode(Node):
                 return
             data = message if isinstance(message, bytes) else serialize_message(message)
             if topic == clock_topic and sim_time:
-                sec, nsec = CLOCK_CDR.unpack_from(data, 4)  # after the 4-byte CDR header
-                self._clock_ns = sec * 1_000_000_000 + nsec
+                self._clock_ns = clock_nanoseconds(data)
             try:
                 write(topic, log_time_ns(), data, time_ns())
             except BagWriteError as exc:

@@ -61,7 +61,12 @@ from clutch_msgs_config import interface as itf
 from clutch_msgs_config.lifetime import die_with_parent
 from clutch_msgs_config.publishers import ReadersOnlyPublisher
 from clutch_msgs_config.realtime import collect_if_disabled
-from clutch_msgs_config.ros_params import node_main, parameter_gate, publish_diagnostics
+from clutch_msgs_config.ros_params import (
+    drop_time_source_reader,
+    node_main,
+    parameter_gate,
+    publish_diagnostics,
+)
 from clutch_msgs_config.serialized import PackedMultiArray
 from clutch_msgs_config.throttled_log import ThrottledLog
 from clutch_msgs_config.vehicle import VehicleParams
@@ -130,9 +135,7 @@ class ControllerNode(Node):
         # plant publishes /clock k with the same time just before state k), not from rclpy's
         # /clock subscription: one DDS message fewer to take per period on the critical path
         self._ros_clock = self.get_clock()
-        for subscription in list(self.subscriptions):
-            if subscription.topic_name == itf.CLOCK_TOPIC:
-                self.destroy_subscription(subscription)
+        drop_time_source_reader(self)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(SAFE_COMMAND_PERIOD, self._watchdog, clock=steady)
         self.create_timer(1.0, self._diagnose, clock=steady)

@@ -481,6 +481,18 @@ def check_start_arguments(node_name: str, args: Sequence[str]) -> None:
                               "(docs/parameters.md lists them)")
 
 
+def drop_time_source_reader(node, keep: Iterable[Any] = ()) -> None:
+    """Destroy the /clock subscriptions of ``node`` but those in ``keep``: with
+    ``use_sim_time`` rclpy's time source subscribes to /clock, a node that sets its ROS time
+    from what it already takes does without (one DDS message fewer per period)."""
+    from clutch_msgs_config.interface import CLOCK_TOPIC
+
+    kept = {id(s) for s in keep}
+    for subscription in list(node.subscriptions):
+        if subscription.topic_name == CLOCK_TOPIC and id(subscription) not in kept:
+            node.destroy_subscription(subscription)
+
+
 def run_node(node_factory: Callable[[], Any], node_name: str,
              args: Sequence[str] | None = None, *, restore_signals: bool = False) -> int:
     """Check the start arguments, init rclpy, spin ``node_factory()`` on an EventsExecutor

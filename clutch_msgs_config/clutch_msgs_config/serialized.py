@@ -169,10 +169,20 @@ def packed_float64() -> PackedFields:
     return PackedFields(Float64(), "<d", fill, (0.25,))
 
 
+CLOCK_FIELDS = "<iI"  # rosgraph_msgs/Clock after the CDR header: sec, nanosec
+_CLOCK = struct.Struct(CLOCK_FIELDS)
+
+
+def clock_nanoseconds(raw: bytes) -> int:
+    """The time (ns) of a serialized little-endian ``rosgraph_msgs/Clock``."""
+    sec, nanosec = _CLOCK.unpack_from(raw, 4)  # after the 4-byte encapsulation header
+    return sec * 1_000_000_000 + nanosec
+
+
 def packed_clock() -> PackedFields:
     """``rosgraph_msgs/Clock`` packed from (sec, nanosec)."""
     from rosgraph_msgs.msg import Clock
 
     def fill(msg: Clock, values: Sequence) -> None:
         msg.clock.sec, msg.clock.nanosec = int(values[0]), int(values[1])
-    return PackedFields(Clock(), "<iI", fill, (7, 250))
+    return PackedFields(Clock(), CLOCK_FIELDS, fill, (7, 250))
